@@ -1,0 +1,157 @@
+"""Compiled kernels of a serial DH chain: frames, geometric Jacobian, kinematic Hessian.
+
+Pure functions on arrays, compiled by numba (``cache=True``, so the cost of compiling is
+paid once per machine). The public, checked entry points live in
+:mod:`mmteleop.kinematics.mobile_manipulator`; these kernels trust their inputs.
+
+Conventions: a chain has ``R`` DH rows; ``jtype[r]`` is 0 (fixed), 1 (prismatic) or 2
+(revolute); ``qidx[r]`` is the index in ``q`` of row r's joint variable (-1 if fixed).
+``frames[r]`` is ``T_g^r = A_0 A_1 ... A_r`` (3.5), the world pose of DH frame r; the
+axis of row r's joint is ``z`` of frame ``r - 1`` (the world z before row 0).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+FIXED, PRISMATIC, REVOLUTE = 0, 1, 2
+
+
+@njit(cache=True, fastmath=False)
+def chain_frames(q, a, alpha, d, theta, jtype, qidx):  # type: ignore[no-untyped-def]
+    """World poses of every DH frame, (3.5) with (B.1). Returns (R, 4, 4)."""
+    R = a.shape[0]
+    out = np.empty((R, 4, 4))
+    T = np.eye(4)
+    for r in range(R):
+        th = theta[r]
+        dd = d[r]
+        if jtype[r] == PRISMATIC:
+            dd += q[qidx[r]]
+        elif jtype[r] == REVOLUTE:
+            th += q[qidx[r]]
+        ct = np.cos(th)
+        st = np.sin(th)
+        ca = np.cos(alpha[r])
+        sa = np.sin(alpha[r])
+        # A_i of (B.1)
+        A = np.empty((4, 4))
+        A[0, 0] = ct
+        A[0, 1] = -st * ca
+        A[0, 2] = st * sa
+        A[0, 3] = a[r] * ct
+        A[1, 0] = st
+        A[1, 1] = ct * ca
+        A[1, 2] = -ct * sa
+        A[1, 3] = a[r] * st
+        A[2, 0] = 0.0
+        A[2, 1] = sa
+        A[2, 2] = ca
+        A[2, 3] = dd
+        A[3, 0] = 0.0
+        A[3, 1] = 0.0
+        A[3, 2] = 0.0
+        A[3, 3] = 1.0
+        T = T @ A
+        out[r] = T
+    return out
+
+
+@njit(cache=True)
+def _axes(frames, jtype, qidx, nq):  # type: ignore[no-untyped-def]
+    """Joint axes z (nq, 3), axis origins o (nq, 3), types (nq,) and rows (nq,)."""
+    z = np.zeros((nq, 3))
+    o = np.zeros((nq, 3))
+    kind = np.zeros(nq, dtype=np.int64)
+    row = np.zeros(nq, dtype=np.int64)
+    for r in range(jtype.shape[0]):
+        if jtype[r] == FIXED:
+            continue
+        j = qidx[r]
+        if r == 0:
+            z[j, 2] = 1.0
+        else:
+            z[j, 0] = frames[r - 1, 0, 2]
+            z[j, 1] = frames[r - 1, 1, 2]
+            z[j, 2] = frames[r - 1, 2, 2]
+            o[j, 0] = frames[r - 1, 0, 3]
+            o[j, 1] = frames[r - 1, 1, 3]
+            o[j, 2] = frames[r - 1, 2, 3]
+        kind[j] = jtype[r]
+        row[j] = r
+    return z, o, kind, row
+
+
+@njit(cache=True)
+def _cross(u, v):  # type: ignore[no-untyped-def]
+    out = np.empty(3)
+    out[0] = u[1] * v[2] - u[2] * v[1]
+    out[1] = u[2] * v[0] - u[0] * v[2]
+    out[2] = u[0] * v[1] - u[1] * v[0]
+    return out
+
+
+@njit(cache=True)
+def chain_jacobian(frames, jtype, qidx, nq, target):  # type: ignore[no-untyped-def]
+    """Geometric Jacobian (6, nq) of DH frame ``target`` in the world frame.
+
+    Rows ``[linear; angular]``; column j is (3.27) for a prismatic joint and (3.28) for a
+    revolute one; joints after ``target`` in the chain have zero columns.
+    """
+    z, o, kind, row = _axes(frames, jtype, qidx, nq)
+    pe = frames[target, :3, 3].copy()
+    J = np.zeros((6, nq))
+    for j in range(nq):
+        if row[j] > target:
+            continue
+        if kind[j] == PRISMATIC:
+            J[0:3, j] = z[j]
+        else:
+            J[0:3, j] = _cross(z[j], pe - o[j])
+            J[3:6, j] = z[j]
+    return J
+
+
+@njit(cache=True)
+def chain_hessian(frames, jtype, qidx, nq, target):  # type: ignore[no-untyped-def]
+    """Kinematic Hessian ``H[k] = dJ/dq_k`` (nq, 6, nq) of the Jacobian of ``target``.
+
+    Exact derivative of (3.27)/(3.28): for joint k before joint j in the chain, joint k
+    turns axis j (``dz_j = z_k x z_j`` if k is revolute) and moves its origin
+    (``do_j`` = the linear column of k evaluated at ``o_j``); the target point moves with
+    the linear column k itself.
+    """
+    z, o, kind, row = _axes(frames, jtype, qidx, nq)
+    pe = frames[target, :3, 3].copy()
+    H = np.zeros((nq, 6, nq))
+    # linear velocity of the target point per joint k (column k of J_v)
+    jv = np.zeros((nq, 3))
+    for k in range(nq):
+        if row[k] > target:
+            continue
+        if kind[k] == PRISMATIC:
+            jv[k] = z[k]
+        else:
+            jv[k] = _cross(z[k], pe - o[k])
+    for j in range(nq):
+        if row[j] > target:
+            continue
+        for k in range(nq):
+            if row[k] > target:
+                continue
+            # derivative of axis j and origin j with respect to q_k
+            dz = np.zeros(3)
+            do = np.zeros(3)
+            if row[k] < row[j]:
+                if kind[k] == REVOLUTE:
+                    dz = _cross(z[k], z[j])
+                    do = _cross(z[k], o[j] - o[k])
+                else:
+                    do = z[k].copy()
+            if kind[j] == PRISMATIC:
+                H[k, 0:3, j] = dz
+            else:
+                H[k, 0:3, j] = _cross(dz, pe - o[j]) + _cross(z[j], jv[k] - do)
+                H[k, 3:6, j] = dz
+    return H
