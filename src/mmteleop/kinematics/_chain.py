@@ -23,7 +23,10 @@ def chain_frames(q, a, alpha, d, theta, jtype, qidx):  # type: ignore[no-untyped
     """World poses of every DH frame, (3.5) with (B.1). Returns (R, 4, 4)."""
     R = a.shape[0]
     out = np.empty((R, 4, 4))
+    # running product T = A_0 ... A_r, kept as 3x4 (the last row is 0 0 0 1)
     T = np.eye(4)
+    A = np.zeros((4, 4))
+    A[3, 3] = 1.0
     for r in range(R):
         th = theta[r]
         dd = d[r]
@@ -36,7 +39,6 @@ def chain_frames(q, a, alpha, d, theta, jtype, qidx):  # type: ignore[no-untyped
         ca = np.cos(alpha[r])
         sa = np.sin(alpha[r])
         # A_i of (B.1)
-        A = np.empty((4, 4))
         A[0, 0] = ct
         A[0, 1] = -st * ca
         A[0, 2] = st * sa
@@ -45,16 +47,22 @@ def chain_frames(q, a, alpha, d, theta, jtype, qidx):  # type: ignore[no-untyped
         A[1, 1] = ct * ca
         A[1, 2] = -ct * sa
         A[1, 3] = a[r] * st
-        A[2, 0] = 0.0
         A[2, 1] = sa
         A[2, 2] = ca
         A[2, 3] = dd
-        A[3, 0] = 0.0
-        A[3, 1] = 0.0
-        A[3, 2] = 0.0
-        A[3, 3] = 1.0
-        T = T @ A
-        out[r] = T
+        # out[r] = T @ A written out: a BLAS call costs more than the 48 products
+        for i in range(3):
+            t0 = T[i, 0]
+            t1 = T[i, 1]
+            t2 = T[i, 2]
+            for j in range(4):
+                out[r, i, j] = t0 * A[0, j] + t1 * A[1, j] + t2 * A[2, j]
+            out[r, i, 3] += T[i, 3]
+        out[r, 3, 0] = 0.0
+        out[r, 3, 1] = 0.0
+        out[r, 3, 2] = 0.0
+        out[r, 3, 3] = 1.0
+        T = out[r]
     return out
 
 
@@ -134,24 +142,46 @@ def chain_hessian(frames, jtype, qidx, nq, target):  # type: ignore[no-untyped-d
             jv[k] = z[k]
         else:
             jv[k] = _cross(z[k], pe - o[k])
+    dz = np.empty(3)
+    w = np.empty(3)
     for j in range(nq):
         if row[j] > target:
             continue
+        zj0, zj1, zj2 = z[j, 0], z[j, 1], z[j, 2]
+        r0, r1, r2 = pe[0] - o[j, 0], pe[1] - o[j, 1], pe[2] - o[j, 2]
         for k in range(nq):
             if row[k] > target:
                 continue
-            # derivative of axis j and origin j with respect to q_k
-            dz = np.zeros(3)
-            do = np.zeros(3)
+            # derivative of axis j (dz) and of (p_e - o_j) (w) with respect to q_k
+            dz[0] = 0.0
+            dz[1] = 0.0
+            dz[2] = 0.0
+            w[0] = jv[k, 0]
+            w[1] = jv[k, 1]
+            w[2] = jv[k, 2]
             if row[k] < row[j]:
+                zk0, zk1, zk2 = z[k, 0], z[k, 1], z[k, 2]
                 if kind[k] == REVOLUTE:
-                    dz = _cross(z[k], z[j])
-                    do = _cross(z[k], o[j] - o[k])
+                    dz[0] = zk1 * zj2 - zk2 * zj1
+                    dz[1] = zk2 * zj0 - zk0 * zj2
+                    dz[2] = zk0 * zj1 - zk1 * zj0
+                    e0, e1, e2 = o[j, 0] - o[k, 0], o[j, 1] - o[k, 1], o[j, 2] - o[k, 2]
+                    w[0] -= zk1 * e2 - zk2 * e1
+                    w[1] -= zk2 * e0 - zk0 * e2
+                    w[2] -= zk0 * e1 - zk1 * e0
                 else:
-                    do = z[k].copy()
+                    w[0] -= zk0
+                    w[1] -= zk1
+                    w[2] -= zk2
             if kind[j] == PRISMATIC:
-                H[k, 0:3, j] = dz
+                H[k, 0, j] = dz[0]
+                H[k, 1, j] = dz[1]
+                H[k, 2, j] = dz[2]
             else:
-                H[k, 0:3, j] = _cross(dz, pe - o[j]) + _cross(z[j], jv[k] - do)
-                H[k, 3:6, j] = dz
+                H[k, 0, j] = dz[1] * r2 - dz[2] * r1 + zj1 * w[2] - zj2 * w[1]
+                H[k, 1, j] = dz[2] * r0 - dz[0] * r2 + zj2 * w[0] - zj0 * w[2]
+                H[k, 2, j] = dz[0] * r1 - dz[1] * r0 + zj0 * w[1] - zj1 * w[0]
+                H[k, 3, j] = dz[0]
+                H[k, 4, j] = dz[1]
+                H[k, 5, j] = dz[2]
     return H

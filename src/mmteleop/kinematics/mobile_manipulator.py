@@ -71,7 +71,7 @@ def check_vector(value: object, n: int, argument: str, meaning: str) -> np.ndarr
         raise InvalidInputError(argument, expected, f"shape {arr.shape}")
     if not np.all(np.isfinite(arr)):
         bad = int(np.nonzero(~np.isfinite(arr))[0][0])
-        raise InvalidInputError(argument, expected, f"{arr[bad]!r} at index {bad}")
+        raise InvalidInputError(argument, expected, f"{float(arr[bad])!r} at index {bad}")
     return arr
 
 

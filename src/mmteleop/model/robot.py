@@ -251,7 +251,7 @@ def model_from_dict(data: dict[str, Any]) -> RobotModel:
         i = int(bad[0])
         raise ModelError(
             f"arm.position_lower[{i}]",
-            f"must be below arm.position_upper[{i}] = {vec['position_upper'][i]!r}",
+            f"must be below arm.position_upper[{i}] = {float(vec['position_upper'][i])!r}",
             float(vec["position_lower"][i]),
         )
     arm = ArmParams(joints=tuple(str(j) for j in joints), **vec)
@@ -281,7 +281,9 @@ def model_from_dict(data: dict[str, Any]) -> RobotModel:
     if out.size:
         i = int(out[0])
         raise ModelError(
-            f"home.q[{i}]", f"outside the joint limits [{lo[i]!r}, {hi[i]!r}]", float(q_home[i])
+            f"home.q[{i}]",
+            f"outside the joint limits [{float(lo[i])!r}, {float(hi[i])!r}]",
+            float(q_home[i]),
         )
 
     om = _table(data, "omni")

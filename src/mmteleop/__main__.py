@@ -1,0 +1,7 @@
+"""``python -m mmteleop``: the same as the ``mmteleop`` script."""
+
+import sys
+
+from mmteleop.cli import main
+
+sys.exit(main())
