@@ -1,0 +1,153 @@
+"""Per-step arithmetic of the plants, compiled by numba (``cache=True``).
+
+One physics step costs a few microseconds of MuJoCo; doing the same small-vector work in
+numpy would cost more than the physics (a dozen ufunc calls of ~0.5 us each), so the
+reference shaping, the PI law (4.19) and the kinematic integrator live here as scalar
+loops. Arrays are passed packed to keep the dispatch cost of a call low.
+
+Packed parameters ``P`` (9, 9), one row each (arm rows use entries 0..6):
+``P[0]`` velocity limits of u (9,), ``P[1]`` acceleration limits of u (9,), ``P[2]`` arm
+lower limits, ``P[3]`` arm upper limits, ``P[4]`` Kp, ``P[5]`` Ki, ``P[6]`` effort
+limits. Scalars ``S`` (6,): dt, joint-limit gain, arm acceleration limited (0/1),
+gravity compensation (0/1), lag factor of the kinematic plant, unused.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+ROW_ULIM, ROW_ALIM, ROW_LO, ROW_HI, ROW_KP, ROW_KI, ROW_EFFORT = range(7)
+S_DT, S_LIMIT_GAIN, S_ARM_ACC, S_GRAVCOMP, S_LAG_ALPHA = range(5)
+
+
+@njit(cache=True)
+def shape_reference(u_cmd: np.ndarray, ref: np.ndarray, qa: np.ndarray, P: np.ndarray,
+                    S: np.ndarray) -> None:  # fmt: skip
+    """Advance the limited reference ``ref`` (9,) one step towards ``u_cmd`` (9,).
+
+    Per entry: clip at the velocity limit; rate-limit at the acceleration limit (always
+    for the base, for the arm if ``S[S_ARM_ACC]``); for an arm joint at ``qa`` [rad], cap
+    the rate towards a limit at ``gain * distance`` (a velocity damper: the joint slows
+    exponentially and stops at the limit; beyond it the cap drives it back).
+    """
+    dt = S[S_DT]
+    gain = S[S_LIMIT_GAIN]
+    arm_acc = S[S_ARM_ACC] != 0.0
+    for j in range(9):
+        lim = P[ROW_ULIM, j]
+        target = min(max(u_cmd[j], -lim), lim)
+        if j < 2 or arm_acc:
+            dv = P[ROW_ALIM, j] * dt
+            r = ref[j] + min(max(target - ref[j], -dv), dv)
+        else:
+            r = target
+        if j >= 2:
+            i = j - 2
+            up = gain * (P[ROW_HI, i] - qa[i])
+            down = gain * (P[ROW_LO, i] - qa[i])
+            r = min(max(r, down), up)
+        ref[j] = r
+
+
+@njit(cache=True)
+def mujoco_control(u_cmd: np.ndarray, ref: np.ndarray, integ: np.ndarray, tau: np.ndarray,
+                   P: np.ndarray, S: np.ndarray, qpos: np.ndarray, qvel: np.ndarray,
+                   bias: np.ndarray, ctrl: np.ndarray) -> None:  # fmt: skip
+    """Write the controls of one MuJoCo step into ``ctrl`` (10,).
+
+    Base: velocity-servo set points ``(v cos phi_m, v sin phi_m, omega)`` of the x, y
+    slides and the yaw hinge, with ``phi_m = phi + omega dt / 2`` the mid-step heading,
+    so the step's displacement follows the unicycle (3.46) and keeps (3.47).
+
+    Arm: the PI law (4.19) per joint on ``e = qa_dot - u*``,
+    ``tau = g - Kp e - Ki integral(e)``, plus the bias forces ``g`` (``qfrc_bias``:
+    gravity, Coriolis) if enabled, saturated at the effort limits. Anti-windup by
+    conditional integration: while the torque is saturated the integral is frozen
+    whenever integrating would drive it further into saturation.
+    """
+    dt = S[S_DT]
+    shape_reference(u_cmd, ref, qpos[3:], P, S)
+    v = ref[0]
+    w = ref[1]
+    phi_m = qpos[2] + 0.5 * w * dt
+    ctrl[0] = v * math.cos(phi_m)
+    ctrl[1] = v * math.sin(phi_m)
+    ctrl[2] = w
+    gravcomp = S[S_GRAVCOMP] != 0.0
+    for i in range(7):
+        kp = P[ROW_KP, i]
+        ki = P[ROW_KI, i]
+        lim = P[ROW_EFFORT, i]
+        e = qvel[3 + i] - ref[2 + i]
+        g = bias[3 + i] if gravcomp else 0.0
+        acc = integ[i] + e * dt
+        t = g - kp * e - ki * acc
+        # -ki e is the change the integral adds; freeze it if that pushes outward.
+        if (t > lim and -ki * e > 0.0) or (t < -lim and -ki * e < 0.0):
+            acc = integ[i]
+            t = g - kp * e - ki * acc
+        integ[i] = acc
+        t = min(max(t, -lim), lim)
+        tau[i] = t
+        ctrl[3 + i] = t
+
+
+@njit(cache=True)
+def kinematic_steps(u_cmd: np.ndarray, ref: np.ndarray, um: np.ndarray, q: np.ndarray,
+                    q_dot: np.ndarray, P: np.ndarray, S: np.ndarray, n: int) -> None:  # fmt: skip
+    """``n`` steps of ``q += M(q) u dt`` (3.56) under the same limits as the MuJoCo plant.
+
+    ``um`` (9,) is the realised u: ``ref`` passed through the first-order lag
+    ``um += alpha (ref - um)`` with ``alpha = 1 - exp(-dt / tau)`` (1 for no lag). The
+    base moves along the mid-step heading (exact to second order for the unicycle). An
+    arm joint that the lag carries past a limit is stopped at it.
+    """
+    dt = S[S_DT]
+    alpha = S[S_LAG_ALPHA]
+    for _ in range(n):
+        shape_reference(u_cmd, ref, q[3:], P, S)
+        for j in range(9):
+            um[j] += alpha * (ref[j] - um[j])
+        v = um[0]
+        w = um[1]
+        phi_m = q[2] + 0.5 * w * dt
+        q_dot[0] = v * math.cos(phi_m)
+        q_dot[1] = v * math.sin(phi_m)
+        q_dot[2] = w
+        for i in range(7):
+            q_dot[3 + i] = um[2 + i]
+        for k in range(10):
+            q[k] += dt * q_dot[k]
+        for i in range(7):
+            lo = P[ROW_LO, i]
+            hi = P[ROW_HI, i]
+            if q[3 + i] > hi:
+                q[3 + i] = hi
+                if um[2 + i] > 0.0:
+                    um[2 + i] = 0.0
+            elif q[3 + i] < lo:
+                q[3 + i] = lo
+                if um[2 + i] < 0.0:
+                    um[2 + i] = 0.0
+
+
+def pack_params(u_lim: np.ndarray, a_lim: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+                kp: np.ndarray, ki: np.ndarray, effort: np.ndarray) -> np.ndarray:  # fmt: skip
+    """Pack the parameter matrix ``P`` (9, 9) of the kernels (see the module doc)."""
+    P = np.zeros((9, 9))
+    P[ROW_ULIM] = u_lim
+    P[ROW_ALIM] = a_lim
+    for row, vals in ((ROW_LO, lo), (ROW_HI, hi), (ROW_KP, kp), (ROW_KI, ki), (ROW_EFFORT, effort)):
+        P[row, :7] = vals
+    return P
+
+
+def pack_scalars(
+    dt: float, limit_gain: float, arm_acc: bool, gravcomp: bool, lag: float
+) -> np.ndarray:
+    """Pack the scalars ``S`` (6,) of the kernels."""
+    alpha = 1.0 if lag == 0.0 else -math.expm1(-dt / lag)
+    return np.array([dt, limit_gain, float(arm_acc), float(gravcomp), alpha, 0.0])

@@ -1,0 +1,180 @@
+"""MuJoCo plant: rigid-body physics of the Seekur Jr + LWA3 with its low-level drives.
+
+The model is the generated MJCF (:func:`mmteleop.model.mjcf.mjcf_string`) with one change
+made here through ``mujoco.MjSpec``: the three base actuators become velocity servos
+(``kv`` from :class:`PlantConfig`, no force or control range) instead of force motors.
+
+Each physics step is ``mj_step1`` (positions, velocities, bias forces), the controls of
+:func:`~mmteleop.sim._kernels.mujoco_control`, then ``mj_step2`` (actuation, constraints,
+implicit-fast integration):
+
+- Arm: the PI velocity controller (4.19) per joint with bias (gravity, Coriolis)
+  compensation from ``qfrc_bias``, saturated at the effort limits, with anti-windup.
+- Base: a unicycle. The x, y slides and the yaw hinge are servoed towards
+  ``(v cos phi_m, v sin phi_m, omega)`` with ``v, omega`` clipped at the velocity limits
+  and rate-limited at the acceleration limits of the robot description. The servos are
+  stiff (``dt kv`` is ~1000 times the base's inertia) and MuJoCo integrates them
+  implicitly, so the base follows the command within 0.1 % of each step's change and the
+  arm's reaction cannot push it sideways: the nonholonomic constraint (3.47) holds to
+  ~1e-6 m/s. Stiff servos rather than writing ``qvel`` directly keep the dynamics
+  coupled: the arm feels the base's acceleration.
+"""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+
+from mmteleop.model import RobotModel, load_robot
+from mmteleop.model.mjcf import mjcf_string
+from mmteleop.sim import _kernels
+from mmteleop.sim.base import PlantDivergedError, PlantState, check_n, check_q0, check_u_cmd
+from mmteleop.sim.config import PlantConfig
+
+#: Joint (and actuator) names of the base in the generated MJCF.
+BASE_JOINTS = ("base_x", "base_y", "base_yaw")
+
+
+def build_mj_model(config: PlantConfig, robot_model: RobotModel | None = None) -> mujoco.MjModel:
+    """Build the MuJoCo model of the plant: the generated MJCF, base velocity-servoed.
+
+    Args:
+        config: Plant options (``dt``, base servo gains).
+        robot_model: Robot description (the packaged one by default).
+
+    Returns:
+        The compiled model; ``qpos`` and ``qvel`` follow ``q`` (10,) of the conventions.
+    """
+    spec = mujoco.MjSpec.from_string(mjcf_string(robot_model, timestep=config.dt))
+    for name, kv in zip(
+        BASE_JOINTS,
+        (config.base_servo_gain, config.base_servo_gain, config.base_yaw_servo_gain),
+        strict=True,
+    ):
+        act = spec.actuator(name)
+        act.set_to_velocity(kv=kv)
+        # No clamping: a clamped force would also drop the servo's implicit damping.
+        act.ctrllimited = mujoco.mjtLimited.mjLIMITED_FALSE
+        act.forcelimited = mujoco.mjtLimited.mjLIMITED_FALSE
+    model = spec.compile()
+    names = [model.joint(i).name for i in range(model.njnt)]
+    if model.nq != 10 or model.nv != 10 or names[:3] != list(BASE_JOINTS):
+        raise RuntimeError(f"unexpected MJCF layout: joints {names}")  # generator changed
+    return model
+
+
+class MujocoPlant:
+    """The robot in MuJoCo with its PI joint drives and unicycle base (module doc).
+
+    Args:
+        config: Plant options; ``config.kind`` is not looked at.
+        robot_model: Robot description (the packaged Seekur Jr + LWA3 by default).
+
+    Attributes:
+        dt: Physics step [s].
+        mj_model: The MuJoCo model (read it, e.g. for a viewer; do not edit).
+        mj_data: The MuJoCo data (read only: writing it bypasses the drives).
+    """
+
+    def __init__(self, config: PlantConfig | None = None, robot_model: RobotModel | None = None):
+        self.config = config or PlantConfig()
+        self.robot = robot_model or load_robot()
+        self.dt = self.config.dt
+        self.mj_model = build_mj_model(self.config, self.robot)
+        self.mj_data = mujoco.MjData(self.mj_model)
+        r, c = self.robot, self.config
+        self._P = _kernels.pack_params(
+            r.u_limit,
+            r.u_accel_limit,
+            r.arm.position_lower,
+            r.arm.position_upper,
+            np.asarray(c.kp, dtype=float),
+            np.asarray(c.ki, dtype=float),
+            r.arm.effort_limit,
+        )
+        self._S = _kernels.pack_scalars(
+            c.dt, c.joint_limit_gain, c.arm_acceleration_limited, c.gravity_compensation, 0.0
+        )
+        self._ref = np.zeros(9)  # limited reference u* [m/s, rad/s, rad/s...]
+        self._integ = np.zeros(7)  # integral of (qa_dot - u*) [rad]
+        self._tau = np.zeros(7)  # arm torques of the last step [N m]
+        self._steps = 0
+        self.reset(r.q_home)
+
+    # ------------------------------------------------------------------ interface
+
+    def reset(self, q0: np.ndarray) -> None:
+        """Put the robot at ``q0`` (10,) at rest; ``t = 0``; PI integrals cleared.
+
+        Raises:
+            InvalidInputError: ``q0`` has the wrong shape, a non-finite entry, or an arm
+                joint outside its position limits.
+        """
+        q = check_q0(q0, self.robot)
+        d = self.mj_data
+        mujoco.mj_resetData(self.mj_model, d)
+        d.qpos[:] = q
+        mujoco.mj_forward(self.mj_model, d)
+        self._ref[:] = 0.0
+        self._integ[:] = 0.0
+        self._tau[:] = 0.0
+        self._steps = 0
+        self._bad0 = d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number
+
+    def step(self, u_cmd: np.ndarray, n: int = 1) -> None:
+        """Hold ``u_cmd = [v, omega, qa_dot]`` (9,) for ``n`` physics steps.
+
+        Entries beyond the velocity limits are saturated at them.
+
+        Raises:
+            InvalidInputError: ``u_cmd`` has the wrong shape or a non-finite entry, or
+                ``n`` is not a positive integer; nothing is stepped.
+            PlantDivergedError: MuJoCo reported an unstable acceleration.
+        """
+        u = check_u_cmd(u_cmd)
+        n = check_n(n)
+        m, d = self.mj_model, self.mj_data
+        ref, integ, tau, P, S = self._ref, self._integ, self._tau, self._P, self._S
+        qpos, qvel, bias, ctrl = d.qpos, d.qvel, d.qfrc_bias, d.ctrl
+        control, step1, step2 = _kernels.mujoco_control, mujoco.mj_step1, mujoco.mj_step2
+        for _ in range(n):
+            step1(m, d)
+            control(u, ref, integ, tau, P, S, qpos, qvel, bias, ctrl)
+            step2(m, d)
+        self._steps += n
+        if d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number != self._bad0:
+            raise PlantDivergedError(self.time, "MuJoCo reported a bad acceleration (BADQACC)")
+
+    @property
+    def time(self) -> float:
+        """Simulated time [s] since the last reset (counted in steps, no drift)."""
+        return self._steps * self.dt
+
+    def state(self) -> PlantState:
+        """Return the current state (copies); ``u[0]`` is the base velocity on the heading."""
+        d = self.mj_data
+        q = d.qpos.copy()
+        q_dot = d.qvel.copy()
+        c, s = np.cos(q[2]), np.sin(q[2])
+        u = np.empty(9)
+        u[0] = q_dot[0] * c + q_dot[1] * s
+        u[1:] = q_dot[2:]
+        return PlantState(t=self.time, q=q, u=u, q_dot=q_dot, tau=self._tau.copy())
+
+    # ------------------------------------------------------------------ extras
+
+    def site_pose(self, name: str = "flange") -> np.ndarray:
+        """World pose (4, 4) of a named site (a DH frame: ``"flange"``, ``"arm_6"`` ...).
+
+        Forward kinematics is rerun on the current ``qpos`` (after ``mj_step2`` MuJoCo's
+        frame poses are those of the start of the last step).
+
+        Raises:
+            KeyError: No site of that name.
+        """
+        mujoco.mj_kinematics(self.mj_model, self.mj_data)
+        site = self.mj_data.site(name)
+        T = np.eye(4)
+        T[:3, :3] = site.xmat.reshape(3, 3)
+        T[:3, 3] = site.xpos
+        return T
