@@ -372,6 +372,14 @@ def test_non_finite_command_is_refused_and_never_integrated(kind: str, bad: floa
     assert np.isfinite(p.state().q).all()
 
 
+def test_finite_commands_that_overflow_the_fast_check_are_accepted(mj: MujocoPlant) -> None:
+    p = fresh(mj)
+    p.step(np.full(9, 1e200), 50)  # u . u overflows: the exact check decides
+    s = p.state()
+    assert np.isfinite(s.q).all()
+    assert s.u[0] == pytest.approx(50 * DT * ROBOT.base.acceleration_limit, rel=1e-3)
+
+
 def test_bad_shape_and_bad_n_are_refused(mj: MujocoPlant) -> None:
     with pytest.raises(InvalidInputError, match=r"got shape \(10,\)"):
         mj.step(np.zeros(10))

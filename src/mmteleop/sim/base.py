@@ -15,6 +15,7 @@ only guarantees that nothing non-finite is ever integrated.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
@@ -97,7 +98,9 @@ class Plant(Protocol):
 def check_u_cmd(u_cmd: object) -> np.ndarray:
     """``u_cmd`` as a finite float64 array (9,), or raise.
 
-    The fast path (a float64 array of the right shape) costs one ``isfinite``.
+    The fast path (a float64 array of the right shape) costs one dot product: ``u . u``
+    is finite only if every entry is (a NaN or inf propagates); when it is not (or it
+    overflows for huge finite entries) the exact check decides.
 
     Raises:
         InvalidInputError: Wrong shape or a non-finite entry (the message names the index).
@@ -106,7 +109,7 @@ def check_u_cmd(u_cmd: object) -> np.ndarray:
         type(u_cmd) is np.ndarray
         and u_cmd.dtype == np.float64
         and u_cmd.shape == (9,)
-        and np.isfinite(u_cmd).all()
+        and math.isfinite(u_cmd.dot(u_cmd))
     ):
         return u_cmd
     return _check_finite(u_cmd, 9, "u_cmd", U_CMD_FORM)

@@ -119,7 +119,10 @@ class MujocoPlant:
         self._integ[:] = 0.0
         self._tau[:] = 0.0
         self._steps = 0
-        self._bad0 = d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number
+        # A live view of MuJoCo's counter of unstable accelerations (it resets the data
+        # itself when that happens; we turn it into an error).
+        self._badqacc = d.warning[mujoco.mjtWarning.mjWARN_BADQACC]
+        self._bad0 = self._badqacc.number
 
     def step(self, u_cmd: np.ndarray, n: int = 1) -> None:
         """Hold ``u_cmd = [v, omega, qa_dot]`` (9,) for ``n`` physics steps.
@@ -142,7 +145,7 @@ class MujocoPlant:
             control(u, ref, integ, tau, P, S, qpos, qvel, bias, ctrl)
             step2(m, d)
         self._steps += n
-        if d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number != self._bad0:
+        if self._badqacc.number != self._bad0:
             raise PlantDivergedError(self.time, "MuJoCo reported a bad acceleration (BADQACC)")
 
     @property
