@@ -372,9 +372,9 @@ def test_non_finite_command_is_refused_and_never_integrated(kind: str, bad: floa
     assert np.isfinite(p.state().q).all()
 
 
-def test_finite_commands_that_overflow_the_fast_check_are_accepted(mj: MujocoPlant) -> None:
+def test_huge_finite_commands_are_saturated(mj: MujocoPlant) -> None:
     p = fresh(mj)
-    p.step(np.full(9, 1e200), 50)  # u . u overflows: the exact check decides
+    p.step(np.full(9, 1e300), 50)
     s = p.state()
     assert np.isfinite(s.q).all()
     assert s.u[0] == pytest.approx(50 * DT * ROBOT.base.acceleration_limit, rel=1e-3)

@@ -24,6 +24,15 @@ S_DT, S_LIMIT_GAIN, S_ARM_ACC, S_GRAVCOMP, S_LAG_ALPHA = range(5)
 
 
 @njit(cache=True)
+def all_finite(u: np.ndarray) -> bool:
+    """Return whether every entry of ``u`` is finite (no NaN, no inf); ~0.2 us a call."""
+    for x in u:
+        if not math.isfinite(x):
+            return False
+    return True
+
+
+@njit(cache=True)
 def shape_reference(u_cmd: np.ndarray, ref: np.ndarray, qa: np.ndarray, P: np.ndarray,
                     S: np.ndarray) -> None:  # fmt: skip
     """Advance the limited reference ``ref`` (9,) one step towards ``u_cmd`` (9,).

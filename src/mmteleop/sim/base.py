@@ -15,7 +15,6 @@ only guarantees that nothing non-finite is ever integrated.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
@@ -23,6 +22,7 @@ import numpy as np
 
 from mmteleop.errors import InvalidInputError, MMTeleopError
 from mmteleop.model import RobotModel
+from mmteleop.sim._kernels import all_finite
 
 #: Expected forms, in the words of the error messages (tests match them).
 U_CMD_FORM = "[v, omega, qa1_dot..qa7_dot] in [m/s, rad/s, rad/s...]"
@@ -98,9 +98,7 @@ class Plant(Protocol):
 def check_u_cmd(u_cmd: object) -> np.ndarray:
     """``u_cmd`` as a finite float64 array (9,), or raise.
 
-    The fast path (a float64 array of the right shape) costs one dot product: ``u . u``
-    is finite only if every entry is (a NaN or inf propagates); when it is not (or it
-    overflows for huge finite entries) the exact check decides.
+    The fast path (a float64 array of the right shape) costs one compiled scan.
 
     Raises:
         InvalidInputError: Wrong shape or a non-finite entry (the message names the index).
@@ -109,7 +107,7 @@ def check_u_cmd(u_cmd: object) -> np.ndarray:
         type(u_cmd) is np.ndarray
         and u_cmd.dtype == np.float64
         and u_cmd.shape == (9,)
-        and math.isfinite(u_cmd.dot(u_cmd))
+        and all_finite(u_cmd)
     ):
         return u_cmd
     return _check_finite(u_cmd, 9, "u_cmd", U_CMD_FORM)
