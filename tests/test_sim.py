@@ -19,6 +19,7 @@ from mmteleop.sim import (
     MujocoPlant,
     Plant,
     PlantConfig,
+    PlantDivergedError,
     PlantState,
     build_mj_model,
     make_plant,
@@ -413,6 +414,27 @@ def test_huge_finite_commands_saturate_without_nan(u: list[float], kind: str) ->
     assert np.all(s.q[3:] <= ROBOT.arm.position_upper + 1e-9)
     assert np.all(s.q[3:] >= ROBOT.arm.position_lower - 1e-9)
     assert np.all(np.abs(s.tau) <= ROBOT.arm.effort_limit)
+
+
+def test_unstable_gains_raise_instead_of_returning_garbage(
+    tmp_path: pytest.TempPathFactory, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.chdir(tmp_path)  # MuJoCo writes MUJOCO_LOG.TXT into the cwd
+    # Kp dt / I = 1e5 * 1e-3 / 0.02 = 5000, far beyond the explicit bound 2, with the
+    # effort limits lifted so saturation cannot hide it: MuJoCo flags a bad acceleration.
+    arm = dataclasses.replace(ROBOT.arm, effort_limit=np.full(7, 1e12))
+    p = MujocoPlant(
+        PlantConfig(kp=(1e5,) * 7, arm_acceleration_limited=False),
+        dataclasses.replace(ROBOT, arm=arm),
+    )
+    u = np.zeros(9)
+    u[8] = 0.1
+    with pytest.raises(PlantDivergedError, match=r"plant diverged at t = 0\.00\d+ s: MuJoCo"):
+        p.step(u, 200)
+    with pytest.raises(PlantDivergedError):  # sticky until reset
+        p.step(u)
+    p.reset(ROBOT.q_home)
+    p.step(np.zeros(9), 5)
 
 
 # ---------------------------------------------------------------- config

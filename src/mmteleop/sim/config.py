@@ -48,7 +48,8 @@ class PlantConfig:
             ``"kinematic"`` (``q_dot = M(q) u`` integrated directly, for fast sweeps).
         dt: Physics step [s].
         kp: Proportional gain of (4.19) per arm joint [N m s/rad]; sized as
-            ``I_home * 2 pi 25 Hz`` (see :data:`HOME_INERTIA`).
+            ``I_home * 2 pi 25 Hz`` (see :data:`HOME_INERTIA`). The law is explicit in
+            time: keep ``kp * dt / I`` well below 2 for every joint inertia ``I``.
         ki: Integral gain of (4.19) per arm joint [N m/rad]; ``Kp * omega_c / 8``.
         gravity_compensation: Add MuJoCo's bias forces (gravity, Coriolis and centrifugal,
             ``qfrc_bias``) of the arm joints to the PI torque.

@@ -132,7 +132,8 @@ class MujocoPlant:
         Raises:
             InvalidInputError: ``u_cmd`` has the wrong shape or a non-finite entry, or
                 ``n`` is not a positive integer; nothing is stepped.
-            PlantDivergedError: MuJoCo reported an unstable acceleration.
+            PlantDivergedError: MuJoCo reported an unstable acceleration (it then resets
+                its data; every later ``step`` raises again until :meth:`reset`).
         """
         u = check_u_cmd(u_cmd)
         n = check_n(n)
@@ -140,13 +141,15 @@ class MujocoPlant:
         ref, integ, tau, P, S = self._ref, self._integ, self._tau, self._P, self._S
         qpos, qvel, bias, ctrl = d.qpos, d.qvel, d.qfrc_bias, d.ctrl
         control, step1, step2 = _kernels.mujoco_control, mujoco.mj_step1, mujoco.mj_step2
-        for _ in range(n):
+        bad, bad0 = self._badqacc, self._bad0
+        for k in range(n):
             step1(m, d)
             control(u, ref, integ, tau, P, S, qpos, qvel, bias, ctrl)
             step2(m, d)
+            if bad.number != bad0:
+                self._steps += k + 1
+                raise PlantDivergedError(self.time, "MuJoCo reported a bad acceleration (BADQACC)")
         self._steps += n
-        if self._badqacc.number != self._bad0:
-            raise PlantDivergedError(self.time, "MuJoCo reported a bad acceleration (BADQACC)")
 
     @property
     def time(self) -> float:
