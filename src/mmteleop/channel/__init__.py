@@ -1,5 +1,29 @@
-"""Channels between master and slave (layer 4): in-process delay lines and the network."""
+"""Channels between master and slave (layer 4): in-process delay lines and the network.
 
+Every message carries a sequence number and its send time (:class:`Message`); a receiver
+gets a :class:`Delivery` that adds the message's age. :class:`DelayLine` is one direction
+of an in-process link; :class:`LinkConfig` says where the delay sits.
+"""
+
+from mmteleop.channel.config import ChannelConfig, DelayMode, LinkConfig, Policy
+from mmteleop.channel.delay_line import ChannelStats, DelayLine
 from mmteleop.channel.message import Delivery, Message
 
-__all__ = ["Delivery", "Message"]
+__all__ = [
+    "ChannelConfig",
+    "ChannelStats",
+    "DelayLine",
+    "DelayMode",
+    "Delivery",
+    "LinkConfig",
+    "Message",
+    "Policy",
+    "make_link",
+]
+
+
+def make_link(config: LinkConfig | None = None) -> tuple[DelayLine, DelayLine]:
+    """The two lines of a link: ``(forward master->slave, backward slave->master)``."""
+    config = config or LinkConfig()
+    config.validate()
+    return DelayLine(config.forward()), DelayLine(config.backward())
