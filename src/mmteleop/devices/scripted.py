@@ -1,0 +1,143 @@
+"""A device that plays a function of time: the thesis' predefined inputs (section 7.3).
+
+The thesis' cases 1-6 drive the master with "oscillating signals generated independently
+of the force feedback": the scripted device ignores the forces it is given (it records
+the last one, clipped, for inspection).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from mmteleop.devices.state import CLUTCH_BIT, DeviceState, clip_force
+from mmteleop.errors import InvalidInputError
+from mmteleop.kinematics import omni_pose
+from mmteleop.model import OmniParams, load_robot
+
+Displacement = Callable[[float], np.ndarray]
+
+#: Step [s] of the central difference that gives the scripted velocity.
+VELOCITY_STEP = 1e-5
+
+
+def _piecewise(t: float, a: tuple[float, float, float]) -> np.ndarray:
+    """``[ax sin(pi t/5), ay (cos(pi t/6) - 1), az (cos(pi t/6) - 1)]`` in the thesis' pieces."""
+    if t < 0.0 or t >= 12.0:
+        return np.zeros(3)
+    c = np.cos(np.pi * t / 6.0) - 1.0
+    x = a[0] * np.sin(np.pi * t / 5.0) if t <= 10.0 else 0.0
+    return np.array([x, a[1] * c, a[2] * c])
+
+
+def thesis_input_fixed_base(t: float) -> np.ndarray:
+    """Desired change ``p~*_e`` (3,) [m] of cases 1-3 (section 7.3.1).
+
+    ``[40 sin(pi t/5), 35 (cos(pi t/6) - 1), 10 (1 - cos(pi t/6))]`` mm for
+    ``0 <= t <= 10``, the same without x for ``10 < t < 12``, zero from 12 s on (and
+    before 0). The thesis gives millimetres of joystick motion (HDAPI units,
+    REFERENCE.md item 9); here they are metres, and ``k1 = 5`` m/m makes the
+    end-effector move 0.2 m, 0.35 m and 0.1 m.
+    """
+    return _piecewise(float(t), (0.040, 0.035, -0.010))
+
+
+def thesis_input_moving_base(t: float) -> np.ndarray:
+    """Desired change ``p~*_e`` (3,) [m] of cases 4-6 (section 7.3.2).
+
+    ``[75 sin(pi t/5), 75 (1 - cos(pi t/6)), 15 (cos(pi t/6) - 1)]`` mm in the same
+    pieces as :func:`thesis_input_fixed_base`, here in metres.
+    """
+    return _piecewise(float(t), (0.075, -0.075, 0.015))
+
+
+def _vector(value: object, what: str, t: float) -> np.ndarray:
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        arr = np.empty(0)
+    if arr.shape != (3,):
+        raise InvalidInputError(what, "a callable returning an array of shape (3,)",
+                                f"{value!r} at t={t!r}")
+    return arr
+
+
+class ScriptedDevice:
+    """Plays ``displacement(t)`` as pen motion, so that (4.15) yields exactly it.
+
+    The pen sits at the pose of ``home_angles`` (3.40, 3.42) and moves by
+    ``displacement(t)`` expressed in the home pen frame:
+    ``p(t) = p_home + R_home d(t)``. With no rotation change, (4.15) then gives
+    ``R_home^T (p(t) - p(t0)) = d(t) - d(t0)``, i.e. ``d(t)`` itself for ``t0 = 0`` and
+    the thesis inputs (which start at zero). ``rotation_change(t)`` (a rotation vector
+    in the home pen frame) turns the pen: ``R(t) = R_home exp(r(t))``.
+
+    The device ignores forces (the thesis inputs do not react to feedback), clips what it
+    is given to ``max_force`` and keeps the last one in :attr:`last_force`.
+
+    Args:
+        displacement: ``d(t)`` (3,) [m]; any function of time. It may return non-finite
+            values (to test how the master copes); a wrong shape raises.
+        clutch: Whether the clutch is held at ``t``; held throughout by default.
+        rotation_change: ``r(t)`` (3,) [rad]; none by default.
+        home_angles: ``[J1..J6]`` [rad] of the home pose; all zero by default.
+        max_force: Force limit [N]; the packaged Omni's peak force by default.
+        params: Device constants for (3.40)-(3.42); the packaged Omni by default.
+
+    Raises:
+        InvalidInputError: ``home_angles`` is not a finite (6,) array.
+    """
+
+    def __init__(
+        self,
+        displacement: Displacement,
+        clutch: Callable[[float], bool] | None = None,
+        rotation_change: Displacement | None = None,
+        home_angles: object = None,
+        max_force: float | None = None,
+        params: OmniParams | None = None,
+    ) -> None:
+        params = params or load_robot().omni
+        angles = np.zeros(6) if home_angles is None else home_angles
+        self.p_home, self.R_home = omni_pose(angles, params)
+        self.home_angles = np.asarray(angles, dtype=float)
+        self.max_force = float(params.max_force if max_force is None else max_force)
+        self._displacement = displacement
+        self._clutch = clutch
+        self._rotation_change = rotation_change
+        self.last_force = np.zeros(3)
+        self.closed = False
+
+    def _position(self, t: float) -> np.ndarray:
+        return self.p_home + self.R_home @ _vector(self._displacement(t), "displacement", t)
+
+    def read(self, t: float) -> DeviceState:
+        """The scripted pen at time ``t`` [s] (velocity: central difference of ``d``)."""
+        t = float(t)
+        position = self._position(t)
+        h = VELOCITY_STEP
+        velocity = (self._position(t + h) - self._position(t - h)) / (2.0 * h)
+        rotation = self.R_home
+        if self._rotation_change is not None:
+            r = _vector(self._rotation_change(t), "rotation_change", t)
+            rotation = self.R_home @ Rotation.from_rotvec(r).as_matrix()
+        held = True if self._clutch is None else bool(self._clutch(t))
+        return DeviceState(
+            t=t,
+            position=position,
+            rotation=rotation,
+            buttons=CLUTCH_BIT if held else 0,
+            velocity=velocity,
+            joint_angles=None,
+        )
+
+    def write_force(self, t: float, force: np.ndarray) -> None:
+        """Record ``force`` [N], clipped to :attr:`max_force` (it does not move the pen)."""
+        self.last_force = clip_force(force, self.max_force)
+
+    def close(self) -> None:
+        """Zero the force; the script can still be read."""
+        self.last_force = np.zeros(3)
+        self.closed = True
