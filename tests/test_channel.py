@@ -86,7 +86,7 @@ def test_ordered_never_goes_back(delay, jitter, loss, duplicate, seed) -> None:
     steps = 400
     deliveries = run(line, steps, extra=int(math.ceil(cfg.max_delay / DT)) + 2)
     seqs = [d.message.seq for d in deliveries if d is not None]
-    assert all(a <= b for a, b in zip(seqs, seqs[1:]))
+    assert all(a <= b for a, b in zip(seqs, seqs[1:], strict=False))
     for d in deliveries:
         if d is not None:
             assert cfg.delay - 1e-9 <= d.age
@@ -141,8 +141,10 @@ def test_same_seed_same_run(jitter, loss, duplicate, policy, seed) -> None:
 def test_different_seed_different_run() -> None:
     cfg = ChannelConfig(0.05, 0.1, 0.1, 0.1, policy="ordered")
     ra = [d.message.seq if d else None for d in run(DelayLine(cfg), 500)]
-    rb = [d.message.seq if d else None for d in run(DelayLine(ChannelConfig(
-        0.05, 0.1, 0.1, 0.1, policy="ordered", seed=1)), 500)]
+    rb = [
+        d.message.seq if d else None
+        for d in run(DelayLine(ChannelConfig(0.05, 0.1, 0.1, 0.1, policy="ordered", seed=1)), 500)
+    ]
     assert ra != rb
 
 

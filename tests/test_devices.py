@@ -1,4 +1,4 @@
-"""Devices: thesis inputs, scripted playback, force clipping, the Omni backend over a fake HD API."""
+"""Devices: thesis inputs, scripted playback, force clipping, the Omni over a fake HD API."""
 
 from __future__ import annotations
 
@@ -42,7 +42,9 @@ def test_fixed_base_input_first_piece(t: float) -> None:
 @pytest.mark.parametrize("t", [10.01, 11.0, 11.99])
 def test_fixed_base_input_second_piece(t: float) -> None:
     c = np.cos(np.pi * t / 6)
-    np.testing.assert_allclose(thesis_input_fixed_base(t), MM * np.array([0, 35 * (c - 1), 10 * (1 - c)]))
+    np.testing.assert_allclose(
+        thesis_input_fixed_base(t), MM * np.array([0, 35 * (c - 1), 10 * (1 - c)])
+    )
 
 
 @pytest.mark.parametrize("t", [0.0, 3.3, 10.0, 10.5, 11.9])
@@ -62,7 +64,9 @@ def test_inputs_rest_and_are_continuous(f) -> None:
     # Continuous: no step larger than a slope of 0.1 m/s allows in 1 ms.
     assert np.max(np.abs(np.diff(d, axis=0))) < 1e-4
     # The x amplitude the thesis gives: 40 mm (fixed base) or 75 mm (moving base).
-    assert np.max(np.abs(d[:, 0])) == pytest.approx(0.040 if f is thesis_input_fixed_base else 0.075, rel=1e-3)
+    assert np.max(np.abs(d[:, 0])) == pytest.approx(
+        0.040 if f is thesis_input_fixed_base else 0.075, rel=1e-3
+    )
 
 
 # ---------------------------------------------------------------- scripted device
@@ -79,7 +83,9 @@ def test_scripted_device_yields_the_input_through_4_15() -> None:
     for t in np.linspace(0, 14, 29):
         s = dev.read(t)
         np.testing.assert_allclose(s.rotation, R0)
-        np.testing.assert_allclose(s.rotation.T @ (s.position - s0.position), thesis_input_moving_base(t), atol=1e-15)
+        np.testing.assert_allclose(
+            s.rotation.T @ (s.position - s0.position), thesis_input_moving_base(t), atol=1e-15
+        )
         assert s.clutch and s.buttons & CLUTCH_BIT
 
 
@@ -90,8 +96,11 @@ def test_scripted_velocity_is_the_derivative() -> None:
 
 
 def test_scripted_clutch_and_rotation() -> None:
-    dev = ScriptedDevice(lambda t: np.zeros(3), clutch=lambda t: t < 1.0,
-                         rotation_change=lambda t: np.array([0.0, 0.0, 0.1 * t]))
+    dev = ScriptedDevice(
+        lambda t: np.zeros(3),
+        clutch=lambda t: t < 1.0,
+        rotation_change=lambda t: np.array([0.0, 0.0, 0.1 * t]),
+    )
     assert dev.read(0.5).clutch and not dev.read(1.5).clutch
     s = dev.read(2.0)
     rel = Rotation.from_matrix(dev.R_home.T @ s.rotation).as_rotvec()
@@ -100,7 +109,10 @@ def test_scripted_clutch_and_rotation() -> None:
 
 def test_scripted_bad_shape_raises() -> None:
     dev = ScriptedDevice(lambda t: np.zeros(2))
-    with pytest.raises(InvalidInputError, match="argument 'displacement': expected a callable returning an array of shape"):
+    with pytest.raises(
+        InvalidInputError,
+        match="argument 'displacement': expected a callable returning an array of shape",
+    ):
         dev.read(0.0)
 
 
@@ -166,6 +178,7 @@ class FakeHD:
             def _callback():
                 fn()
                 return 0
+
             return _callback
 
         cb.hd_callback = hd_callback
@@ -187,8 +200,12 @@ class FakeHD:
         pkg = types.ModuleType("pyOpenHaptics")
         pkg.__path__ = []
         pkg.hd, pkg.hd_callback, pkg.hd_device = hd, cb, dev
-        return {"pyOpenHaptics": pkg, "pyOpenHaptics.hd": hd,
-                "pyOpenHaptics.hd_callback": cb, "pyOpenHaptics.hd_device": dev}
+        return {
+            "pyOpenHaptics": pkg,
+            "pyOpenHaptics.hd": hd,
+            "pyOpenHaptics.hd_callback": cb,
+            "pyOpenHaptics.hd_device": dev,
+        }
 
     def tick(self) -> None:
         assert self.device is not None
@@ -236,7 +253,9 @@ def test_missing_libhd_shared_object_raises_clear_error(monkeypatch) -> None:
 
 def test_device_that_does_not_initialise(fake_hd) -> None:
     fake_hd.init_ok = False
-    with pytest.raises(DeviceUnavailableError, match="could not initialise device 'Default Device'"):
+    with pytest.raises(
+        DeviceUnavailableError, match="could not initialise device 'Default Device'"
+    ):
         PhantomOmni()
 
 

@@ -5,6 +5,8 @@ gets a :class:`Delivery` that adds the message's age. :class:`DelayLine` is one 
 of an in-process link; :class:`LinkConfig` says where the delay sits.
 """
 
+from typing import Any
+
 from mmteleop.channel.config import ChannelConfig, DelayMode, LinkConfig, Policy
 from mmteleop.channel.delay_line import ChannelStats, DelayLine
 from mmteleop.channel.message import Delivery, Message
@@ -22,8 +24,8 @@ __all__ = [
 ]
 
 
-def make_link(config: LinkConfig | None = None) -> tuple[DelayLine, DelayLine]:
-    """The two lines of a link: ``(forward master->slave, backward slave->master)``."""
+def make_link(config: LinkConfig | None = None) -> tuple[DelayLine[Any], DelayLine[Any]]:
+    """Make the two lines of a link: ``(forward master->slave, backward slave->master)``."""
     config = config or LinkConfig()
     config.validate()
     return DelayLine(config.forward()), DelayLine(config.backward())

@@ -95,11 +95,11 @@ class LinkConfig:
         self.channel.validate()
 
     def forward(self) -> ChannelConfig:
-        """Configuration of the master-to-slave path."""
+        """Return the configuration of the master-to-slave path."""
         if self.mode == "feedback":
             return ChannelConfig(policy=self.channel.policy, seed=self.channel.seed)
         return self.channel
 
     def backward(self) -> ChannelConfig:
-        """Configuration of the slave-to-master path (a seed of its own)."""
+        """Return the configuration of the slave-to-master path (a seed of its own)."""
         return replace(self.channel, seed=self.channel.seed + 1)

@@ -141,7 +141,7 @@ class DelayLine(Generic[P]):
         return msg
 
     def receive(self, t: float) -> Delivery[P] | None:
-        """The message the receiver uses at time ``t`` [s], with its age; ``None`` before any.
+        """Return the message the receiver uses at ``t`` [s], with its age; ``None`` before any.
 
         Raises:
             InvalidInputError: ``t`` is not finite or earlier than the previous receive.

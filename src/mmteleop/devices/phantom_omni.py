@@ -167,7 +167,7 @@ class PhantomOmni:
             return self._sample
 
     def read(self, t: float) -> DeviceState:
-        """The pen at ``t`` [s] from the latest servo sample.
+        """Return the pen at ``t`` [s] from the latest servo sample.
 
         Before the first tick, or when HD returns non-finite angles, the position and
         rotation are NaN (the master then holds and says why).
@@ -179,8 +179,12 @@ class PhantomOmni:
         angles = thesis_angles(sample.joints, sample.gimbals, self.joint3)
         if not np.all(np.isfinite(angles)):
             return DeviceState(
-                t=t, position=nan3, rotation=np.full((3, 3), np.nan),
-                buttons=sample.buttons, velocity=nan3, joint_angles=angles,
+                t=t,
+                position=nan3,
+                rotation=np.full((3, 3), np.nan),
+                buttons=sample.buttons,
+                velocity=nan3,
+                joint_angles=angles,
             )
         position = omni_position(angles, self.params)
         return DeviceState(

@@ -59,8 +59,9 @@ def _vector(value: object, what: str, t: float) -> np.ndarray:
     except (TypeError, ValueError):
         arr = np.empty(0)
     if arr.shape != (3,):
-        raise InvalidInputError(what, "a callable returning an array of shape (3,)",
-                                f"{value!r} at t={t!r}")
+        raise InvalidInputError(
+            what, "a callable returning an array of shape (3,)", f"{value!r} at t={t!r}"
+        )
     return arr
 
 
@@ -114,7 +115,7 @@ class ScriptedDevice:
         return self.p_home + self.R_home @ _vector(self._displacement(t), "displacement", t)
 
     def read(self, t: float) -> DeviceState:
-        """The scripted pen at time ``t`` [s] (velocity: central difference of ``d``)."""
+        """Return the scripted pen at ``t`` [s] (velocity: central difference of ``d``)."""
         t = float(t)
         position = self._position(t)
         h = VELOCITY_STEP

@@ -59,7 +59,7 @@ class Device(Protocol):
     max_force: float
 
     def read(self, t: float) -> DeviceState:
-        """The device's state at time ``t`` [s]."""
+        """Return the device's state at time ``t`` [s]."""
         ...
 
     def write_force(self, t: float, force: np.ndarray) -> None:

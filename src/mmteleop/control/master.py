@@ -1,0 +1,420 @@
+"""The master controller (thesis 4.2, 6.2.2): clutch, desired twist, force feedback.
+
+One :meth:`MasterController.step` per device sample turns the pen state and the latest
+slave feedback the backward channel has delivered into a forward
+:class:`~mmteleop.control.messages.MasterCommand` and a force for the device. No I/O and
+no clock: time comes in as an argument.
+
+Clutch (4.2.1): pressing the button stores ``t0`` and the start poses of the pen and of
+the end-effector (the end-effector pose *as delivered* at ``t0``, i.e.
+``p_g(t0 - T(t0))``); releasing commands zero twist and zero force; pressing again sets a
+new start.
+
+Desired twist in the ee frame, from the delivered (delayed) pose ``T_world_ee``:
+
+- (4.13) ``v*_e = -k3 (p~_e - k1 p~*_e)`` with the measured change
+  ``p~_e = R_we^T (p_ee - p_ee(t0))`` (``R_we`` the delivered rotation) and the desired
+  change ``p~*_e = G (p_pen - p_pen(t0))``, where ``G`` maps a pen displacement in the
+  joystick frame to the ee frame (see *Frames*).
+- (4.14) ``omega*_e = -k4 (theta~_e - k2 theta~*_e)`` with ``theta~_e`` the rotation
+  vector of ``R_we(t0)^T R_we`` (local frame, REFERENCE.md item 7) and ``theta~*_e`` the
+  pen's rotation change mapped like the displacement.
+
+Force (4.17)-(4.18): ``F_m = -Km eps_m - Bm p_dot`` with
+``eps_m = G^T (p~*_e - p~_e / k1)`` in the joystick frame and ``p_dot`` the running
+average of the pen velocity; the norm is saturated at ``max_force``, keeping the direction.
+
+Frames (``MasterConfig.frame``):
+
+- ``"ee"`` (thesis): ``G = R_pen^T``, (4.15) with ``R_pen = R_joystick_pen`` the current
+  pen orientation (REFERENCE.md item 6); pen axes map to ee axes, so the operator drives
+  the end-effector in its own frame. The rotation change is the pen's local rotation
+  vector ``rotvec(R_pen(t0)^T R_pen)``, taken as the ee's.
+- ``"world"``: ``G = R_we^T A``; ``"base"``: ``G = R_we^T Rz(phi) A``, with ``phi = q[2]``
+  the delivered base yaw. ``A`` (:data:`JOYSTICK_TO_ROBOT`) is the fixed axis mapping
+  from the joystick frame (x to the operator's right, y up, z towards the operator) to
+  the robot convention (x forward, y left, z up): pushing the pen away from you moves the
+  end-effector forward, in the world (``"world"``) or as the base sees it now
+  (``"base"``). The pen's rotation change is taken in the joystick frame
+  (``R_pen(t0) rotvec(R_pen(t0)^T R_pen)``) and mapped with the same ``A`` (and yaw).
+  Thesis section 9.2 suggests these two for operators who watch the robot from outside.
+  Either way the twist stays in the ee frame, so the slave has one interface.
+
+Bad input gives a safe hold (zero twist, zero force, the reason in ``status``), never a
+NaN downstream: a device sample that is not finite, a rotation that is not a rotation, a
+jump between samples larger than the workspace, feedback that is missing or not finite.
+A hold also ends the clutch session; the next good sample with the button held starts a
+new one, so the end-effector never chases a start pose taken before the fault.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Literal
+
+import numpy as np
+
+from mmteleop.configtools import require
+from mmteleop.control.force import RunningVelocity, feedback_force
+from mmteleop.control.messages import MasterCommand, SlaveFeedback
+
+if TYPE_CHECKING:
+    # Layer 4 types, for annotations only: control must not import upwards at run time
+    # (DESIGN.md). The master reads them by attribute (duck typing).
+    from mmteleop.channel.message import Delivery
+    from mmteleop.devices.state import DeviceState
+
+Frame = Literal["ee", "base", "world"]
+
+#: Joystick axes (x right, y up, z towards the operator) to robot axes (x forward,
+#: y left, z up): robot x = -joystick z, robot y = -joystick x, robot z = joystick y.
+JOYSTICK_TO_ROBOT = np.array([[0.0, 0.0, -1.0], [-1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+
+#: Tolerance on ``|R^T R - I|`` for a pen rotation to count as a rotation.
+ROTATION_TOL = 1e-6
+
+STATUS_OK = "ok"
+STATUS_RELEASED = "clutch released"
+HOLD_POSITION = "hold: device position not finite"
+HOLD_ROTATION = "hold: device rotation not a finite rotation matrix"
+HOLD_JUMP = "hold: device jumped {jump:.3f} m in one sample (limit {limit:.3f} m)"
+HOLD_NO_FEEDBACK = "hold: no feedback from the slave yet"
+HOLD_TIME = "hold: time not finite"
+HOLD_FEEDBACK_POSE = "hold: feedback pose T_world_ee not a finite rigid transform"
+HOLD_FEEDBACK_Q = "hold: feedback configuration q not finite"
+HOLD_RESULT = "hold: non-finite result"
+
+
+@dataclass(frozen=True)
+class MasterConfig:
+    """Gains and limits of the master controller (thesis 4.2; REFERENCE.md item 9).
+
+    Attributes:
+        k1: Position scaling [m of end-effector per m of pen]. The thesis' cases read as
+            ``k1 = 0.005`` m/mm (REFERENCE.md item 9), 5 m/m in SI: its 40-75 mm inputs
+            become the 0.2-0.4 m (fixed base) and 0.4-0.75 m (moving base) motions.
+        k2: Rotation scaling [rad/rad]. The thesis leaves it open and its cases command no
+            rotation; 1 keeps the pen and end-effector rotations equal, which is what an
+            operator expects of a wrist.
+        k3: Position gain of (4.13) [1/s]: 2 with no delay (case 1), 0.5 for 1 s of delay
+            (cases 2, 3, 5, 6). A delayed integrator is stable for ``k3 T < pi/2``.
+        k4: Orientation gain of (4.14) [1/s]: 3 (no delay), 0.75 (1 s).
+        Km: Stiffness of (4.17) [N/m], on the error in pen units. 100 N/m is a seventh of
+            the Omni's usable 700 N/m, so the force loop stays far from the device's own
+            limit; 10 mm of error gives about 1 N (near the 0.88 N continuous force) and
+            the force saturates from 33 mm on.
+        Bm: Damping of (4.17) [N s/m]. 2 N s/m makes ``Km / Bm = 50`` 1/s (a 20 ms time
+            constant): it satisfies the thesis' ``lambda2 Bm > Km`` (4.21) for
+            ``lambda2 > 50`` and costs the operator only 0.1 N at a brisk 50 mm/s.
+        velocity_window: Number of device samples in the running average of the pen
+            velocity (10 ms at 1 kHz: smooths encoder quantisation, adds 5 ms of lag).
+        frame: How pen motion maps to end-effector motion: ``"ee"`` (thesis), ``"base"``
+            or ``"world"`` (see the module docstring).
+        max_force: Saturation of the force norm [N]; the Omni's peak force.
+        ee_frame: The robot frame the master and slave call ``ee`` (conventions.md); the
+            thesis uses ``arm_6`` on the real robot (6.2.2). The master uses whatever pose
+            the feedback carries; this names it for the runtime and the log.
+        max_jump: Largest pen displacement between two samples [m] taken as real: the
+            diagonal of the Omni's 160 x 120 x 70 mm workspace. A larger one is a fault.
+        session: Identifier of this master in every command it sends.
+    """
+
+    k1: float = 5.0
+    k2: float = 1.0
+    k3: float = 2.0
+    k4: float = 3.0
+    Km: float = 100.0
+    Bm: float = 2.0
+    velocity_window: int = 10
+    frame: Frame = "ee"
+    max_force: float = 3.3
+    ee_frame: str = "flange"
+    max_jump: float = 0.212
+    session: int = 0
+
+    def validate(self) -> None:
+        """Range checks.
+
+        Raises:
+            ConfigError: A non-positive scaling, gain or limit, a negative stiffness or
+                damping, a window below one sample, or an unknown frame.
+        """
+        for name in ("k1", "k2", "k3", "k4", "max_force", "max_jump"):
+            v = getattr(self, name)
+            require(v > 0.0, name, f"expected a number > 0, got {v!r}")
+        for name in ("Km", "Bm"):
+            v = getattr(self, name)
+            require(v >= 0.0, name, f"expected a number >= 0, got {v!r}")
+        require(
+            self.velocity_window >= 1,
+            "velocity_window",
+            f"expected at least 1 sample, got {self.velocity_window!r}",
+        )
+        require(
+            self.frame in ("ee", "base", "world"),
+            "frame",
+            f"expected one of ['ee', 'base', 'world'], got {self.frame!r}",
+        )
+
+
+@dataclass(frozen=True)
+class MasterOutput:
+    """What one master step produces.
+
+    Attributes:
+        command: The forward message: twist in the ee frame, ``clutch`` True only while a
+            clutch session runs and the step is ``"ok"``.
+        force: Force (3,) [N] for the device, in the joystick frame, ``|force| <=
+            max_force``.
+        desired_change: ``k1 p~*_e`` (3,) [m] in the ee frame.
+        measured_change: ``p~_e`` (3,) [m] in the ee frame, from the delivered pose.
+        error: ``p~_e - k1 p~*_e`` (3,) [m], the bracket of (4.13).
+        rotation_error: ``theta~_e - k2 theta~*_e`` (3,) [rad], the bracket of (4.14).
+        epsilon_m: The force error (3,) [m] of (4.18), joystick frame.
+        velocity: The running-average pen velocity (3,) [m/s] the damping used.
+        saturated: Whether the force was clipped at ``max_force``.
+        feedback_age: Age [s] of the feedback used (``inf`` without any).
+        t0: Start time [s] of the current clutch session (``None`` outside one).
+        status: ``"ok"``, ``"clutch released"`` or ``"hold: <why>"``.
+    """
+
+    command: MasterCommand
+    force: np.ndarray
+    desired_change: np.ndarray
+    measured_change: np.ndarray
+    error: np.ndarray
+    rotation_error: np.ndarray
+    epsilon_m: np.ndarray
+    velocity: np.ndarray
+    saturated: bool
+    feedback_age: float
+    t0: float | None
+    status: str
+
+
+@dataclass(frozen=True)
+class _Start:
+    """Poses stored when the clutch is pressed (thesis 4.2.1)."""
+
+    t0: float
+    p_pen: np.ndarray  # (3,) [m] joystick frame
+    R_pen: np.ndarray  # (3, 3) R_joystick_pen
+    p_ee: np.ndarray  # (3,) [m] world, as delivered at t0
+    R_ee: np.ndarray  # (3, 3) R_world_ee, as delivered at t0
+
+
+def rotation_vector(R: np.ndarray) -> np.ndarray:
+    """Rotation vector (axis times angle, angle in ``[0, pi]``) [rad] of a rotation (3, 3).
+
+    Through the unit quaternion by Shepperd's method (the largest of ``w, x, y, z`` is
+    computed first), which stays accurate at small angles and near ``pi``, where the
+    ``arccos``-of-the-trace route loses the axis. About 10 times faster than
+    ``scipy.spatial.transform.Rotation.from_matrix(R).as_rotvec()``, which it matches.
+    """
+    r00, r01, r02 = float(R[0, 0]), float(R[0, 1]), float(R[0, 2])
+    r10, r11, r12 = float(R[1, 0]), float(R[1, 1]), float(R[1, 2])
+    r20, r21, r22 = float(R[2, 0]), float(R[2, 1]), float(R[2, 2])
+    tr = r00 + r11 + r22
+    big = max(tr, r00, r11, r22)
+    if big == tr:
+        w = 0.5 * math.sqrt(max(1.0 + tr, 0.0))
+        f = 0.25 / w
+        x, y, z = (r21 - r12) * f, (r02 - r20) * f, (r10 - r01) * f
+    elif big == r00:
+        x = 0.5 * math.sqrt(max(1.0 + r00 - r11 - r22, 0.0))
+        f = 0.25 / x
+        w, y, z = (r21 - r12) * f, (r01 + r10) * f, (r02 + r20) * f
+    elif big == r11:
+        y = 0.5 * math.sqrt(max(1.0 - r00 + r11 - r22, 0.0))
+        f = 0.25 / y
+        w, x, z = (r02 - r20) * f, (r01 + r10) * f, (r12 + r21) * f
+    else:
+        z = 0.5 * math.sqrt(max(1.0 - r00 - r11 + r22, 0.0))
+        f = 0.25 / z
+        w, x, y = (r10 - r01) * f, (r02 + r20) * f, (r12 + r21) * f
+    if w < 0.0:  # the quaternion with w >= 0 gives the angle in [0, pi]
+        w, x, y, z = -w, -x, -y, -z
+    n = math.sqrt(x * x + y * y + z * z)
+    scale = 2.0 * math.atan2(n, w) / n if n > 1e-12 else 2.0 / w
+    return np.array([x * scale, y * scale, z * scale])
+
+
+_rotvec = rotation_vector
+
+
+def _rz(phi: float) -> np.ndarray:
+    c, s = np.cos(phi), np.sin(phi)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+_EYE3 = np.eye(3)
+
+
+def _is_rotation(R: np.ndarray) -> bool:
+    """Finite, orthonormal to :data:`ROTATION_TOL`, and proper (det = +1)."""
+    if R.shape != (3, 3) or not np.isfinite(R).all():
+        return False
+    if float(np.abs(R.T @ R - _EYE3).max()) >= ROTATION_TOL:
+        return False
+    # Orthonormal, so det = +-1: the sign of the triple product decides.
+    a, b, c = R.tolist()
+    det = (
+        a[0] * (b[1] * c[2] - b[2] * c[1])
+        - a[1] * (b[0] * c[2] - b[2] * c[0])
+        + a[2] * (b[0] * c[1] - b[1] * c[0])
+    )
+    return det > 0.0
+
+
+class MasterController:
+    """Clutch, desired end-effector twist (4.13)-(4.15) and force feedback (4.17)-(4.18).
+
+    Args:
+        config: Gains and limits; checked here.
+
+    Raises:
+        ConfigError: ``config`` fails its range checks.
+    """
+
+    def __init__(self, config: MasterConfig | None = None) -> None:
+        self.config = config or MasterConfig()
+        self.config.validate()
+        self._velocity = RunningVelocity(self.config.velocity_window)
+        self._start: _Start | None = None
+        self._last_position: np.ndarray | None = None
+
+    @property
+    def start(self) -> _Start | None:
+        """The stored start poses of the running clutch session (``None`` outside one)."""
+        return self._start
+
+    def reset(self) -> None:
+        """Forget the clutch session and the velocity history."""
+        self._start = None
+        self._last_position = None
+        self._velocity.reset()
+
+    def _output(
+        self,
+        status: str,
+        velocity: np.ndarray | None = None,
+        age: float = float("inf"),
+    ) -> MasterOutput:
+        """Return a still output (zero twist, zero force) and end the clutch session."""
+        self._start = None
+        z = np.zeros(3)
+        return MasterOutput(
+            command=MasterCommand(twist_ee=np.zeros(6), clutch=False, session=self.config.session),
+            force=z,
+            desired_change=z,
+            measured_change=z,
+            error=z,
+            rotation_error=z,
+            epsilon_m=z,
+            velocity=z if velocity is None else velocity,
+            saturated=False,
+            feedback_age=age,
+            t0=None,
+            status=status,
+        )
+
+    def _check_device(self, device: DeviceState) -> tuple[np.ndarray, np.ndarray] | str:
+        p = np.asarray(device.position, dtype=float)
+        if p.shape != (3,) or not np.isfinite(p).all():
+            return HOLD_POSITION
+        R = np.asarray(device.rotation, dtype=float)
+        if not _is_rotation(R):
+            return HOLD_ROTATION
+        return p, R
+
+    def step(
+        self, t: float, device: DeviceState, feedback: Delivery[SlaveFeedback] | None
+    ) -> MasterOutput:
+        """One master step.
+
+        Args:
+            t: Time [s] of the step.
+            device: The pen sample.
+            feedback: What the backward channel delivered at ``t`` (the newest message the
+                receiver uses, with its age), or ``None`` before anything arrived. Its
+                ``T_world_ee`` is the delayed pose ``p_g(t - T(t))`` of (4.13).
+
+        Returns:
+            The command, the force and the terms of (4.13)-(4.18).
+        """
+        cfg = self.config
+        if not math.isfinite(t):
+            return self._output(HOLD_TIME)
+        checked = self._check_device(device)
+        if isinstance(checked, str):
+            # Never difference across a bad sample; the next good one starts afresh.
+            self._velocity.reset()
+            return self._output(checked)
+        p_pen, R_pen = checked
+        if self._last_position is not None:
+            jump = float(np.linalg.norm(p_pen - self._last_position))
+            if jump > cfg.max_jump:
+                self._last_position = p_pen
+                self._velocity.reset()
+                return self._output(HOLD_JUMP.format(jump=jump, limit=cfg.max_jump))
+        self._last_position = p_pen
+        velocity = self._velocity.update(t, p_pen)
+
+        if not device.clutch:
+            return self._output(STATUS_RELEASED, velocity)
+        if feedback is None:
+            return self._output(HOLD_NO_FEEDBACK, velocity)
+        fb = feedback.message.payload
+        age = float(feedback.age)
+        T = np.asarray(fb.T_world_ee, dtype=float)
+        if T.shape != (4, 4) or not np.isfinite(T).all() or not _is_rotation(T[:3, :3]):
+            return self._output(HOLD_FEEDBACK_POSE, velocity, age)
+        p_ee, R_we = T[:3, 3], T[:3, :3]
+        phi = 0.0
+        if cfg.frame == "base":
+            q = np.asarray(fb.q, dtype=float)
+            if q.shape != (10,) or not np.isfinite(q).all():
+                return self._output(HOLD_FEEDBACK_Q, velocity, age)
+            phi = float(q[2])
+
+        if self._start is None:
+            self._start = _Start(t, p_pen.copy(), R_pen.copy(), p_ee.copy(), R_we.copy())
+        s = self._start
+
+        # G: pen displacement in the joystick frame -> the ee frame (4.15 for "ee").
+        if cfg.frame == "ee":
+            G = R_pen.T
+            rot_change_pen = _rotvec(s.R_pen.T @ R_pen)  # local pen frame, taken as ee's
+            theta_star = rot_change_pen
+        else:
+            M = JOYSTICK_TO_ROBOT if cfg.frame == "world" else _rz(phi) @ JOYSTICK_TO_ROBOT
+            G = R_we.T @ M
+            theta_star = G @ (s.R_pen @ _rotvec(s.R_pen.T @ R_pen))
+        d_joy = p_pen - s.p_pen
+        p_star = G @ d_joy  # p~*_e (3,) [m of pen], ee frame
+        p_meas = R_we.T @ (p_ee - s.p_ee)  # p~_e (3,) [m], ee frame, delayed (4.13)
+        theta_meas = _rotvec(s.R_ee.T @ R_we)  # theta~_e (3,) [rad], local (4.14)
+
+        error = p_meas - cfg.k1 * p_star
+        rotation_error = theta_meas - cfg.k2 * theta_star
+        twist = np.concatenate([-cfg.k3 * error, -cfg.k4 * rotation_error])  # (4.13)-(4.14)
+        epsilon_m = G.T @ (p_star - p_meas / cfg.k1)  # (4.18), joystick frame
+        force, saturated = feedback_force(epsilon_m, velocity, cfg.Km, cfg.Bm, cfg.max_force)
+        if not (np.isfinite(twist).all() and np.isfinite(force).all()):
+            # Defence in depth: the checks above should make this unreachable.
+            return self._output(HOLD_RESULT, velocity, age)
+        return MasterOutput(
+            command=MasterCommand(twist_ee=twist, clutch=True, session=cfg.session),
+            force=force,
+            desired_change=cfg.k1 * p_star,
+            measured_change=p_meas,
+            error=error,
+            rotation_error=rotation_error,
+            epsilon_m=epsilon_m,
+            velocity=velocity,
+            saturated=saturated,
+            feedback_age=age,
+            t0=s.t0,
+            status=STATUS_OK,
+        )
