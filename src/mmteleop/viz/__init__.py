@@ -1,0 +1,1 @@
+"""Figures drawn from a run's saved data (layer 6): matplotlib, Agg backend, PNG."""
