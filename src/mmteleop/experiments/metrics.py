@@ -148,9 +148,11 @@ def sample_period(t: np.ndarray) -> float:
 
 
 def _durations(t: np.ndarray) -> np.ndarray:
-    """Time [s] each sample stands for: the step to the next one (the last: the median)."""
-    dt = np.diff(t)
-    return np.append(dt, np.median(dt))
+    """Time [s] each sample stands for: the step to the next one (the last: none).
+
+    So a condition true throughout sums to exactly ``t[-1] - t[0]``.
+    """
+    return np.append(np.diff(t), 0.0)
 
 
 def _uniform(t: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
