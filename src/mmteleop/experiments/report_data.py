@@ -1,0 +1,187 @@
+"""Turn a run folder's saved data into metrics.json, figures and (if missing) the MCAP log.
+
+A run folder holds ``timeseries.npz`` (the recorder's columns) and ``config.toml`` (the
+exact configuration used). :func:`analyse_run` reads both, computes the metrics of
+:mod:`mmteleop.experiments.metrics`, writes ``metrics.json``, draws the figures of
+:mod:`mmteleop.viz.figures` next to them and returns the metrics; it is what
+``mmteleop report RUN_DIR`` calls, and it never reruns anything (DESIGN.md, "Data").
+
+The configuration is read defensively, since only a few of its keys matter here:
+
+- ``name`` (the figure titles), ``[slave] delta_l`` / ``delta_h`` (thresholds of the
+  base rule; thesis values 0.036 / 0.042 if absent),
+- an optional ``[metrics]`` table with any field of
+  :class:`~mmteleop.experiments.metrics.MetricsConfig` (``input_stop`` defaults to the
+  12 s of the thesis inputs, section 7.3),
+- an optional ``[scene] cylinder = [x, y, radius]`` [m, world frame]: the target of
+  case 7, drawn in the path figure.
+
+A run counts as human-operated (case 7: path and pen-vs-ee figures, Figs. 7.11-7.12)
+when its name starts with ``case7`` or ``[device] kind`` is not ``"scripted"``.
+"""
+
+from __future__ import annotations
+
+import json
+import tomllib
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+from mmteleop.configtools import from_dict
+from mmteleop.errors import ConfigError, InvalidInputError
+from mmteleop.experiments.metrics import MetricsConfig, compute_metrics
+from mmteleop.runtime.recorder import load_timeseries
+
+METRICS_FILE = "metrics.json"
+MCAP_FILE = "run.mcap"
+#: Figure file names, by figure.
+FIGURES = {
+    "tracking": "fig_tracking.png",
+    "deviation_force": "fig_deviation_force.png",
+    "manipulability": "fig_manipulability.png",
+    "path": "fig_path_xy.png",
+    "pen_vs_ee": "fig_pen_vs_ee.png",
+}
+
+
+def read_run_config(run_dir: str | Path) -> dict[str, Any]:
+    """The parsed ``config.toml`` of a run folder ({} when the file is absent).
+
+    Raises:
+        ConfigError: The file is not valid TOML.
+    """
+    p = Path(run_dir) / "config.toml"
+    if not p.exists():
+        return {}
+    try:
+        return tomllib.loads(p.read_text())
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError("<file>", f"'{p}' is not valid TOML: {e}") from None
+
+
+def _table(cfg: Mapping[str, Any], key: str) -> dict[str, Any]:
+    v = cfg.get(key, {})
+    return dict(v) if isinstance(v, Mapping) else {}
+
+
+def metrics_config(cfg: Mapping[str, Any], overrides: Mapping[str, Any] | None = None) -> MetricsConfig:
+    """The :class:`MetricsConfig` of a run: ``[slave]`` thresholds, ``[metrics]``, overrides.
+
+    Raises:
+        ConfigError: An unknown ``[metrics]`` key, a wrong type or a bad value (the key is
+            named as ``metrics.<key>``).
+    """
+    table: dict[str, Any] = {}
+    slave = _table(cfg, "slave")
+    for k in ("delta_l", "delta_h"):
+        if k in slave:
+            table[k] = slave[k]
+    table.update(_table(cfg, "metrics"))
+    table.update(overrides or {})
+    return from_dict(MetricsConfig, table, prefix="metrics")
+
+
+def cylinder_of(cfg: Mapping[str, Any]) -> tuple[float, float, float] | None:
+    """``[scene] cylinder = [x, y, radius]`` [m], or None.
+
+    Raises:
+        ConfigError: The value is not three numbers with a positive radius.
+    """
+    v = _table(cfg, "scene").get("cylinder")
+    if v is None:
+        return None
+    ok = isinstance(v, list | tuple) and len(v) == 3 and all(isinstance(x, int | float) for x in v)
+    if not ok or v[2] <= 0:
+        raise ConfigError("scene.cylinder", f"expected [x, y, radius] in m with radius > 0, got {v!r}")
+    return float(v[0]), float(v[1]), float(v[2])
+
+
+def is_human_operated(cfg: Mapping[str, Any]) -> bool:
+    """True for case 7 style runs (see the module docstring)."""
+    name = str(cfg.get("name", ""))
+    kind = _table(cfg, "device").get("kind", "scripted")
+    return name.startswith("case7") or kind != "scripted"
+
+
+def draw_figures(
+    data: Mapping[str, Any],
+    out_dir: str | Path,
+    mcfg: MetricsConfig,
+    title: str = "",
+    human: bool = False,
+    cylinder: tuple[float, float, float] | None = None,
+) -> dict[str, Path]:
+    """Draw the run's figures into ``out_dir``; returns figure name -> file.
+
+    Every run gets tracking, deviation/force and manipulability figures; a human-operated
+    run (or one with a cylinder) also the path and pen-vs-ee figures.
+    """
+    from mmteleop.viz import figures as fg
+
+    out = Path(out_dir)
+    figs = {
+        "tracking": fg.tracking_figure(data, title, mcfg.input_stop),
+        "deviation_force": fg.deviation_force_figure(data, title, mcfg.input_stop),
+        "manipulability": fg.manipulability_figure(data, mcfg.delta_l, mcfg.delta_h, title),
+    }
+    if human or cylinder is not None:
+        figs["path"] = fg.path_figure(data, cylinder, title)
+        figs["pen_vs_ee"] = fg.pen_vs_ee_figure(data, title)
+    return {k: fg.save(f, out / FIGURES[k]) for k, f in figs.items()}
+
+
+def analyse_run(
+    run_dir: str | Path,
+    overrides: Mapping[str, Any] | None = None,
+    figures: bool = True,
+    mcap: bool = True,
+) -> dict[str, Any]:
+    """Metrics, figures and MCAP log of a saved run; writes them into the run folder.
+
+    Args:
+        run_dir: Folder with ``timeseries.npz`` and (optionally) ``config.toml``.
+        overrides: MetricsConfig fields that win over the configuration.
+        figures: Draw the figures.
+        mcap: Write ``run.mcap`` from the saved data if the folder has none (a log
+            written live by the run is left as it is).
+
+    Returns:
+        The metrics (also written to ``metrics.json``), with a ``run`` entry naming the
+        run, the thresholds used and the files written.
+
+    Raises:
+        InvalidInputError: The folder has no ``timeseries.npz``.
+        ConfigError: The configuration is unreadable or has bad metric options.
+    """
+    folder = Path(run_dir)
+    ts = folder / "timeseries.npz"
+    if not ts.is_file():
+        raise InvalidInputError("run_dir", "a run folder with timeseries.npz", f"'{folder}'")
+    data = load_timeseries(ts)
+    cfg = read_run_config(folder)
+    mcfg = metrics_config(cfg, overrides)
+    metrics = compute_metrics(data, mcfg)
+    name = str(cfg.get("name", folder.name))
+    files: dict[str, str] = {}
+    if figures:
+        drawn = draw_figures(data, folder, mcfg, name, is_human_operated(cfg), cylinder_of(cfg))
+        files.update({k: p.name for k, p in drawn.items()})
+    if mcap:
+        from mmteleop.runtime.mcap_log import write_mcap
+
+        target = folder / MCAP_FILE
+        if not target.exists():
+            meta = {"name": name}
+            if (folder / "config.toml").is_file():
+                meta["config.toml"] = (folder / "config.toml").read_text()
+            write_mcap(target, data, metadata=meta)
+        files["mcap"] = MCAP_FILE
+    metrics["run"] = {
+        "name": name,
+        "thresholds": {"delta_l": mcfg.delta_l, "delta_h": mcfg.delta_h},
+        "thresholds_from_config": all(k in _table(cfg, "slave") for k in ("delta_l", "delta_h")),
+        "files": files,
+    }
+    (folder / METRICS_FILE).write_text(json.dumps(metrics, indent=2, allow_nan=False) + "\n")
+    return metrics
