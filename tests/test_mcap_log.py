@@ -18,7 +18,14 @@ from mcap_ros2.decoder import DecoderFactory
 from synthetic_run import synthetic_columns
 
 from mmteleop.errors import InvalidInputError
-from mmteleop.runtime.mcap_log import MSGDEFS, TOPICS, McapLogError, McapLogger, stamp_of, write_mcap
+from mmteleop.runtime.mcap_log import (
+    MSGDEFS,
+    TOPICS,
+    McapLogError,
+    McapLogger,
+    stamp_of,
+    write_mcap,
+)
 
 NAMES = ("base_x", "base_y", "base_yaw", *(f"arm_{i}" for i in range(1, 8)))
 EXPECTED_TYPES = {
@@ -78,7 +85,9 @@ def test_decoded_values_equal_the_input_with_mcap_ros2(run):
     ee = msgs["/ee/pose"][i].ros_msg
     assert (ee.header.stamp.sec, ee.header.stamp.nanosec) == (1, 234_000_000)
     assert ee.header.frame_id == "world"
-    np.testing.assert_array_equal([ee.pose.position.x, ee.pose.position.y, ee.pose.position.z], cols["ee_pos"][i])
+    np.testing.assert_array_equal(
+        [ee.pose.position.x, ee.pose.position.y, ee.pose.position.z], cols["ee_pos"][i]
+    )
     o = ee.pose.orientation
     w, x, y, z = cols["ee_quat"][i]  # recorder order (w, x, y, z); ROS (x, y, z, w)
     assert (o.x, o.y, o.z, o.w) == (x, y, z, w) and z != 0
@@ -89,11 +98,15 @@ def test_decoded_values_equal_the_input_with_mcap_ros2(run):
     np.testing.assert_array_equal(arm.velocity, cols["u_meas"][i, 2:])
     base = msgs["/base/joint_states"][i].ros_msg
     q, u = cols["q"][i], cols["u_meas"][i]
-    np.testing.assert_allclose(base.velocity, [u[0] * np.cos(q[2]), u[0] * np.sin(q[2]), u[1]], rtol=1e-15)
+    np.testing.assert_allclose(
+        base.velocity, [u[0] * np.cos(q[2]), u[0] * np.sin(q[2]), u[1]], rtol=1e-15
+    )
     f = msgs["/master/force"][i].ros_msg.wrench
     np.testing.assert_array_equal([f.force.x, f.force.y, f.force.z], cols["force"][i])
     tw = msgs["/master/twist"][i].ros_msg.twist
-    np.testing.assert_array_equal([tw.linear.x, tw.linear.y, tw.linear.z], cols["twist_master"][i, :3])
+    np.testing.assert_array_equal(
+        [tw.linear.x, tw.linear.y, tw.linear.z], cols["twist_master"][i, :3]
+    )
     st = msgs["/teleop/status"][i].ros_msg
     assert st.clutch is True and st.manipulability == cols["manipulability"][i]
     assert st.active_limits == int(cols["active_limits"][i])
@@ -144,7 +157,9 @@ def test_write_row_streams_a_subset_of_columns(tmp_path):
 
 def test_bad_rows_are_refused(tmp_path):
     with McapLogger(tmp_path / "b.mcap", joint_names=NAMES) as log:
-        with pytest.raises(InvalidInputError, match="argument 'force': expected 3 values per row; got 2"):
+        with pytest.raises(
+            InvalidInputError, match="argument 'force': expected 3 values per row; got 2"
+        ):
             log.write_row({"t": 0.0, "force": [1.0, 2.0]})
         with pytest.raises(InvalidInputError, match="argument 'row': expected a mapping with 't'"):
             log.write_row({"force": [1.0, 2.0, 3.0]})
@@ -153,10 +168,14 @@ def test_bad_rows_are_refused(tmp_path):
 
 
 def test_a_layout_that_disagrees_with_its_schema_is_caught(tmp_path, monkeypatch):
-    bad = MSGDEFS["geometry_msgs/msg/PoseStamped"].replace("float64 x\nfloat64 y\nfloat64 z\n", "float32 x\nfloat32 y\nfloat32 z\n", 1)
+    bad = MSGDEFS["geometry_msgs/msg/PoseStamped"].replace(
+        "float64 x\nfloat64 y\nfloat64 z\n", "float32 x\nfloat32 y\nfloat32 z\n", 1
+    )
     monkeypatch.setitem(MSGDEFS, "geometry_msgs/msg/PoseStamped", bad)
     cols = synthetic_columns(duration=0.01)
-    with pytest.raises(McapLogError, match="CDR layout of geometry_msgs/msg/PoseStamped on /ee/pose disagrees"):
+    with pytest.raises(
+        McapLogError, match="CDR layout of geometry_msgs/msg/PoseStamped on /ee/pose disagrees"
+    ):
         write_mcap(tmp_path / "x.mcap", cols, joint_names=NAMES)
 
 
@@ -180,10 +199,11 @@ CHILD = textwrap.dedent(
     import sys, time
     import numpy as np
     from mmteleop.runtime.mcap_log import McapLogger, close_on_signals
-    with close_on_signals(), McapLogger(sys.argv[1], joint_names=[f"j{i}" for i in range(10)]) as log:
+    names = [f"j{i}" for i in range(10)]
+    with close_on_signals(), McapLogger(sys.argv[1], joint_names=names) as log:
         i = 0
         while True:
-            log.write_row({"t": i * 0.001, "force": np.array([i, 0.0, 0.0]), "manipulability": 0.03})
+            log.write_row({"t": i * 0.001, "force": np.array([i, 0.0, 0.0])})
             i += 1
             if i == 200:
                 print("ready", flush=True)
@@ -196,8 +216,15 @@ CHILD = textwrap.dedent(
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
 def test_interrupted_writer_leaves_a_finished_file(tmp_path, sig):
     path = tmp_path / "i.mcap"
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(Path(__file__).parents[1] / "src"), os.environ.get("PYTHONPATH", "")])}
-    proc = subprocess.Popen([sys.executable, "-c", CHILD, str(path)], stdout=subprocess.PIPE, env=env, text=True)
+    env = {
+        **os.environ,
+        "PYTHONPATH": os.pathsep.join(
+            [str(Path(__file__).parents[1] / "src"), os.environ.get("PYTHONPATH", "")]
+        ),
+    }
+    proc = subprocess.Popen(
+        [sys.executable, "-c", CHILD, str(path)], stdout=subprocess.PIPE, env=env, text=True
+    )
     try:
         assert proc.stdout is not None and proc.stdout.readline().strip() == "ready"
         time.sleep(0.1)

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from synthetic_run import synthetic_columns
 
+from mmteleop.configtools import from_dict
 from mmteleop.errors import ConfigError, InvalidInputError
 from mmteleop.experiments.metrics import (
     MetricsConfig,
@@ -24,7 +25,6 @@ from mmteleop.experiments.metrics import (
     switch_jumps,
     time_where,
 )
-from mmteleop.configtools import from_dict
 
 DT = 0.001
 
@@ -46,7 +46,7 @@ def test_lag_of_seeded_random_signals(seed):
     dt = 0.01
     t = _t(30.0, dt)
     # Band-limited noise that starts and ends at zero (a "change" from t0).
-    raw = np.convolve(rng.standard_normal(t.size + 400), np.hanning(200), "same")[:t.size]
+    raw = np.convolve(rng.standard_normal(t.size + 400), np.hanning(200), "same")[: t.size]
     d = raw * np.sin(np.pi * t / t[-1]) ** 2
     k = int(rng.integers(10, 300))
     m = np.concatenate([np.zeros(k), d[:-k]])
@@ -96,7 +96,9 @@ def test_overshoot_of_an_underdamped_second_order_step():
     t = _t(20.0)
     s = np.clip(t - t_stop, 0.0, None)
     wd = wn * math.sqrt(1 - zeta**2)
-    step = 1 - np.exp(-zeta * wn * s) * (np.cos(wd * s) + zeta / math.sqrt(1 - zeta**2) * np.sin(wd * s))
+    step = 1 - np.exp(-zeta * wn * s) * (
+        np.cos(wd * s) + zeta / math.sqrt(1 - zeta**2) * np.sin(wd * s)
+    )
     m = (target * step)[:, None]
     d = np.where(t >= t_stop, target, 0.0)[:, None]
     os, rel = overshoot_after_stop(t, d, m, t_stop, tol=0.001)
@@ -178,7 +180,9 @@ def test_exponentially_converging_error_is_stable_converging():
 
 def test_growing_oscillation_is_unstable_with_the_reason():
     t = _t(22.0)
-    e = (0.01 * np.exp(0.3 * np.clip(t - 12, 0, None)) * np.sin(2 * np.pi * 0.4 * t))[:, None] * np.ones(3)
+    e = (0.01 * np.exp(0.3 * np.clip(t - 12, 0, None)) * np.sin(2 * np.pi * 0.4 * t))[
+        :, None
+    ] * np.ones(3)
     v = _verdict(e, t)
     assert v.stable is False and v.label == "unstable"
     assert v.reason.startswith("error envelope grows at 0.3")

@@ -173,7 +173,7 @@ def _uniform(t: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, floa
 
 
 def _f(x: float | np.floating[Any] | None) -> float | None:
-    """A JSON-safe float: None for NaN/inf/None."""
+    """Return a JSON-safe float: None for NaN/inf/None."""
     if x is None:
         return None
     v = float(x)
@@ -456,14 +456,21 @@ def time_where(t: np.ndarray, condition: np.ndarray) -> float:
     return float(np.sum(_durations(t)[c]))
 
 
-def manipulability_stats(t: np.ndarray, p_a: np.ndarray, delta_l: float, delta_h: float) -> dict[str, Any]:
+def manipulability_stats(
+    t: np.ndarray, p_a: np.ndarray, delta_l: float, delta_h: float
+) -> dict[str, Any]:
     """Minimum of P_a (4.8), when it occurs, and the time spent below each threshold."""
     t = _as_time(t)
     p = np.asarray(p_a, dtype=float).reshape(-1)
     ok = np.isfinite(p)
     if not ok.any():
-        return {"min": None, "t_min": None, "final": None, "time_below_delta_l": None,
-                "time_below_delta_h": None}
+        return {
+            "min": None,
+            "t_min": None,
+            "final": None,
+            "time_below_delta_l": None,
+            "time_below_delta_h": None,
+        }
     i = int(np.nanargmin(np.where(ok, p, np.inf)))
     return {
         "min": _f(p[i]),
@@ -477,7 +484,9 @@ def manipulability_stats(t: np.ndarray, p_a: np.ndarray, delta_l: float, delta_h
 # --- stability --------------------------------------------------------------------------
 
 
-def envelope(t: np.ndarray, magnitude: np.ndarray, t_from: float, window: float) -> tuple[np.ndarray, np.ndarray]:
+def envelope(
+    t: np.ndarray, magnitude: np.ndarray, t_from: float, window: float
+) -> tuple[np.ndarray, np.ndarray]:
     """Peak of ``magnitude`` in consecutive windows from ``t_from``: (mid times, peaks)."""
     edges = np.arange(t_from, t[-1] + 1e-12, window)
     mids, peaks = [], []
@@ -504,8 +513,9 @@ def stability_verdict(
     exceeding ``blowup_factor`` times the largest desired change, is unstable. (2) After
     the input stops, the error norm's envelope (peaks per ``envelope_window``) is fitted
     by ``log A_k = a + lambda t_k`` from its largest value on (if that is the last
-    window: from the lowest value before it); ``lambda > growth_tol`` is unstable. (3) A peak below ``settle_abs`` is "stable, at rest"; a final-window RMS
-    below ``converged_fraction`` of the peak, or ``lambda < -growth_tol``, is "stable,
+    window: from the lowest value before it); ``lambda > growth_tol`` is unstable.
+    (3) A peak below ``settle_abs`` is "stable, at rest"; a final-window RMS below
+    ``converged_fraction`` of the peak, or ``lambda < -growth_tol``, is "stable,
     converging"; a final window that is still (peak-to-peak below ``settle_abs``) is
     "stable, at rest" with an offset. (4) Anything else (a sustained oscillation or
     drift) is "marginal", not stable.
@@ -531,7 +541,9 @@ def stability_verdict(
             first = int(np.argmax(fin))
             bad = np.nonzero(~fin[first:])[0]
             if bad.size:
-                return Verdict(False, "unstable", f"{name} became non-finite at t = {t[first + bad[0]]:.3f} s")
+                return Verdict(
+                    False, "unstable", f"{name} became non-finite at t = {t[first + bad[0]]:.3f} s"
+                )
     mag = np.linalg.norm(e, axis=1)
     scale = max(float(np.nanmax(np.linalg.norm(d, axis=1))) if np.isfinite(d).any() else 0.0, 0.01)
     limit = config.blowup_factor * scale
@@ -552,17 +564,28 @@ def stability_verdict(
         )
     mids, peaks = envelope(t, mag, t_stop, config.envelope_window)
     if peaks.size < 2:
-        return Verdict(None, "undetermined", "fewer than two envelope windows after the input stops")
+        return Verdict(
+            None, "undetermined", "fewer than two envelope windows after the input stops"
+        )
     a_peak = float(peaks.max())
     if a_peak <= config.settle_abs:
-        return Verdict(True, "stable, at rest", f"error stays below {config.settle_abs:g} m after the input stops (peak {a_peak:.3g} m)")
+        return Verdict(
+            True,
+            "stable, at rest",
+            f"error stays below {config.settle_abs:g} m after the input stops "
+            f"(peak {a_peak:.3g} m)",
+        )
     k = int(np.argmax(peaks))
     if k == peaks.size - 1:
         # Largest at the end: judge the rise from the lowest envelope value before it.
         k = int(np.argmin(peaks[:-1]))
     tail_m, tail_p = mids[k:], peaks[k:]
     floor = 0.1 * config.settle_abs  # keeps log() finite for an error that reached zero
-    slope = float(np.polyfit(tail_m, np.log(np.maximum(tail_p, floor)), 1)[0]) if tail_m.size >= 2 else 0.0
+    slope = (
+        float(np.polyfit(tail_m, np.log(np.maximum(tail_p, floor)), 1)[0])
+        if tail_m.size >= 2
+        else 0.0
+    )
     final = (t >= t[-1] - config.ss_window) & np.isfinite(mag)
     final_rms = float(np.sqrt(np.mean(mag[final] ** 2)))
     ratio = final_rms / a_peak
@@ -603,7 +626,9 @@ def _axes(v: np.ndarray) -> dict[str, float | None]:
     return {a: _f(x) for a, x in zip(AXES, v, strict=True)}
 
 
-def compute_metrics(data: dict[str, np.ndarray], config: MetricsConfig | None = None) -> dict[str, Any]:
+def compute_metrics(
+    data: dict[str, np.ndarray], config: MetricsConfig | None = None
+) -> dict[str, Any]:
     """All metrics of a run, as a JSON-ready dict (the content of ``metrics.json``).
 
     Args:
@@ -640,7 +665,7 @@ def compute_metrics(data: dict[str, np.ndarray], config: MetricsConfig | None = 
         for j in range(3)
     ]
     jumps = switch_jumps(t, base, ee_pos, force, cfg.switch_window)
-    watched = {k: data[k] for k in ("q", "ee_pos", "force") if k in data}
+    watched: dict[str, np.ndarray] = {k: data[k] for k in ("q", "ee_pos", "force") if k in data}
     verdict = stability_verdict(t, e, d, cfg.input_stop, cfg, watched)
     moving = np.isfinite(base) & (base > 0.5)
     return {
@@ -658,9 +683,15 @@ def compute_metrics(data: dict[str, np.ndarray], config: MetricsConfig | None = 
         "lag": {**_axes(lag_axes), "combined": _f(lag_all)},
         "settling_time": {
             **_axes(np.array(settle_axes)),
-            "norm": _f(settling_time(t, e, cfg.input_stop, cfg.settle_fraction, cfg.settle_abs, hold)),
+            "norm": _f(
+                settling_time(t, e, cfg.input_stop, cfg.settle_fraction, cfg.settle_abs, hold)
+            ),
         },
-        "force_ripple": {**_axes(ripple_axes), "combined": _f(ripple_all), "cutoff_hz": cfg.ripple_cutoff},
+        "force_ripple": {
+            **_axes(ripple_axes),
+            "combined": _f(ripple_all),
+            "cutoff_hz": cfg.ripple_cutoff,
+        },
         "base_switches": {
             "count": len(jumps),
             "max_velocity_jump": _f(max((j["velocity_jump"] or 0.0 for j in jumps), default=None)),

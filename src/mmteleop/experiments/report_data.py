@@ -46,7 +46,7 @@ FIGURES = {
 
 
 def read_run_config(run_dir: str | Path) -> dict[str, Any]:
-    """The parsed ``config.toml`` of a run folder ({} when the file is absent).
+    """Parse the ``config.toml`` of a run folder ({} when the file is absent).
 
     Raises:
         ConfigError: The file is not valid TOML.
@@ -65,8 +65,10 @@ def _table(cfg: Mapping[str, Any], key: str) -> dict[str, Any]:
     return dict(v) if isinstance(v, Mapping) else {}
 
 
-def metrics_config(cfg: Mapping[str, Any], overrides: Mapping[str, Any] | None = None) -> MetricsConfig:
-    """The :class:`MetricsConfig` of a run: ``[slave]`` thresholds, ``[metrics]``, overrides.
+def metrics_config(
+    cfg: Mapping[str, Any], overrides: Mapping[str, Any] | None = None
+) -> MetricsConfig:
+    """Build the :class:`MetricsConfig` of a run: ``[slave]``, ``[metrics]``, overrides.
 
     Raises:
         ConfigError: An unknown ``[metrics]`` key, a wrong type or a bad value (the key is
@@ -93,12 +95,14 @@ def cylinder_of(cfg: Mapping[str, Any]) -> tuple[float, float, float] | None:
         return None
     ok = isinstance(v, list | tuple) and len(v) == 3 and all(isinstance(x, int | float) for x in v)
     if not ok or v[2] <= 0:
-        raise ConfigError("scene.cylinder", f"expected [x, y, radius] in m with radius > 0, got {v!r}")
+        raise ConfigError(
+            "scene.cylinder", f"expected [x, y, radius] in m with radius > 0, got {v!r}"
+        )
     return float(v[0]), float(v[1]), float(v[2])
 
 
 def is_human_operated(cfg: Mapping[str, Any]) -> bool:
-    """True for case 7 style runs (see the module docstring)."""
+    """Tell whether a run is human-operated, case 7 style (see the module docstring)."""
     name = str(cfg.get("name", ""))
     kind = _table(cfg, "device").get("kind", "scripted")
     return name.startswith("case7") or kind != "scripted"

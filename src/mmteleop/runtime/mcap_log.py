@@ -70,7 +70,10 @@ MSGDEFS: dict[str, str] = {
         "std_msgs/Header header\ngeometry_msgs/Pose pose\n",
         [
             *_HDR_DEPS,
-            ("geometry_msgs/Pose", "geometry_msgs/Point position\ngeometry_msgs/Quaternion orientation\n"),
+            (
+                "geometry_msgs/Pose",
+                "geometry_msgs/Point position\ngeometry_msgs/Quaternion orientation\n",
+            ),
             ("geometry_msgs/Point", _POINT),
             ("geometry_msgs/Quaternion", _QUATERNION),
         ],
@@ -79,7 +82,10 @@ MSGDEFS: dict[str, str] = {
         "std_msgs/Header header\ngeometry_msgs/Twist twist\n",
         [
             *_HDR_DEPS,
-            ("geometry_msgs/Twist", "geometry_msgs/Vector3 linear\ngeometry_msgs/Vector3 angular\n"),
+            (
+                "geometry_msgs/Twist",
+                "geometry_msgs/Vector3 linear\ngeometry_msgs/Vector3 angular\n",
+            ),
             ("geometry_msgs/Vector3", _VECTOR3),
         ],
     ),
@@ -248,7 +254,7 @@ def _layout(topic: Topic, joint_names: Sequence[str]) -> _Layout:
 
 
 def _row_values(topic: Topic, cols: Mapping[str, np.ndarray]) -> np.ndarray:
-    """The float values of ``topic`` for every row, (n, k), in field order."""
+    """Collect the float values of ``topic`` for every row, (n, k), in field order."""
     if topic.name == "/arm/joint_states":
         return np.hstack([cols["q"][:, 3:10], cols["u_meas"][:, 2:9]])
     if topic.name == "/base/joint_states":
@@ -266,14 +272,22 @@ def _row_values(topic: Topic, cols: Mapping[str, np.ndarray]) -> np.ndarray:
     return np.hstack([cols[c].reshape(cols[c].shape[0], -1) for c in topic.columns])
 
 
-def _as_message(topic: Topic, stamp: tuple[int, int], vals: Sequence[float], joint_names: Sequence[str]) -> dict[str, Any]:
-    """The same message as a dict, for the one-time check against mcap-ros2-support."""
+def _as_message(
+    topic: Topic, stamp: tuple[int, int], vals: Sequence[float], joint_names: Sequence[str]
+) -> dict[str, Any]:
+    """Build the same message as a dict, for the check against mcap-ros2-support."""
     header = {"stamp": {"sec": stamp[0], "nanosec": stamp[1]}, "frame_id": topic.frame_id}
     v = [float(x) for x in vals]
     if topic.schema == "sensor_msgs/msg/JointState":
         names = joint_names[3:] if topic.name.startswith("/arm") else joint_names[:3]
         k = len(names)
-        return {"header": header, "name": list(names), "position": v[:k], "velocity": v[k:], "effort": []}
+        return {
+            "header": header,
+            "name": list(names),
+            "position": v[:k],
+            "velocity": v[k:],
+            "effort": [],
+        }
     if topic.schema == "geometry_msgs/msg/PoseStamped":
         return {
             "header": header,
@@ -283,9 +297,21 @@ def _as_message(topic: Topic, stamp: tuple[int, int], vals: Sequence[float], joi
             },
         }
     if topic.schema == "geometry_msgs/msg/TwistStamped":
-        return {"header": header, "twist": {"linear": dict(zip("xyz", v[:3], strict=True)), "angular": dict(zip("xyz", v[3:], strict=True))}}
+        return {
+            "header": header,
+            "twist": {
+                "linear": dict(zip("xyz", v[:3], strict=True)),
+                "angular": dict(zip("xyz", v[3:], strict=True)),
+            },
+        }
     if topic.schema == "geometry_msgs/msg/WrenchStamped":
-        return {"header": header, "wrench": {"force": dict(zip("xyz", v[:3], strict=True)), "torque": dict(zip("xyz", v[3:], strict=True))}}
+        return {
+            "header": header,
+            "wrench": {
+                "force": dict(zip("xyz", v[:3], strict=True)),
+                "torque": dict(zip("xyz", v[3:], strict=True)),
+            },
+        }
     return {
         "header": header,
         **{b: bool(x) for b, x in zip(_BOOLS, vals[:4], strict=True)},
@@ -364,7 +390,9 @@ class McapLogger:
         self.counts: dict[str, int] = {tp.name: 0 for tp in TOPICS}
         self._last_t = -np.inf
         self._stream: IO[bytes] = open(self.path, "wb")  # noqa: SIM115 (closed by close())
-        self._writer = _McapWriter(self._stream, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+        self._writer = _McapWriter(
+            self._stream, chunk_size=chunk_size, compression=CompressionType.ZSTD
+        )
         self._writer.start(profile="ros2", library="mmteleop mcap_log")
         schema_ids = {
             name: self._writer.register_schema(name=name, encoding="ros2msg", data=text.encode())
@@ -405,7 +433,9 @@ class McapLogger:
         enc = serialize_dynamic(topic.schema, MSGDEFS[topic.schema])[topic.schema]
         ref = enc(_as_message(topic, stamp, _pack_values(topic, vals), self.joint_names))
         if bytes(ref) != data:
-            raise McapLogError(f"CDR layout of {topic.schema} on {topic.name} disagrees with its schema")
+            raise McapLogError(
+                f"CDR layout of {topic.schema} on {topic.name} disagrees with its schema"
+            )
         self._checked.add(topic.name)
 
     def _write(self, t: float, values: Mapping[str, np.ndarray], i: int) -> None:
@@ -435,8 +465,9 @@ class McapLogger:
         return t >= self._last_t + self.period - 1e-9
 
     def write_row(self, row: Mapping[str, Any]) -> None:
-        """Log one row: ``t`` [s] and any recorder columns (a topic is written when all
-        its columns are present).
+        """Log one row: ``t`` [s] and any recorder columns.
+
+        A topic is written when all its columns are present.
 
         Raises:
             McapLogError: The logger is closed.
@@ -445,7 +476,9 @@ class McapLogger:
         if self.closed:
             raise McapLogError(f"McapLogger for '{self.path}' is closed")
         if "t" not in row:
-            raise InvalidInputError("row", "a mapping with 't' [s] and recorder columns", f"keys {sorted(row)}")
+            raise InvalidInputError(
+                "row", "a mapping with 't' [s] and recorder columns", f"keys {sorted(row)}"
+            )
         t = float(np.asarray(row["t"]).reshape(-1)[0])
         if not self._due(t):
             return
@@ -454,7 +487,7 @@ class McapLogger:
         self._last_t = t
 
     def write_timeseries(self, data: Mapping[str, np.ndarray]) -> None:
-        """Log every row of a saved time series (:func:`~mmteleop.runtime.recorder.load_timeseries`).
+        """Log every row of a saved time series (``recorder.load_timeseries``).
 
         Raises:
             InvalidInputError: ``t`` is missing or a column has a different length.

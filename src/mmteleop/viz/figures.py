@@ -35,7 +35,9 @@ FORCE = "tab:green"
 BASE = "tab:orange"
 
 
-def _figure(rows: int, cols: int = 1, size: tuple[float, float] = (8.0, 7.0)) -> tuple[Figure, np.ndarray]:
+def _figure(
+    rows: int, cols: int = 1, size: tuple[float, float] = (8.0, 7.0)
+) -> tuple[Figure, np.ndarray]:
     fig = Figure(figsize=size, layout="constrained")
     FigureCanvasAgg(fig)
     axs = np.atleast_1d(fig.subplots(rows, cols, sharex=True, squeeze=False)).reshape(rows, cols)
@@ -64,7 +66,9 @@ def _stop_line(ax: Axes, input_stop: float | None) -> None:
         ax.axvline(input_stop, color="0.5", ls=":", lw=1)
 
 
-def tracking_figure(data: Mapping[str, np.ndarray], title: str = "", input_stop: float | None = None) -> Figure:
+def tracking_figure(
+    data: Mapping[str, np.ndarray], title: str = "", input_stop: float | None = None
+) -> Figure:
     """Desired ``k1 p~*_e`` vs measured ``p~_e`` change [m] per axis, ee frame (4.13)."""
     t = np.asarray(data["t"], dtype=float)
     d, m = _col(data, "desired_change", 3), _col(data, "measured_change", 3)
@@ -81,7 +85,9 @@ def tracking_figure(data: Mapping[str, np.ndarray], title: str = "", input_stop:
     return fig
 
 
-def deviation_force_figure(data: Mapping[str, np.ndarray], title: str = "", input_stop: float | None = None) -> Figure:
+def deviation_force_figure(
+    data: Mapping[str, np.ndarray], title: str = "", input_stop: float | None = None
+) -> Figure:
     """Deviation ``desired - measured`` [m] and device force [N] per axis, base mode shaded.
 
     The deviation is in the ee frame, the force in the joystick frame (both as recorded);
@@ -120,7 +126,13 @@ def manipulability_figure(
     fig, axs = _figure(1, size=(8.0, 3.5))
     ax = axs[0, 0]
     ax.plot(t, p, color=DESIRED, label="P_a")
-    ax.step(t, np.where(np.isfinite(base), base, 0.0) * delta_h, where="post", color=BASE, label="base moving x delta_h")
+    ax.step(
+        t,
+        np.where(np.isfinite(base), base, 0.0) * delta_h,
+        where="post",
+        color=BASE,
+        label="base moving x delta_h",
+    )
     ax.axhline(delta_l, color="k", ls="--", lw=1, label=f"delta_l = {delta_l:.4g}")
     ax.axhline(delta_h, color="k", ls=":", lw=1, label=f"delta_h = {delta_h:.4g}")
     ax.set_xlabel("t [s]")
@@ -166,8 +178,10 @@ def path_figure(
 
 
 def pen_vs_ee_figure(data: Mapping[str, np.ndarray], title: str = "") -> Figure:
-    """Master (k1-scaled pen) vs slave end-effector change [m] per axis, ee frame, with the
-    base mode (indicator line) and the clutch (shaded while held) (Fig. 7.12)."""
+    """Master (k1-scaled pen) vs slave end-effector change [m] per axis (Fig. 7.12).
+
+    In the ee frame, with the base mode (indicator line) and the clutch (shaded while held).
+    """
     t = np.asarray(data["t"], dtype=float)
     d, m = _col(data, "desired_change", 3), _col(data, "measured_change", 3)
     base = _col(data, "base_moving", 1)[:, 0]
