@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from mcap.exceptions import McapError
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 from synthetic_run import synthetic_columns
@@ -23,6 +24,7 @@ from mmteleop.runtime.mcap_log import (
     TOPICS,
     McapLogError,
     McapLogger,
+    recover,
     stamp_of,
     write_mcap,
 )
@@ -194,6 +196,11 @@ def test_full_rate_22_s_run_writes_fast(tmp_path):
     assert sum(counts.values()) == 8 * 22001 == len(TOPICS) * cols["t"].size
 
 
+def _env() -> dict[str, str]:
+    src = str(Path(__file__).parents[1] / "src")
+    return {**os.environ, "PYTHONPATH": os.pathsep.join([src, os.environ.get("PYTHONPATH", "")])}
+
+
 CHILD = textwrap.dedent(
     """
     import sys, time
@@ -216,14 +223,8 @@ CHILD = textwrap.dedent(
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
 def test_interrupted_writer_leaves_a_finished_file(tmp_path, sig):
     path = tmp_path / "i.mcap"
-    env = {
-        **os.environ,
-        "PYTHONPATH": os.pathsep.join(
-            [str(Path(__file__).parents[1] / "src"), os.environ.get("PYTHONPATH", "")]
-        ),
-    }
     proc = subprocess.Popen(
-        [sys.executable, "-c", CHILD, str(path)], stdout=subprocess.PIPE, env=env, text=True
+        [sys.executable, "-c", CHILD, str(path)], stdout=subprocess.PIPE, env=_env(), text=True
     )
     try:
         assert proc.stdout is not None and proc.stdout.readline().strip() == "ready"
@@ -240,3 +241,48 @@ def test_interrupted_writer_leaves_a_finished_file(tmp_path, sig):
     assert n >= 200
     forces = [m.ros_msg.wrench.force.x for m in read_ros2_messages(str(path))]
     assert forces == [float(i) for i in range(n)]
+
+
+KILLED = textwrap.dedent(
+    """
+    import sys
+    import numpy as np
+    from mmteleop.runtime.mcap_log import McapLogger
+    log = McapLogger(sys.argv[1], joint_names=[f"j{i}" for i in range(10)], chunk_size=4096)
+    i = 0
+    while True:
+        log.write_row({"t": i * 0.001, "force": np.array([i, 0.0, 0.0])})
+        i += 1
+        if i == 5000:
+            print("ready", flush=True)
+    """
+)
+
+
+def test_hard_killed_writer_leaves_a_recoverable_file(tmp_path):
+    path, fixed = tmp_path / "k.mcap", tmp_path / "fixed.mcap"
+    proc = subprocess.Popen(
+        [sys.executable, "-c", KILLED, str(path)], stdout=subprocess.PIPE, env=_env(), text=True
+    )
+    try:
+        assert proc.stdout is not None and proc.stdout.readline().strip() == "ready"
+        proc.kill()
+        proc.wait(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    with open(path, "rb") as f, pytest.raises(McapError):
+        make_reader(f).get_summary()  # no footer: seeking readers refuse it
+    counts = recover(path, fixed)
+    n = counts["/master/force"]
+    # Everything up to the last completed 4 KiB chunk and 8 KiB write buffer survives.
+    assert n >= 4500
+    forces = [m.ros_msg.wrench.force.x for m in read_ros2_messages(str(fixed))]
+    assert forces == [float(i) for i in range(n)]
+
+
+def test_recover_copies_a_finished_file(run, tmp_path):
+    cols, path, counts = run
+    assert recover(path, tmp_path / "copy.mcap") == counts
+    with pytest.raises(InvalidInputError, match="argument 'out'"):
+        recover(path, path)

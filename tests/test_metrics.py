@@ -272,3 +272,24 @@ def test_bad_time_is_refused():
 def test_metrics_config_thresholds_out_of_order_are_refused():
     with pytest.raises(ConfigError, match="configuration 'delta_h': must exceed delta_l"):
         from_dict(MetricsConfig, {"delta_l": 0.05, "delta_h": 0.04})
+
+
+def _delayed_integrator(kT: float, T: float = 1.0, duration: float = 30.0) -> dict:
+    """m' = k (d(t) - m(t - T)): after the input stops, x' = -k x(t - T) with x = m."""
+    from synthetic_run import thesis_fixed_base_input
+
+    t = _t(duration)
+    d = thesis_fixed_base_input(t)
+    m = np.zeros_like(d)
+    lag_n, k = int(round(T / DT)), kT / T
+    for i in range(t.size - 1):
+        delayed = m[i - lag_n] if i >= lag_n else 0.0
+        m[i + 1] = m[i] + DT * k * (d[i] - delayed)
+    return {"t": t, "desired_change": d, "measured_change": m}
+
+
+@pytest.mark.parametrize("kT", [0.5, 1.3, 1.8, 2.5])
+def test_verdict_matches_the_delayed_integrator_bound(kT):
+    # REFERENCE.md: x' = -k x(t - T) is stable iff k T < pi / 2.
+    verdict = compute_metrics(_delayed_integrator(kT))["stability"]
+    assert verdict["stable"] is (kT < math.pi / 2), verdict["reason"]
