@@ -1,0 +1,98 @@
+"""The fused, compiled control step: geometry, base rule, method, limits.
+
+One call per period does everything of :meth:`SlaveController.step` after the input
+checks: one SVD with the base fixed (it serves P_a, its gradient and the pseudoinverse),
+two with the base moving. No I/O, no clock.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from mmteleop.control.slave import _diag as D
+from mmteleop.control.slave import config as C
+from mmteleop.control.slave._geometry import (
+    ARM0,
+    N_ARM,
+    ee_jacobian,
+    jbar_of,
+    pa_and_gradient,
+    sv_gradient,
+)
+from mmteleop.control.slave._linalg import svd
+from mmteleop.control.slave.base_rule import next_base_moving
+from mmteleop.control.slave.limits import acceleration_step, position_clamp, velocity_scale
+from mmteleop.control.slave.smooth import smooth_solve
+from mmteleop.control.slave.thesis import thesis_solve
+
+METHOD_SMOOTH, METHOD_THESIS = 0, 1
+
+
+@njit(cache=True)
+def control_step(q, tw, dt, u_prev, moving, method, p, dh, jtype, qidx, target, q_lo, q_hi, vmax, amax, u, active, diag):  # type: ignore[no-untyped-def]  # noqa: E501
+    """One period: fills ``u`` (9,), ``active`` (7,), ``diag``; returns (moving, P_a).
+
+    ``tw`` is the twist in the end-effector frame; (4.5) rotates it to the world frame.
+    """
+    n = 9
+    J = np.empty((6, 10))
+    R = np.empty((3, 3))
+    ee_jacobian(q, dh, jtype, qidx, target, J, R)
+    Ja = np.ascontiguousarray(J[:, ARM0:])
+    Ua, sa, Vta = svd(Ja)
+    colq_arm = np.arange(ARM0, ARM0 + N_ARM)
+    ds = sv_gradient(J, Ua, sa, Vta, colq_arm)
+    pa, gPa = pa_and_gradient(q, sa, ds)
+    diag[:] = 0.0
+    diag[D.D_P] = pa
+    diag[D.D_VSCALE] = 1.0
+    diag[D.D_ASCALE] = 1.0
+    xi = np.empty(6)
+    zero_twist = True
+    for r in range(6):
+        if tw[r] != 0.0:
+            zero_twist = False
+    for h in range(2):  # (4.5): xi* = blkdiag(R, R) xi_e*
+        for r in range(3):
+            acc = 0.0
+            for c in range(3):
+                acc += R[r, c] * tw[3 * h + c]
+            xi[3 * h + r] = acc
+    if not zero_twist:
+        new = next_base_moving(moving, pa, p[C.P_DELTA_L], p[C.P_DELTA_H])
+        if new != moving:
+            diag[D.D_SWITCHED] = 1.0
+        moving = new
+    Jb = np.empty((6, n))
+    jbar_of(J, q[2], moving, Jb)
+    colq_bar = np.empty(n, dtype=np.int64)
+    colq_bar[0] = -1
+    colq_bar[1] = 2
+    for k in range(N_ARM):
+        colq_bar[2 + k] = ARM0 + k
+    for k in range(N_ARM):
+        active[k] = 0
+    if method == METHOD_THESIS:
+        if zero_twist:  # 6.3.2: "if the velocity is zero, the control input is set to zero"
+            for i in range(n):
+                u[i] = 0.0
+            P = pa
+        else:
+            P = thesis_solve(q, xi, J, Jb, moving, Ua, sa, Vta, gPa, p, q_lo, q_hi, colq_bar, u, active, diag)  # noqa: E501
+    else:
+        P = smooth_solve(q, xi, J, Jb, moving, zero_twist, Ua, sa, Vta, gPa, p, q_lo, q_hi, vmax, amax, colq_bar, u, active, diag)  # noqa: E501
+    diag[D.D_P] = P
+    diag[D.D_VSCALE] = velocity_scale(u, vmax)
+    if p[C.P_LIMIT_ACC] > 0.0 and not zero_twist:
+        diag[D.D_ASCALE] = acceleration_step(u, u_prev, amax, dt)
+    diag[D.D_CLAMPED] = position_clamp(u, q, q_lo, q_hi, vmax, dt)
+    res = 0.0
+    if not zero_twist:
+        for r in range(6):
+            acc = -xi[r]
+            for i in range(n):
+                acc += Jb[r, i] * u[i]
+            res += acc * acc
+    diag[D.D_RESIDUAL] = np.sqrt(res)
+    return moving, pa

@@ -1,0 +1,156 @@
+"""The slave controller: desired end-effector twist -> control input u (thesis 4.1, 6.3.2).
+
+Example:
+    >>> import numpy as np
+    >>> from mmteleop.control.slave import SlaveConfig, SlaveController
+    >>> ctrl = SlaveController(SlaveConfig())
+    >>> q = ctrl.robot.q_home
+    >>> cmd = ctrl.step(q, np.array([0.05, 0, 0, 0, 0, 0]), 0.001)
+    >>> cmd.u.shape
+    (9,)
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from mmteleop.control.slave import _diag
+from mmteleop.control.slave._step import METHOD_SMOOTH, METHOD_THESIS, control_step
+from mmteleop.control.slave.config import SlaveConfig
+from mmteleop.errors import InvalidInputError
+from mmteleop.kinematics import MobileManipulator, check_vector
+
+MSG_DT = "a finite period > 0 in seconds"
+
+
+@dataclass(frozen=True)
+class SlaveCommand:
+    """The result of one control period.
+
+    Attributes:
+        u: Control input ``[v [m/s], omega [rad/s], qa1_dot..qa7_dot [rad/s]]`` (9,).
+        base_moving: Base state of the rule of 6.3.2 in this period.
+        manipulability: Arm manipulability P_a (4.8) at the measured q.
+        active_limits: Arm joint indices (0..6) whose joint-limit task is active.
+        diagnostics: See ``mmteleop.control.slave._diag.DIAG_NAMES``.
+    """
+
+    u: np.ndarray
+    base_moving: bool
+    manipulability: float
+    active_limits: tuple[int, ...]
+    diagnostics: dict[str, float] = field(default_factory=dict)
+
+
+def _vector(x: object, n: int, name: str, meaning: str) -> np.ndarray:
+    # Fast path for the 1 kHz loop: one dot product tells finiteness (an overflow to inf
+    # of a finite but huge vector falls through to the full check, which accepts it).
+    if type(x) is np.ndarray and x.dtype == np.float64 and x.shape == (n,):
+        if math.isfinite(float(x.dot(x))):
+            return x
+    return check_vector(x, n, name, meaning)
+
+
+class SlaveController:
+    """Hierarchical inverse differential kinematics of the mobile manipulator.
+
+    Holds only the base state of the hysteresis rule and the previous command (for the
+    acceleration limits); :meth:`step` is otherwise a pure function of its arguments.
+
+    Args:
+        config: Options; :class:`SlaveConfig` defaults if omitted.
+        robot: Kinematics; ``MobileManipulator.default()`` if None.
+    """
+
+    def __init__(self, config: SlaveConfig | None = None, robot: MobileManipulator | None = None):
+        self.config = config if config is not None else SlaveConfig()
+        self.config.validate()
+        self.robot = robot if robot is not None else MobileManipulator.default()
+        m = self.robot.model
+        self._p = self.config.packed()
+        self._method = METHOD_THESIS if self.config.method == "thesis" else METHOD_SMOOTH
+        self._dh = np.array([[r.a, r.alpha, r.d, r.theta] for r in m.dh])
+        self._jtype = self.robot._jtype
+        self._qidx = self.robot._qidx
+        self._target = self.robot.frame_row(self.config.ee_frame)
+        self._q_lo = np.ascontiguousarray(m.arm.position_lower, dtype=float)
+        self._q_hi = np.ascontiguousarray(m.arm.position_upper, dtype=float)
+        self._vmax = np.concatenate(
+            [[m.base.velocity_limit, m.base.angular_velocity_limit], m.arm.velocity_limit]
+        ).astype(float)
+        self._amax = np.concatenate(
+            [
+                [m.base.acceleration_limit, m.base.angular_acceleration_limit],
+                m.arm.acceleration_limit,
+            ]
+        ).astype(float)
+        self._u = np.zeros(9)
+        self._active = np.zeros(7, dtype=np.int64)
+        self._diag = np.zeros(_diag.N_DIAG)
+        self.reset()
+
+    @property
+    def velocity_limits(self) -> np.ndarray:
+        """Limits of |u| (9,) [m/s, rad/s, rad/s...]."""
+        return self._vmax.copy()
+
+    @property
+    def acceleration_limits(self) -> np.ndarray:
+        """Limits of |du/dt| (9,) [m/s^2, rad/s^2...]."""
+        return self._amax.copy()
+
+    @property
+    def base_moving(self) -> bool:
+        """Base state after the last step."""
+        return self._moving
+
+    def reset(self, base_moving: bool = False) -> None:
+        """Forget the previous command (the robot is at rest) and set the base state."""
+        self._moving = bool(base_moving)
+        self._u_prev = np.zeros(9)
+
+    def step(self, q: np.ndarray, twist_ee: np.ndarray, dt: float) -> SlaveCommand:
+        """One control period.
+
+        Args:
+            q: Measured configuration ``[x, y, phi, qa1..qa7]`` (10,) [m, m, rad, rad...].
+            twist_ee: Desired end-effector twist ``[v; omega]`` (6,) [m/s, rad/s] in the
+                ``ee_frame`` (conventions.md); rotated to the world frame by (4.5).
+            dt: Control period [s] (acceleration limits and the position guard).
+
+        Returns:
+            The command for this period.
+
+        Raises:
+            InvalidInputError: q or twist_ee not finite of the right shape, or a bad dt;
+                raised before anything is computed or any state changes.
+        """
+        qv = _vector(q, 10, "q", "[x, y, phi, qa1..qa7] in [m, m, rad, rad...]")
+        tw = _vector(twist_ee, 6, "twist_ee", "[vx, vy, vz, wx, wy, wz] in [m/s, rad/s]")
+        if type(dt) is not float:
+            try:
+                dt = float(dt)
+            except (TypeError, ValueError):
+                raise InvalidInputError("dt", MSG_DT, repr(dt)) from None
+        if not (math.isfinite(dt) and dt > 0.0):
+            raise InvalidInputError("dt", MSG_DT, repr(dt))
+        u = self._u
+        moving, pa = control_step(
+            qv, tw, dt, self._u_prev, self._moving, self._method, self._p, self._dh,
+            self._jtype, self._qidx, self._target, self._q_lo, self._q_hi, self._vmax,
+            self._amax, u, self._active, self._diag,
+        )  # fmt: skip
+        self._moving = moving
+        out = u.copy()
+        self._u_prev = out
+        act = self._active
+        return SlaveCommand(
+            u=out,
+            base_moving=moving,
+            manipulability=pa,
+            active_limits=tuple(i for i in range(7) if act[i]),
+            diagnostics=dict(zip(_diag.DIAG_NAMES, self._diag.tolist(), strict=True)),
+        )

@@ -1,0 +1,158 @@
+"""The default method: same priorities as (4.12), no chattering, no joint past a limit.
+
+1. Limit task as a smooth activation: ``a_i = smoothstep(1 - d_i / epsilon)`` of the
+   distance d_i to the nearer limit (0 outside the zone, 1 at the limit, C1). Column i
+   of the end-effector Jacobian is weighted by ``A_i = max(1 - a_i, weight_floor)``;
+   the task is solved in the weighted coordinates ``u = A y`` (weighted least norm), so
+   a joint hands its share of the end-effector motion to the others continuously as it
+   nears a limit. Activation depends on q only, never on the command, so there is no
+   in/out switching loop at the zone boundary.
+2. Hard limit task: velocity-damper bounds (:func:`limits.smooth_box`). A joint whose
+   weighted solution still breaks its bound is saturated at it and the end-effector
+   task is re-solved by the remaining joints (saturation in the null space, Flacco, De
+   Luca and Khatib 2012); at most 7 rounds.
+3. End-effector task by damped least squares, with Nakamura's damping that is zero
+   away from singularity and grows as sigma_min falls below ``damping_sigma0``: the
+   exact pseudoinverse solution wherever the arm is well conditioned, and bounded rates
+   near joints 2, 4, 6 = 0 instead of the thesis' forced rates.
+4. Null space: w1 ascends ``P = (1 - alpha) P_a + alpha pa_reference sigma_m/sigma_1
+   (Jbar)``: the whole-body term is the inverse condition number (1 best), not the w5
+   of (4.7) (0 best), which (4.10) would drive towards eccentric ellipsoids. w2 is
+   (4.11); w3 pushes a joint in the limit zone back out at ``kappa_limit a_i``.
+
+A zero twist gives u = 0 (no posture motion while the operator is not commanding),
+except for a joint beyond a limit, which the bounds move back in.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from mmteleop.control.slave import _diag as D
+from mmteleop.control.slave import config as C
+from mmteleop.control.slave._geometry import N_ARM, ratio_and_gradient, sv_gradient
+from mmteleop.control.slave._linalg import damping_squared, solve_with_null, svd
+from mmteleop.control.slave.limits import smooth_box
+
+_VIOLATION_TOL = 1e-12  # [rad/s]
+
+
+@njit(cache=True)
+def activation(d, eps):  # type: ignore[no-untyped-def]
+    """``smoothstep(1 - d / eps)``: 0 for d >= eps, 1 for d <= 0, C1 in between."""
+    if d >= eps:
+        return 0.0
+    if d <= 0.0:
+        return 1.0
+    x = 1.0 - d / eps
+    return x * x * (3.0 - 2.0 * x)
+
+
+@njit(cache=True)
+def smooth_solve(q, xi, J, Jb, moving, zero_twist, Ua, sa, Vta, gPa, p, q_lo, q_hi, vmax, amax, colq_bar, u, active, diag):  # type: ignore[no-untyped-def]  # noqa: E501
+    """Desired u (9,) of the smooth method into ``u``; active mask (7,); returns P."""
+    n = 9
+    eps = p[C.P_EPSILON]
+    lo = np.empty(n)
+    hi = np.empty(n)
+    smooth_box(q, q_lo, q_hi, vmax, amax, eps, p[C.P_LIMIT_ACC] > 0.0, lo, hi)
+    a = np.zeros(N_ARM)
+    for k in range(N_ARM):
+        qk = q[3 + k]
+        a[k] = activation(min(q_hi[k] - qk, qk - q_lo[k]), eps)
+        active[k] = 1 if a[k] > 0.0 else 0
+    P = diag[D.D_P]
+    if zero_twist:
+        for i in range(n):
+            u[i] = min(max(0.0, lo[i]), hi[i])  # recovery only
+        diag[D.D_SIGMA_MIN] = sa[sa.shape[0] - 1]
+        diag[D.D_RANK] = 6
+        return P
+    c = p[C.P_C_ALPHA]
+    Ub, sb, Vtb = Ua, sa, Vta
+    if moving:
+        Ub, sb, Vtb = svd(Jb)
+        ds = sv_gradient(J, Ub, sb, Vtb, colq_bar)
+        r, gr = ratio_and_gradient(sb, ds)
+        pref = p[C.P_PA_REF]
+        gP = c * pref * gr + (1.0 - c) * gPa
+        P = c * pref * r + (1.0 - c) * P
+    else:
+        gP = gPa
+    w = np.zeros(n)
+    k1 = p[C.P_KAPPA1]
+    kl = p[C.P_KAPPA_LIMIT]
+    for k in range(N_ARM):
+        qk = q[3 + k]
+        push = 1.0 if (qk - q_lo[k]) < (q_hi[k] - qk) else -1.0
+        w[2 + k] = k1 * gP[k] + kl * a[k] * push
+    k2 = p[C.P_KAPPA2]
+    w[4] -= k2 * q[5]
+    w[6] -= k2 * q[7]
+    A = np.ones(n)
+    floor = p[C.P_WEIGHT_FLOOR]
+    weighted = False
+    for k in range(N_ARM):
+        if a[k] > 0.0:
+            A[2 + k] = max(1.0 - a[k], floor)
+            weighted = True
+    sat = np.zeros(n, dtype=np.bool_)
+    usat = np.zeros(n)
+    Jw = np.empty((6, n))
+    xr = np.empty(6)
+    z = np.empty(n)
+    y = np.empty(n)
+    nsat = 0
+    lam2 = 0.0
+    smin = 0.0
+    rank = 0
+    for _it in range(N_ARM + 1):
+        for r in range(6):
+            acc = xi[r]
+            for i in range(n):
+                if sat[i]:
+                    Jw[r, i] = 0.0
+                    acc -= Jb[r, i] * usat[i]
+                else:
+                    Jw[r, i] = Jb[r, i] * A[i]
+            xr[r] = acc
+        if nsat == 0 and not weighted:
+            if moving:
+                U, s, Vt = Ub, sb, Vtb
+            else:
+                U, s = Ua, sa
+                Vt = np.zeros((6, n))
+                Vt[:, 2:] = Vta
+        else:
+            U, s, Vt = svd(Jw)
+        for i in range(n):
+            z[i] = 0.0 if sat[i] else w[i]
+        smin = s[s.shape[0] - 1]
+        lam2 = damping_squared(smin, p[C.P_SIGMA0], p[C.P_LAMBDA_MAX])
+        rank = solve_with_null(U, s, Vt, xr, z, lam2, p[C.P_RANK_EPS], y)
+        worst = -1
+        worst_v = _VIOLATION_TOL
+        for i in range(n):
+            if sat[i]:
+                u[i] = usat[i]
+                continue
+            u[i] = A[i] * y[i]
+            if i >= 2:
+                v = max(u[i] - hi[i], lo[i] - u[i])
+                if v > worst_v:
+                    worst_v = v
+                    worst = i
+        if worst < 0:
+            break
+        sat[worst] = True
+        usat[worst] = min(max(u[worst], lo[worst]), hi[worst])
+        nsat += 1
+    for k in range(N_ARM):
+        if sat[2 + k]:
+            active[k] = 1
+    diag[D.D_SATURATED] = nsat
+    diag[D.D_SIGMA_MIN] = smin
+    diag[D.D_DAMPING] = np.sqrt(lam2)
+    diag[D.D_RANK] = rank
+    return P
