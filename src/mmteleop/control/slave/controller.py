@@ -51,7 +51,14 @@ def _vector(x: object, n: int, name: str, meaning: str) -> np.ndarray:
     if type(x) is np.ndarray and x.dtype == np.float64 and x.shape == (n,):
         if math.isfinite(float(x.dot(x))):
             return x
-    return check_vector(x, n, name, meaning)
+    arr = check_vector(x, n, name, meaning) if not isinstance(x, np.ndarray) else x
+    expected = f"a finite array of shape ({n},) {meaning}"
+    if arr.shape != (n,) or arr.dtype.kind not in "fiu":
+        return check_vector(x, n, name, meaning)
+    bad = np.nonzero(~np.isfinite(arr))[0]
+    if bad.size:  # plain float in the message: "nan at index 9"
+        raise InvalidInputError(name, expected, f"{float(arr[bad[0]])!r} at index {bad[0]}")
+    return np.asarray(arr, dtype=float)
 
 
 class SlaveController:

@@ -87,7 +87,8 @@ def smooth_box(q, q_lo, q_hi, vmax, amax, epsilon, braking, lo, hi):  # type: ig
     linearly to 0 at the limit, so the joint approaches it exponentially and never
     reaches it) and, with ``braking``, by ``sqrt(2 amax d)``, the speed from which the
     joint can still stop within its acceleration limit. Beyond a limit the bound is
-    negative (recovery). Base entries are bounded by their speed limits only.
+    negative (recovery, at most vmax). Base entries are bounded by their speed limits
+    only.
     """
     for i in range(ARM0_U):
         lo[i] = -vmax[i]
@@ -104,5 +105,7 @@ def smooth_box(q, q_lo, q_hi, vmax, amax, epsilon, braking, lo, hi):  # type: ig
         l_ = -v * dl / epsilon
         if braking and dl > 0.0:
             l_ = max(l_, -np.sqrt(2.0 * amax[i] * dl))
-        hi[i] = min(max(h, -v), v)
-        lo[i] = min(max(l_, -v), v)
+        # No cap at +-vmax here: speed limits are met by the uniform scaling that
+        # follows, which keeps the direction; these bounds are about position only.
+        hi[i] = max(h, -v)
+        lo[i] = min(l_, v)

@@ -103,6 +103,7 @@ def smooth_solve(q, xi, J, Jb, moving, zero_twist, Ua, sa, Vta, gPa, p, q_lo, q_
     xr = np.empty(6)
     z = np.empty(n)
     y = np.empty(n)
+    zero = np.zeros(n)
     nsat = 0
     lam2 = 0.0
     smin = 0.0
@@ -126,18 +127,26 @@ def smooth_solve(q, xi, J, Jb, moving, zero_twist, Ua, sa, Vta, gPa, p, q_lo, q_
                 Vt[:, 2:] = Vta
         else:
             U, s, Vt = svd(Jw)
+        # Null-space preference in u (not in the weighted coordinates): a joint in the
+        # limit zone can still leave it at the full rate of w3; the end-effector task is
+        # solved for what remains, xr - Jbar z.
         for i in range(n):
             z[i] = 0.0 if sat[i] else w[i]
+        for r in range(6):
+            acc = 0.0
+            for i in range(n):
+                acc += Jb[r, i] * z[i]
+            xr[r] -= acc
         smin = s[s.shape[0] - 1]
         lam2 = damping_squared(smin, p[C.P_SIGMA0], p[C.P_LAMBDA_MAX])
-        rank = solve_with_null(U, s, Vt, xr, z, lam2, p[C.P_RANK_EPS], y)
+        rank = solve_with_null(U, s, Vt, xr, zero, lam2, p[C.P_RANK_EPS], y)
         worst = -1
         worst_v = _VIOLATION_TOL
         for i in range(n):
             if sat[i]:
                 u[i] = usat[i]
                 continue
-            u[i] = A[i] * y[i]
+            u[i] = A[i] * y[i] + z[i]
             if i >= 2:
                 v = max(u[i] - hi[i], lo[i] - u[i])
                 if v > worst_v:
