@@ -1,6 +1,6 @@
 """Per-step time of the slave controller: thesis, smooth, literal reference, (pink).
 
-Run: ``PYTHONPATH=src python benchmarks/bench_slave.py [--steps N]``.
+Run: ``PYTHONPATH=src python benchmarks/bench_slave.py [--steps N] [--behaviour]``.
 
 Every method steps through the same recorded closed-loop trajectory (stretch forward
 with a roll about the flange joint, base released and fixed several times, a joint in
@@ -75,7 +75,9 @@ def pink_stepper():  # type: ignore[no-untyped-def]
         model.upperPositionLimit[k] = m.arm.position_upper[k]
         model.velocityLimit[k] = m.arm.velocity_limit[k]
         model.appendBodyToJoint(jid, pin.Inertia.Random(), pin.SE3.Identity())
-        fixed = pin.SE3(np.eye(3), np.array([0, 0, r.d])) * pin.SE3(np.eye(3), np.array([r.a, 0, 0]))
+        fixed = pin.SE3(np.eye(3), np.array([0, 0, r.d])) * pin.SE3(
+            np.eye(3), np.array([r.a, 0, 0])
+        )
         placement = fixed * pin.SE3(pin.utils.rotate("x", r.alpha), np.zeros(3))
         parent = jid
     model.addFrame(pin.Frame("flange", parent, placement, pin.FrameType.OP_FRAME))
@@ -102,10 +104,40 @@ def pink_stepper():  # type: ignore[no-untyped-def]
     return step, solver
 
 
+def behaviour(limit_acceleration: bool, T: float = 20.0, dt: float = 0.01) -> None:
+    """The closed-loop numbers of docs/slave.md: thesis against smooth, same input."""
+    print(f"\nstretch 0.1 m/s + roll 0.2 rad/s, {T:.0f} s at {1 / dt:.0f} Hz, "
+          f"limit_acceleration={limit_acceleration}")  # fmt: skip
+    print(f"{'':10s} {'release s':>9s} {'min P_a/dl':>10s} {'end P_a/dl':>10s} {'switches':>8s} "
+          f"{'set chg':>7s} {'max |Jbar u - xi|':>17s} {'min margin rad':>14s}")  # fmt: skip
+    for method in ("thesis", "smooth"):
+        cfg = SlaveConfig(method=method, limit_acceleration=limit_acceleration)
+        ctrl = SlaveController(cfg)
+        q = MM.q_home.copy()
+        pa, mov, res, margin, changes, prev = [], [], [], np.inf, 0, ()
+        for _ in range(int(T / dt)):
+            F = MM.frames(q)
+            R, axis = F[-1][:3, :3], F[-2][:3, 2]
+            cmd = ctrl.step(q, np.r_[R.T @ np.array([0.1, 0, 0]), R.T @ (0.2 * axis)], dt)
+            pa.append(cmd.manipulability)
+            mov.append(cmd.base_moving)
+            res.append(cmd.diagnostics["residual"])
+            changes += cmd.active_limits != prev
+            prev = cmd.active_limits
+            q = q + MM.M(q) @ cmd.u * dt
+            margin = min(margin, np.min(MM.q_upper[3:] - q[3:]), np.min(q[3:] - MM.q_lower[3:]))
+        pa_a, mov_a = np.array(pa), np.array(mov)
+        first = int(np.argmax(mov_a))
+        print(f"{method:10s} {first * dt:9.2f} {pa_a[first:].min() / cfg.delta_l:10.3f} "
+              f"{pa_a[-1] / cfg.delta_l:10.3f} {int(np.sum(np.diff(mov_a.astype(int)) != 0)):8d} "
+              f"{changes:7d} {max(res):17.2e} {margin:14.3f}")  # fmt: skip
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--steps", type=int, default=2000, help="trajectory length")
     ap.add_argument("--repeat", type=int, default=5, help="passes over it per method")
+    ap.add_argument("--behaviour", action="store_true", help="also print the closed-loop table")
     args = ap.parse_args()
     qs, tws = trajectory(args.steps)
     rows = {}
@@ -140,6 +172,9 @@ def main() -> None:
         print(f"{name:38s} {med:10.1f} {p99:10.1f} {med / base:16.2f}")
     if pk is None:
         print("(pink not installed: pip install pin-pink daqp to add its row)")
+    if args.behaviour:
+        behaviour(False)
+        behaviour(True)
 
 
 if __name__ == "__main__":

@@ -37,9 +37,21 @@ def pinv_c1(A: np.ndarray) -> np.ndarray:
 class ThesisReference:
     """Literal slave step. Parameters as SlaveConfig's thesis defaults unless given."""
 
-    def __init__(self, *, delta_l: float, delta_h: float, c_alpha: float, kappa1: float,
-                 kappa2: float, epsilon: float, delta: float, singular_pa: float,
-                 singular_angle: float, singular_speed: float, grad_eps: float = 0.1) -> None:  # fmt: skip
+    def __init__(
+        self,
+        *,
+        delta_l: float,
+        delta_h: float,
+        c_alpha: float,
+        kappa1: float,
+        kappa2: float,
+        epsilon: float,
+        delta: float,
+        singular_pa: float,
+        singular_angle: float,
+        singular_speed: float,
+        grad_eps: float = 0.1,
+    ) -> None:
         m = load_robot()
         self.rows = [(r.a, r.alpha, r.d, r.theta, r.type) for r in m.dh]
         self.lo, self.hi = m.arm.position_lower, m.arm.position_upper

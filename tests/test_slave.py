@@ -38,14 +38,20 @@ def test_config_round_trips_through_configtools() -> None:
 @pytest.mark.parametrize(
     ("data", "message"),
     [
-        ({"method": "qp"}, "configuration 'method': expected one of ['smooth', 'thesis'], got 'qp'"),
+        (
+            {"method": "qp"},
+            "configuration 'method': expected one of ['smooth', 'thesis'], got 'qp'",
+        ),
         ({"delta": 0.5}, "configuration 'delta': must be < 0 rad/s (4.3), got 0.5"),
         (
             {"delta_l": 0.02, "delta_h": 0.01},
             "configuration 'delta_h': must exceed delta_l = 0.02 (hysteresis), got 0.01",
         ),
         ({"epsilon": 0.0}, "configuration 'epsilon': must be > 0 rad (4.2), got 0.0"),
-        ({"ee_frame": "arm_3"}, "configuration 'ee_frame': expected one of ['flange', 'arm_6'], got 'arm_3'"),
+        (
+            {"ee_frame": "arm_3"},
+            "configuration 'ee_frame': expected one of ['flange', 'arm_6'], got 'arm_3'",
+        ),
     ],
 )
 def test_config_errors_name_the_key(data: dict, message: str) -> None:
@@ -230,7 +236,9 @@ def test_bad_input_raises_before_anything_changes(q, tw, dt, message) -> None:  
     with pytest.raises(InvalidInputError) as e:
         ctrl.step(q, tw, dt)
     assert str(e.value) == message
-    np.testing.assert_array_equal(ctrl.step(good_q, good_tw, 0.01).u, ref.step(good_q, good_tw, 0.01).u)
+    np.testing.assert_array_equal(
+        ctrl.step(good_q, good_tw, 0.01).u, ref.step(good_q, good_tw, 0.01).u
+    )
 
 
 @pytest.mark.parametrize("method", METHODS)
@@ -257,3 +265,34 @@ def test_joint_outside_its_limits_is_moved_back_never_further(method: str) -> No
             assert np.all(dist_next[dist <= 0] <= 0.0)
             q = q_next
         assert np.all(q[3:] <= hi) and np.all(q[3:] >= lo)
+
+
+def test_thesis_singularity_rule_forces_joints_away_from_zero() -> None:
+    cfg = SlaveConfig(method="thesis", limit_acceleration=False)
+    q = MM.q_home.copy()
+    q[6] = -0.05  # elbow almost straight: P_a ~ 0
+    q[8] = 0.1  # wrist too
+    cmd = SlaveController(cfg).step(q, np.array([0.02, 0, 0, 0, 0, 0]), 0.01)
+    assert cmd.manipulability < cfg.thesis_singular_pa
+    assert cmd.u[5] == -cfg.thesis_singular_speed  # joint 4
+    assert cmd.u[7] == -cfg.thesis_singular_speed  # joint 6
+    assert abs(q[4]) > cfg.thesis_singular_angle and cmd.u[3] != -cfg.thesis_singular_speed
+
+
+def test_smooth_damps_near_singularity_and_stays_bounded() -> None:
+    # thresholds near zero keep the base fixed, so the arm alone meets the singularity
+    cfg = SlaveConfig(
+        limit_acceleration=False, kappa1=0.0, kappa2=0.0, delta_l=1e-12, delta_h=2e-12
+    )
+    q = MM.q_home.copy()
+    q[6] = -0.01
+    tw = np.array([0.05, 0, 0, 0, 0, 0])  # along the stretched arm: infeasible
+    cmd = SlaveController(cfg).step(q, tw, 0.01)
+    assert cmd.diagnostics["damping"] > 0.5 * cfg.damping_max
+    assert np.max(np.abs(cmd.u)) < 1.0  # no 1/sigma blow-up
+    undamped = SlaveController(SlaveConfig(method="thesis", **{
+        k: getattr(cfg, k)
+        for k in ("limit_acceleration", "kappa1", "kappa2", "delta_l", "delta_h")
+    }), ).step(q, tw, 0.01)  # fmt: skip
+    assert not cmd.base_moving and not undamped.base_moving
+    assert np.linalg.norm(cmd.u) < np.linalg.norm(undamped.u)

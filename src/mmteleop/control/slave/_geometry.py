@@ -101,7 +101,7 @@ def jbar_of(J, phi, moving, Jb):  # type: ignore[no-untyped-def]
 
 @njit(cache=True)
 def _dcol(J, cq, k, out):  # type: ignore[no-untyped-def]
-    """Derivative (6,) of column ``cq`` (a q index, revolute) of J w.r.t. arm q index k."""
+    """Return d(column cq of J)/d(q_k), (6,); cq a revolute q index, k an arm q index."""
     if cq > k:
         zk0, zk1, zk2 = J[3, k], J[4, k], J[5, k]
         for h in range(2):

@@ -30,7 +30,26 @@ METHOD_SMOOTH, METHOD_THESIS = 0, 1
 
 
 @njit(cache=True)
-def control_step(q, tw, dt, u_prev, moving, method, p, dh, jtype, qidx, target, q_lo, q_hi, vmax, amax, u, active, diag):  # type: ignore[no-untyped-def]  # noqa: E501
+def control_step(
+    q,
+    tw,
+    dt,
+    u_prev,
+    moving,
+    method,
+    p,
+    dh,
+    jtype,
+    qidx,
+    target,
+    q_lo,
+    q_hi,
+    vmax,
+    amax,
+    u,
+    active,
+    diag,
+):  # type: ignore[no-untyped-def]  # noqa: E501
     """One period: fills ``u`` (9,), ``active`` (7,), ``diag``; returns (moving, P_a).
 
     ``tw`` is the twist in the end-effector frame; (4.5) rotates it to the world frame.
@@ -79,9 +98,31 @@ def control_step(q, tw, dt, u_prev, moving, method, p, dh, jtype, qidx, target, 
                 u[i] = 0.0
             P = pa
         else:
-            P = thesis_solve(q, xi, J, Jb, moving, Ua, sa, Vta, gPa, p, q_lo, q_hi, colq_bar, u, active, diag)  # noqa: E501
+            P = thesis_solve(
+                q, xi, J, Jb, moving, Ua, sa, Vta, gPa, p, q_lo, q_hi, colq_bar, u, active, diag
+            )  # noqa: E501
     else:
-        P = smooth_solve(q, xi, J, Jb, moving, zero_twist, Ua, sa, Vta, gPa, p, q_lo, q_hi, vmax, amax, colq_bar, u, active, diag)  # noqa: E501
+        P = smooth_solve(
+            q,
+            xi,
+            J,
+            Jb,
+            moving,
+            zero_twist,
+            Ua,
+            sa,
+            Vta,
+            gPa,
+            p,
+            q_lo,
+            q_hi,
+            vmax,
+            amax,
+            colq_bar,
+            u,
+            active,
+            diag,
+        )  # noqa: E501
     diag[D.D_P] = P
     diag[D.D_VSCALE] = velocity_scale(u, vmax)
     if p[C.P_LIMIT_ACC] > 0.0 and not zero_twist:

@@ -15,7 +15,7 @@ from numba import njit
 
 @njit(cache=True)
 def next_base_moving(moving: bool, p_a: float, delta_l: float, delta_h: float) -> bool:
-    """The base state after one evaluation of the rule.
+    """Return the base state after one evaluation of the rule.
 
     Args:
         moving: Whether the base was moving in the previous period.
@@ -32,5 +32,5 @@ def next_base_moving(moving: bool, p_a: float, delta_l: float, delta_h: float) -
 
 
 def alpha_of(moving: bool, c_alpha: float) -> float:
-    """alpha of (4.9): ``c_alpha`` while the base moves, 0 while it is fixed."""
+    """Alpha of (4.9): ``c_alpha`` while the base moves, 0 while it is fixed."""
     return c_alpha if moving else 0.0

@@ -172,7 +172,7 @@ class SlaveConfig:
         )
 
     def packed(self) -> np.ndarray:
-        """The numeric options as the parameter vector of the compiled step."""
+        """Return the numeric options as the parameter vector of the compiled step."""
         p = np.zeros(N_PARAMS)
         p[P_DELTA_L] = self.delta_l
         p[P_DELTA_H] = self.delta_h

@@ -21,7 +21,7 @@ from mmteleop.control.slave import _diag
 from mmteleop.control.slave._step import METHOD_SMOOTH, METHOD_THESIS, control_step
 from mmteleop.control.slave.config import SlaveConfig
 from mmteleop.errors import InvalidInputError
-from mmteleop.kinematics import MobileManipulator, check_vector
+from mmteleop.kinematics import MobileManipulator
 
 MSG_DT = "a finite period > 0 in seconds"
 
@@ -34,7 +34,9 @@ class SlaveCommand:
         u: Control input ``[v [m/s], omega [rad/s], qa1_dot..qa7_dot [rad/s]]`` (9,).
         base_moving: Base state of the rule of 6.3.2 in this period.
         manipulability: Arm manipulability P_a (4.8) at the measured q.
-        active_limits: Arm joint indices (0..6) whose joint-limit task is active.
+        active_limits: Arm joint indices (0..6) whose joint-limit task is active: in
+            the thesis method those with d_i != 0 (4.2); in the smooth method those in
+            their limit zone (activation > 0) or saturated at a limit bound.
         diagnostics: See ``mmteleop.control.slave._diag.DIAG_NAMES``.
     """
 
@@ -46,19 +48,23 @@ class SlaveCommand:
 
 
 def _vector(x: object, n: int, name: str, meaning: str) -> np.ndarray:
-    # Fast path for the 1 kHz loop: one dot product tells finiteness (an overflow to inf
-    # of a finite but huge vector falls through to the full check, which accepts it).
+    """``x`` as a finite float array of shape (n,), or InvalidInputError naming ``name``."""
+    # Fast path for the 1 kHz loop: one dot product tells finiteness (a finite vector
+    # whose square overflows falls through to the full check, which accepts it).
     if type(x) is np.ndarray and x.dtype == np.float64 and x.shape == (n,):
         if math.isfinite(float(x.dot(x))):
             return x
-    arr = check_vector(x, n, name, meaning) if not isinstance(x, np.ndarray) else x
     expected = f"a finite array of shape ({n},) {meaning}"
-    if arr.shape != (n,) or arr.dtype.kind not in "fiu":
-        return check_vector(x, n, name, meaning)
+    try:
+        arr = np.asarray(x, dtype=float)
+    except (TypeError, ValueError):
+        raise InvalidInputError(name, expected, repr(x)) from None
+    if arr.shape != (n,):
+        raise InvalidInputError(name, expected, f"shape {arr.shape}")
     bad = np.nonzero(~np.isfinite(arr))[0]
-    if bad.size:  # plain float in the message: "nan at index 9"
+    if bad.size:
         raise InvalidInputError(name, expected, f"{float(arr[bad[0]])!r} at index {bad[0]}")
-    return np.asarray(arr, dtype=float)
+    return arr
 
 
 class SlaveController:

@@ -50,7 +50,27 @@ def activation(d, eps):  # type: ignore[no-untyped-def]
 
 
 @njit(cache=True)
-def smooth_solve(q, xi, J, Jb, moving, zero_twist, Ua, sa, Vta, gPa, p, q_lo, q_hi, vmax, amax, colq_bar, u, active, diag):  # type: ignore[no-untyped-def]  # noqa: E501
+def smooth_solve(
+    q,
+    xi,
+    J,
+    Jb,
+    moving,
+    zero_twist,
+    Ua,
+    sa,
+    Vta,
+    gPa,
+    p,
+    q_lo,
+    q_hi,
+    vmax,
+    amax,
+    colq_bar,
+    u,
+    active,
+    diag,
+):  # type: ignore[no-untyped-def]  # noqa: E501
     """Desired u (9,) of the smooth method into ``u``; active mask (7,); returns P."""
     n = 9
     eps = p[C.P_EPSILON]
