@@ -153,3 +153,26 @@ def test_reach_limit_moves_the_base_and_tracking_continues(method: str) -> None:
     # 1.2 m of end-effector travel, far beyond the fixed-base reach, tracked to 1 mm
     np.testing.assert_allclose(MM.fk(q)[:3, 3], p0 + v * T, atol=1e-3)
     assert MM.manipulability(q, "P_a") > 0.9 * ctrl.config.delta_l
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_reach_limit_with_acceleration_limits_keeps_tracking(method: str) -> None:
+    """Defaults: the acceleration ramps at the start and at each release cost a few
+    centimetres of lag (5.9 cm of it in the first second, from rest), after which the
+    end effector moves with the command."""
+    dt = 0.01
+    ctrl = SlaveController(SlaveConfig(method=method))
+    q = MM.q_home.copy()
+    p0 = MM.fk(q)[:3, 3].copy()
+    v = np.array([0.15, 0.0, 0.0])
+    err = []
+    for k in range(800):
+        R = MM.fk(q)[:3, :3]
+        cmd = ctrl.step(q, np.r_[R.T @ v, 0.0, 0.0, 0.0], dt)
+        q, _ = integrate(q, cmd.u, dt)
+        err.append(MM.fk(q)[:3, 3] - (p0 + v * (k + 1) * dt))
+    err_a = np.array(err)
+    assert cmd.base_moving and np.hypot(q[0], q[1]) > 0.5
+    assert np.max(np.abs(err_a)) < 0.1  # lag [m]
+    if method == "smooth":  # from 4 s on no further lag; the thesis' base keeps toggling
+        assert np.max(np.abs(err_a[-1] - err_a[400])) < 1e-3

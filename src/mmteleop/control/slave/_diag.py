@@ -26,6 +26,6 @@ DIAG_NAMES = (
     "velocity_scale",  # uniform factor of the velocity limits (1: none)
     "acceleration_scale",  # factor of the acceleration step (1: none)
     "clamped",  # entries cut by the final position guard
-    "residual",  # |Jbar u - xi| of the final command [m/s, rad/s mixed]
+    "residual",  # |J M u - xi| of the final command (base columns included) [mixed]
     "switched",  # 1 if the base rule toggled in this period
 )

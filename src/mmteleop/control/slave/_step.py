@@ -83,8 +83,12 @@ def control_step(
         if new != moving:
             diag[D.D_SWITCHED] = 1.0
         moving = new
-    Jb = np.empty((6, n))
-    jbar_of(J, q[2], moving, Jb)
+    Jf = np.empty((6, n))  # Jbar with the base columns: the physical twist of any u
+    jbar_of(J, q[2], True, Jf)
+    Jb = Jf.copy()
+    if not moving:
+        Jb[:, 0] = 0.0
+        Jb[:, 1] = 0.0
     colq_bar = np.empty(n, dtype=np.int64)
     colq_bar[0] = -1
     colq_bar[1] = 2
@@ -133,7 +137,7 @@ def control_step(
         for r in range(6):
             acc = -xi[r]
             for i in range(n):
-                acc += Jb[r, i] * u[i]
+                acc += Jf[r, i] * u[i]
             res += acc * acc
     diag[D.D_RESIDUAL] = np.sqrt(res)
     return moving, pa
