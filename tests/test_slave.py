@@ -296,3 +296,26 @@ def test_smooth_damps_near_singularity_and_stays_bounded() -> None:
     }), ).step(q, tw, 0.01)  # fmt: skip
     assert not cmd.base_moving and not undamped.base_moving
     assert np.linalg.norm(cmd.u) < np.linalg.norm(undamped.u)
+
+
+def test_fixed_base_option_never_moves_the_base():
+    # Thesis cases 1-3 run with the base fixed: a stretching twist must not release it.
+    import numpy as np
+
+    from mmteleop.control.slave import SlaveConfig, SlaveController
+    from mmteleop.kinematics import MobileManipulator
+
+    mm = MobileManipulator.default()
+    ctrl = SlaveController(SlaveConfig(allow_base_motion=False), robot=mm)
+    ctrl.reset(base_moving=True)
+    assert not ctrl.base_moving
+    q = mm.q_home.copy()
+    for _ in range(3000):  # 3 s at 1 kHz, pulling the flange away from the base
+        tw = np.zeros(6)
+        T = mm.fk(q)
+        tw[:3] = T[:3, :3].T @ np.array([0.15, 0.0, 0.0])
+        cmd = ctrl.step(q, tw, 1e-3)
+        assert not cmd.base_moving
+        assert cmd.u[0] == 0.0 and cmd.u[1] == 0.0
+        q = q + mm.M(q) @ cmd.u * 1e-3
+    assert cmd.manipulability < SlaveConfig().delta_l  # it would have released the base

@@ -106,6 +106,8 @@ class SlaveConfig:
         limit_acceleration: Respect the acceleration limits of robot.toml over one
             period (uniform interpolation from the previous command). A stop (zero
             twist) is exempt: zero is always commanded at once.
+        allow_base_motion: False keeps the base fixed whatever P_a does: the "fixed
+            robot base" of thesis cases 1-3 (section 7.3.1).
     """
 
     method: Literal["smooth", "thesis"] = "smooth"
@@ -127,6 +129,7 @@ class SlaveConfig:
     thesis_singular_angle: float = 0.15
     thesis_singular_speed: float = 0.2
     limit_acceleration: bool = True
+    allow_base_motion: bool = True
 
     def validate(self) -> None:
         """Range checks; raises ConfigError naming the key."""
@@ -174,7 +177,8 @@ class SlaveConfig:
     def packed(self) -> np.ndarray:
         """Return the numeric options as the parameter vector of the compiled step."""
         p = np.zeros(N_PARAMS)
-        p[P_DELTA_L] = self.delta_l
+        # a release threshold below any P_a keeps the base fixed (cases 1-3)
+        p[P_DELTA_L] = self.delta_l if self.allow_base_motion else -np.inf
         p[P_DELTA_H] = self.delta_h
         p[P_C_ALPHA] = self.c_alpha
         p[P_KAPPA1] = self.kappa1

@@ -122,7 +122,7 @@ class SlaveController:
 
     def reset(self, base_moving: bool = False) -> None:
         """Forget the previous command (the robot is at rest) and set the base state."""
-        self._moving = bool(base_moving)
+        self._moving = bool(base_moving) and self.config.allow_base_motion
         self._u_prev = np.zeros(9)
 
     def step(self, q: np.ndarray, twist_ee: np.ndarray, dt: float) -> SlaveCommand:
@@ -158,6 +158,11 @@ class SlaveController:
         )  # fmt: skip
         self._moving = moving
         out = u.copy()
+        if not self.config.allow_base_motion:
+            # a base that may never move is exact, not 1e-19 m/s of solver round-off
+            # (with motion allowed, a fixed base may still be braking at its limit)
+            out[0] = 0.0
+            out[1] = 0.0
         self._u_prev = out
         act = self._active
         return SlaveCommand(
