@@ -38,12 +38,14 @@ def test_fk_of_every_frame_matches_mujoco(mm, mj):
             sid = model.site(name).id
             assert_close(data.site_xpos[sid], F[i][:3, 3], 1e-9, f"position of {name}")
             assert_close(data.site_xmat[sid].reshape(3, 3), F[i][:3, :3], 1e-9, f"rotation of {name}")
-        sid = model.site("flange").id
-        assert_close(data.site_xpos[sid], mm.fk(q)[:3, 3], 1e-9, "flange position")
-        assert_close(data.site_xmat[sid].reshape(3, 3), mm.fk(q)[:3, :3], 1e-9, "flange rotation")
+        for frame in ("flange", "ee"):
+            sid = model.site(frame).id
+            T = mm.fk(q, frame)
+            assert_close(data.site_xpos[sid], T[:3, 3], 1e-9, f"{frame} position")
+            assert_close(data.site_xmat[sid].reshape(3, 3), T[:3, :3], 1e-9, f"{frame} rotation")
 
 
-@pytest.mark.parametrize("frame", ["flange", "arm_6"])
+@pytest.mark.parametrize("frame", ["flange", "arm_6", "ee"])
 def test_jacobian_matches_mujoco(mm, mj, frame):
     model, data = mj
     jp = np.zeros((3, model.nv))
@@ -173,6 +175,12 @@ def test_unknown_measure_and_frame_are_refused(mm):
         mm.manipulability(mm.q_home, "w7")
     with pytest.raises(InvalidInputError, match="argument 'frame': expected one of"):
         mm.fk(mm.q_home, "hand")
+
+
+def test_ee_frame_is_world_aligned_at_home(mm):
+    # robot.toml [ee]: the flange turned so its axes point like the world's at home
+    R = mm.fk(mm.q_home, "ee")[:3, :3]
+    assert np.degrees(np.arccos((np.trace(R) - 1) / 2)) < 3.0
 
 
 def test_public_surface():

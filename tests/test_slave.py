@@ -50,7 +50,7 @@ def test_config_round_trips_through_configtools() -> None:
         ({"epsilon": 0.0}, "configuration 'epsilon': must be > 0 rad (4.2), got 0.0"),
         (
             {"ee_frame": "arm_3"},
-            "configuration 'ee_frame': expected one of ['flange', 'arm_6'], got 'arm_3'",
+            "configuration 'ee_frame': expected one of ['ee', 'flange', 'arm_6'], got 'arm_3'",
         ),
     ],
 )
@@ -61,7 +61,7 @@ def test_config_errors_name_the_key(data: dict, message: str) -> None:
 
 
 def test_default_thresholds_follow_the_derivation() -> None:
-    cfg = SlaveConfig()
+    cfg = SlaveConfig(ee_frame="flange")
     assert cfg.delta_h == pytest.approx(0.70 * PA_BEST)
     assert cfg.delta_l / cfg.delta_h == pytest.approx(0.036 / 0.042)
     # home is fixed-base with margin; a stretched elbow falls below delta_l
@@ -86,7 +86,7 @@ def test_command_is_a_frozen_value() -> None:
 
 
 @pytest.mark.parametrize("method", METHODS)
-@pytest.mark.parametrize("frame", ["flange", "arm_6"])
+@pytest.mark.parametrize("frame", ["ee", "flange", "arm_6"])
 def test_feasible_twist_is_met_exactly(method: str, frame: str) -> None:
     cfg = SlaveConfig(method=method, ee_frame=frame, kappa1=0.0, kappa2=0.0,
                       kappa_limit=0.0, limit_acceleration=False)  # fmt: skip
@@ -115,8 +115,8 @@ def test_null_space_terms_never_change_the_twist(method: str) -> None:
         q = near_home(rng)
         tw = rng.normal(size=6) * 0.03
         moving = bool(i % 2)
-        c0 = SlaveController(SlaveConfig(kappa1=0.0, kappa2=0.0, kappa_limit=0.0, **base))
-        c1 = SlaveController(SlaveConfig(kappa1=50.0, kappa2=2.0, **base))
+        c0 = SlaveController(SlaveConfig(ee_frame="flange", kappa1=0.0, kappa2=0.0, kappa_limit=0.0, **base))
+        c1 = SlaveController(SlaveConfig(ee_frame="flange", kappa1=50.0, kappa2=2.0, **base))
         c0.reset(moving)
         c1.reset(moving)
         a, b = c0.step(q, tw, 0.001), c1.step(q, tw, 0.001)
@@ -134,8 +134,8 @@ def test_thesis_and_smooth_agree_without_limits_and_null_space() -> None:
     for _ in range(50):
         q = near_home(rng)
         tw = rng.normal(size=6) * 0.03
-        a = SlaveController(SlaveConfig(method="thesis", **common)).step(q, tw, 0.001)
-        b = SlaveController(SlaveConfig(method="smooth", **common)).step(q, tw, 0.001)
+        a = SlaveController(SlaveConfig(ee_frame="flange", method="thesis", **common)).step(q, tw, 0.001)
+        b = SlaveController(SlaveConfig(ee_frame="flange", method="smooth", **common)).step(q, tw, 0.001)
         if a.active_limits or b.active_limits or b.diagnostics["damping"] > 0:
             continue
         np.testing.assert_allclose(a.u, b.u, atol=1e-10)  # both are the pseudoinverse solution
@@ -143,7 +143,7 @@ def test_thesis_and_smooth_agree_without_limits_and_null_space() -> None:
 
 @pytest.mark.parametrize("method", METHODS)
 def test_velocity_limit_scales_uniformly(method: str) -> None:
-    ctrl = SlaveController(SlaveConfig(method=method, kappa1=0, kappa2=0, limit_acceleration=False))
+    ctrl = SlaveController(SlaveConfig(ee_frame="flange", method=method, kappa1=0, kappa2=0, limit_acceleration=False))
     q = MM.q_home
     tw = np.array([3.0, -1.0, 2.0, 0.0, 0.0, 0.0])  # far too fast for 2 rad/s joints
     cmd = ctrl.step(q, tw, 0.001)
@@ -158,7 +158,7 @@ def test_velocity_limit_scales_uniformly(method: str) -> None:
 
 @pytest.mark.parametrize("method", METHODS)
 def test_acceleration_limits_hold_over_one_period(method: str) -> None:
-    ctrl = SlaveController(SlaveConfig(method=method))
+    ctrl = SlaveController(SlaveConfig(ee_frame="flange", method=method))
     rng = np.random.default_rng(13)
     q, dt = MM.q_home.copy(), 0.01
     prev = np.zeros(9)
@@ -175,7 +175,7 @@ def test_acceleration_limits_hold_over_one_period(method: str) -> None:
 
 
 def test_thesis_zero_twist_gives_zero_u() -> None:
-    ctrl = SlaveController(SlaveConfig(method="thesis"))
+    ctrl = SlaveController(SlaveConfig(ee_frame="flange", method="thesis"))
     q = MM.q_home.copy()
     for _ in range(20):  # get moving first
         cmd = ctrl.step(q, np.array([0.05, 0, 0, 0, 0, 0.1]), 0.01)
@@ -186,7 +186,7 @@ def test_thesis_zero_twist_gives_zero_u() -> None:
 
 
 def test_smooth_zero_twist_does_not_drift() -> None:
-    ctrl = SlaveController(SlaveConfig())
+    ctrl = SlaveController(SlaveConfig(ee_frame="flange"))
     q = MM.q_home.copy()
     q[3:] += np.array([0.2, 0.3, -0.4, 0.1, 0.5, -0.2, 0.3])  # posture terms would act
     for _ in range(50):
@@ -197,7 +197,7 @@ def test_smooth_zero_twist_does_not_drift() -> None:
 
 @pytest.mark.parametrize("method", METHODS)
 def test_zero_twist_leaves_the_base_state(method: str) -> None:
-    ctrl = SlaveController(SlaveConfig(method=method))
+    ctrl = SlaveController(SlaveConfig(ee_frame="flange", method=method))
     ctrl.reset(base_moving=True)
     cmd = ctrl.step(MM.q_home, np.zeros(6), 0.01)  # P_a(home) > delta_h, but idle
     assert cmd.base_moving is True
@@ -228,8 +228,8 @@ def test_zero_twist_leaves_the_base_state(method: str) -> None:
     ],
 )  # fmt: skip
 def test_bad_input_raises_before_anything_changes(q, tw, dt, message) -> None:  # type: ignore[no-untyped-def]
-    ctrl = SlaveController(SlaveConfig(method="thesis"))
-    ref = SlaveController(SlaveConfig(method="thesis"))
+    ctrl = SlaveController(SlaveConfig(ee_frame="flange", method="thesis"))
+    ref = SlaveController(SlaveConfig(ee_frame="flange", method="thesis"))
     good_q, good_tw = MM.q_home.copy(), np.array([0.05, 0, 0, 0, 0, 0])
     ctrl.step(good_q, good_tw, 0.01)
     ref.step(good_q, good_tw, 0.01)
@@ -246,7 +246,7 @@ def test_joint_outside_its_limits_is_moved_back_never_further(method: str) -> No
     rng = np.random.default_rng(14)
     hi, lo = MM.q_upper[3:], MM.q_lower[3:]
     for trial in range(60):
-        ctrl = SlaveController(SlaveConfig(method=method))
+        ctrl = SlaveController(SlaveConfig(ee_frame="flange", method=method))
         q = near_home(rng)
         j = trial % 7
         over = rng.uniform(0.01, 0.2)
@@ -268,7 +268,7 @@ def test_joint_outside_its_limits_is_moved_back_never_further(method: str) -> No
 
 
 def test_thesis_singularity_rule_forces_joints_away_from_zero() -> None:
-    cfg = SlaveConfig(method="thesis", limit_acceleration=False)
+    cfg = SlaveConfig(ee_frame="flange", method="thesis", limit_acceleration=False)
     q = MM.q_home.copy()
     q[6] = -0.05  # elbow almost straight: P_a ~ 0
     q[8] = 0.1  # wrist too
@@ -281,7 +281,7 @@ def test_thesis_singularity_rule_forces_joints_away_from_zero() -> None:
 
 def test_smooth_damps_near_singularity_and_stays_bounded() -> None:
     # thresholds near zero keep the base fixed, so the arm alone meets the singularity
-    cfg = SlaveConfig(
+    cfg = SlaveConfig(ee_frame="flange", 
         limit_acceleration=False, kappa1=0.0, kappa2=0.0, delta_l=1e-12, delta_h=2e-12
     )
     q = MM.q_home.copy()
@@ -290,7 +290,7 @@ def test_smooth_damps_near_singularity_and_stays_bounded() -> None:
     cmd = SlaveController(cfg).step(q, tw, 0.01)
     assert cmd.diagnostics["damping"] > 0.5 * cfg.damping_max
     assert np.max(np.abs(cmd.u)) < 1.0  # no 1/sigma blow-up
-    undamped = SlaveController(SlaveConfig(method="thesis", **{
+    undamped = SlaveController(SlaveConfig(ee_frame="flange", method="thesis", **{
         k: getattr(cfg, k)
         for k in ("limit_acceleration", "kappa1", "kappa2", "delta_l", "delta_h")
     }), ).step(q, tw, 0.01)  # fmt: skip
@@ -312,7 +312,7 @@ def test_fixed_base_option_never_moves_the_base():
     q = mm.q_home.copy()
     for _ in range(3000):  # 3 s at 1 kHz, pulling the flange away from the base
         tw = np.zeros(6)
-        T = mm.fk(q)
+        T = mm.fk(q, "ee")
         tw[:3] = T[:3, :3].T @ np.array([0.15, 0.0, 0.0])
         cmd = ctrl.step(q, tw, 1e-3)
         assert not cmd.base_moving

@@ -25,7 +25,7 @@ def integrate(q: np.ndarray, u: np.ndarray, dt: float) -> tuple[np.ndarray, np.n
 def test_random_walk_never_passes_a_limit(method: str, seed: int) -> None:
     """10 000 steps of random, often infeasible twists: limits always hold."""
     rng = np.random.default_rng(seed)
-    ctrl = SlaveController(SlaveConfig(method=method))
+    ctrl = SlaveController(SlaveConfig(ee_frame="flange", method=method))
     vmax = ctrl.velocity_limits
     q = MM.q_home.copy()
     dt = 0.01
@@ -52,7 +52,7 @@ def stretch_and_roll(method: str, T: float = 20.0, dt: float = 0.01, **kw):  # t
     flange joint qa7 into its limit zone after about 15 s, where the others must take
     over: the limit task's behaviour at the zone boundary shows.
     """
-    ctrl = SlaveController(SlaveConfig(method=method, **kw))
+    ctrl = SlaveController(SlaveConfig(ee_frame="flange", method=method, **kw))
     q = MM.q_home.copy()
     log = {
         "pa": [],
@@ -140,7 +140,7 @@ def test_base_rule_switches_exactly_at_the_thresholds(method: str) -> None:
 @pytest.mark.parametrize("method", METHODS)
 def test_reach_limit_moves_the_base_and_tracking_continues(method: str) -> None:
     dt = 0.01
-    ctrl = SlaveController(SlaveConfig(method=method, limit_acceleration=False))
+    ctrl = SlaveController(SlaveConfig(ee_frame="flange", method=method, limit_acceleration=False))
     q = MM.q_home.copy()
     p0 = MM.fk(q)[:3, 3].copy()
     v = np.array([0.15, 0.0, 0.0])
@@ -161,7 +161,7 @@ def test_reach_limit_with_acceleration_limits_keeps_tracking(method: str) -> Non
     centimetres of lag (5.9 cm of it in the first second, from rest), after which the
     end effector moves with the command."""
     dt = 0.01
-    ctrl = SlaveController(SlaveConfig(method=method))
+    ctrl = SlaveController(SlaveConfig(ee_frame="flange", method=method))
     q = MM.q_home.copy()
     p0 = MM.fk(q)[:3, 3].copy()
     v = np.array([0.15, 0.0, 0.0])

@@ -31,7 +31,7 @@ def test_thesis_method_matches_the_literal_transcription(kappa1: float) -> None:
     With kappa1 > 0 the reference's forward difference (6.6) is biased by O(eps); with a
     tiny eps it converges to the exact gradient method="thesis" uses.
     """
-    cfg = SlaveConfig(method="thesis", kappa1=kappa1, limit_acceleration=False)
+    cfg = SlaveConfig(ee_frame="flange", method="thesis", kappa1=kappa1, limit_acceleration=False)
     ctrl = SlaveController(cfg)
     ref = reference(cfg, grad_eps=1e-7 if kappa1 else 0.1)
     rng = np.random.default_rng(20)
@@ -54,7 +54,7 @@ def test_thesis_method_matches_the_literal_transcription(kappa1: float) -> None:
 
 def test_forward_difference_of_the_thesis_is_biased() -> None:
     """The eps = 0.1 gradient (6.6) differs from the exact one by O(eps)."""
-    cfg = SlaveConfig(method="thesis")
+    cfg = SlaveConfig(ee_frame="flange", method="thesis")
     q = MM.q_home.copy()
     q[6] = -1.0
     g_fd = reference(cfg).grad_P(q, False)

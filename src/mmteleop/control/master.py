@@ -129,7 +129,7 @@ class MasterConfig:
     velocity_window: int = 10
     frame: Frame = "ee"
     max_force: float = 3.3
-    ee_frame: str = "flange"
+    ee_frame: str = "ee"
     max_jump: float = 0.212
     session: int = 0
 

@@ -86,9 +86,10 @@ class MobileManipulator:
         frame_names: Names of the frames returned by :meth:`frames`, one per DH row.
     """
 
-    #: Frames that :meth:`fk` and :meth:`jacobian` accept by name.
+    #: Frames that :meth:`fk` and :meth:`jacobian` accept by name (besides DH row names).
     FLANGE = "flange"
     ARM_6 = "arm_6"
+    EE = "ee"
 
     def __init__(self, model: RobotModel) -> None:
         self.model = model
@@ -114,6 +115,10 @@ class MobileManipulator:
         # of arm joint 6 (the thesis' reference frame, section 6.2.2).
         self._frame_row = {self.FLANGE: len(rows) - 1}
         self._frame_row.update({r.name: i for i, r in enumerate(rows)})
+        # ee: a fixed rotation of a DH frame (robot.toml [ee]); same origin, so its
+        # geometric Jacobian in the world frame is its parent's.
+        self._frame_row[self.EE] = self._frame_row[model.ee.parent]
+        self.R_parent_ee = model.ee.R_parent_ee
 
     @classmethod
     def default(cls) -> MobileManipulator:
@@ -167,13 +172,21 @@ class MobileManipulator:
         )
 
     def fk(self, q: object, frame: str = FLANGE) -> np.ndarray:
-        """World pose (4, 4) of ``frame`` (default the flange, ``T_g^n`` of (3.43))."""
-        return self.frames(q)[self.frame_row(frame)]
+        """World pose (4, 4) of ``frame`` (default the flange, ``T_g^n`` of (3.43)).
+
+        ``"ee"`` is the shared end-effector frame: its parent DH frame turned by the
+        fixed rotation of robot.toml ``[ee]``.
+        """
+        T = self.frames(q)[self.frame_row(frame)]
+        if frame == self.EE:
+            T[:3, :3] = T[:3, :3] @ self.R_parent_ee
+        return T
 
     def jacobian(self, q: object, frame: str = FLANGE) -> np.ndarray:
         """Geometric Jacobian (6, 10) of ``frame`` in the world frame, (3.27)/(3.28).
 
-        Rows ``[v; omega]``; columns follow ``q``.
+        Rows ``[v; omega]``; columns follow ``q``. ``"ee"`` shares the flange's origin,
+        so its world-frame Jacobian is the flange's.
         """
         F = self.frames(q)
         return _chain.chain_jacobian(F, self._jtype, self._qidx, self.nq, self.frame_row(frame))

@@ -4,7 +4,8 @@ Generated, never edited by hand: ``mmteleop model export --format mjcf``. The tr
 the base as planar joints (``base_x``, ``base_y`` slides; ``base_yaw`` hinge, all about
 their body's z, which is world x, y and z), then the seven arm hinges. A site per DH
 frame carries that frame's name (``arm_6`` is the thesis' reference frame, section
-6.2.2); ``flange`` is the last DH frame. Arm and base joints have a motor actuator each
+6.2.2); ``flange`` is the last DH frame; ``ee`` is the shared end-effector frame of
+robot.toml ``[ee]``. Arm and base joints have a motor actuator each
 (torque / force), bounded by the effort limits, so a plant can run its own low-level
 controller (4.19). The floor lies ``base.frame_height`` below the base frame.
 
@@ -152,6 +153,28 @@ def mjcf_string(model: RobotModel | None = None, *, timestep: float = 0.001) -> 
         quat=fmt(quat_wxyz(last.T_body_frame)),
         size="0.02",
         rgba="0.2 0.8 0.2 1",
+        group="2",
+    )
+
+    # the shared end-effector frame: its parent DH frame turned by robot.toml [ee]
+    T_ee = np.eye(4)
+    T_ee[:3, :3] = m.ee.R_parent_ee
+    parent_site = last.T_body_frame if m.ee.parent == "flange" else None
+    if parent_site is None:
+        ee_body = next(b for b in bodies if b.name == m.ee.parent)
+        ee_parent = next(e for e in root.iter("body") if e.get("name") == m.ee.parent)
+        parent_site = ee_body.T_body_frame
+    else:
+        ee_parent = parent
+    T = parent_site @ T_ee
+    ET.SubElement(
+        ee_parent,
+        "site",
+        name="ee",
+        pos=fmt(T[:3, 3]),
+        quat=fmt(quat_wxyz(T)),
+        size="0.015",
+        rgba="0.2 0.4 1 1",
         group="2",
     )
 

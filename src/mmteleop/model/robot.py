@@ -99,6 +99,29 @@ class OmniParams:
 
 
 @dataclass(frozen=True)
+class EEParams:
+    """The shared end-effector frame: a fixed rotation of a DH frame.
+
+    Attributes:
+        parent: Name of the DH frame it is fixed to (``"flange"`` or a row name).
+        rpy: Fixed-axis roll, pitch, yaw [rad] of ``ee`` in ``parent``.
+    """
+
+    parent: str
+    rpy: tuple[float, float, float]
+
+    @property
+    def R_parent_ee(self) -> np.ndarray:
+        """Rotation (3, 3) of ee in its parent: ``Rz(yaw) Ry(pitch) Rx(roll)``."""
+        r, p, y = self.rpy
+        cr, sr, cp, sp, cy, sy = np.cos(r), np.sin(r), np.cos(p), np.sin(p), np.cos(y), np.sin(y)
+        Rx = np.array([[1, 0, 0], [0, cr, -sr], [0, sr, cr]])
+        Ry = np.array([[cp, 0, sp], [0, 1, 0], [-sp, 0, cp]])
+        Rz = np.array([[cy, -sy, 0], [sy, cy, 0], [0, 0, 1]])
+        return Rz @ Ry @ Rx
+
+
+@dataclass(frozen=True)
 class RobotModel:
     """Every number of the mobile manipulator and the master device.
 
@@ -110,6 +133,7 @@ class RobotModel:
         base: Base limits and body.
         q_home: Home configuration ``[x, y, phi, qa1..qa7]`` (10,).
         omni: Phantom Omni constants.
+        ee: The shared end-effector frame.
     """
 
     name: str
@@ -118,6 +142,7 @@ class RobotModel:
     base: BaseParams
     q_home: np.ndarray
     omni: OmniParams
+    ee: EEParams
 
     @property
     def joint_rows(self) -> tuple[DHRow, ...]:
@@ -300,7 +325,15 @@ def model_from_dict(data: dict[str, Any]) -> RobotModel:
         max_stiffness=_number(om, "max_stiffness", "omni", positive=True),
         servo_rate=_number(om, "servo_rate", "omni", positive=True),
     )
-    return RobotModel(name=name, dh=tuple(rows), arm=arm, base=base, q_home=q_home, omni=omni)
+    ee_t = _table(data, "ee")
+    parent = _get(ee_t, "parent", "the name of a DH frame (string)", "ee")
+    valid = {"flange"} | {r.name for r in rows}
+    if parent not in valid:
+        raise ModelError("ee.parent", f"expected one of {sorted(valid)}", parent)
+    ee = EEParams(parent=str(parent), rpy=tuple(_vector(ee_t, "rpy", 3, "ee")))  # type: ignore[arg-type]
+    return RobotModel(
+        name=name, dh=tuple(rows), arm=arm, base=base, q_home=q_home, omni=omni, ee=ee
+    )
 
 
 # ---------------------------------------------------------------------------- helpers

@@ -129,6 +129,15 @@ def urdf_string(model: RobotModel | None = None) -> str:
                 effort="5000",
             )
         parent = f"{b.name}_link"
+        ee_here = m.ee.parent == ("flange" if b is bodies[-1] else b.name)
+        if ee_here:
+            T_ee = b.T_body_frame.copy()
+            T_ee[:3, :3] = T_ee[:3, :3] @ m.ee.R_parent_ee
+            ET.SubElement(root, "link", name="ee")
+            ej = ET.SubElement(root, "joint", name="ee_joint", type="fixed")
+            _origin(ej, T_ee)
+            ET.SubElement(ej, "parent", link=parent)
+            ET.SubElement(ej, "child", link="ee")
         if b.name == "arm_6" or b is bodies[-1]:
             fname = "flange" if b is bodies[-1] else "arm_6_frame"
             ET.SubElement(root, "link", name=fname)

@@ -45,8 +45,9 @@ _DELTA_L = THESIS_THRESHOLD_RATIO * _DELTA_H  # 0.0156
     P_SING_ANGLE,
     P_SING_SPEED,
     P_LIMIT_ACC,
+    P_WEIGHT_RATE,
     N_PARAMS,
-) = range(18)
+) = range(19)
 
 
 @dataclass(frozen=True)
@@ -58,8 +59,10 @@ class SlaveConfig:
             joint at a limit with the end-effector task re-solved by the others,
             damped least squares; ``"thesis"``: the literal hierarchy (4.12) with the
             switching limit task (4.1)-(4.3) and the singularity rule of 6.3.2.
-        ee_frame: Frame of the commanded twist and of the end-effector task:
-            ``"flange"`` (conventions.md) or ``"arm_6"`` (the thesis' frame, 6.2.2).
+        ee_frame: Frame of the commanded twist and of the end-effector task: ``"ee"``
+            (robot.toml ``[ee]``: the flange with world-like axes at home,
+            conventions.md), ``"flange"`` (the DH frame of 3.43) or ``"arm_6"`` (the
+            thesis' frame, 6.2.2).
         delta_l: The base is released when P_a (4.8) drops below this (6.3.2). Thesis
             0.036 cannot be reached by the real LWA3 (best P_a is 0.026): re-derived as
             ``(0.036 / 0.042) * delta_h``.
@@ -106,12 +109,17 @@ class SlaveConfig:
         limit_acceleration: Respect the acceleration limits of robot.toml over one
             period (uniform interpolation from the previous command). A stop (zero
             twist) is exempt: zero is always commanded at once.
+        weight_rate: Smooth method: the rate [rad/s] towards a limit at which a joint in
+            the limit zone gets its full weighting; below it the weight ramps (C1) from
+            none, and a joint leaving the zone is not weighted. 0.05 rad/s is 2.5 % of
+            the joint speed limit: small enough to act at once, large enough that a
+            joint resting in the zone does not flip its weight on sensor noise.
         allow_base_motion: False keeps the base fixed whatever P_a does: the "fixed
             robot base" of thesis cases 1-3 (section 7.3.1).
     """
 
     method: Literal["smooth", "thesis"] = "smooth"
-    ee_frame: Literal["flange", "arm_6"] = "flange"
+    ee_frame: Literal["ee", "flange", "arm_6"] = "ee"
     delta_l: float = _DELTA_L
     delta_h: float = _DELTA_H
     c_alpha: float = 0.5
@@ -130,9 +138,11 @@ class SlaveConfig:
     thesis_singular_speed: float = 0.2
     limit_acceleration: bool = True
     allow_base_motion: bool = True
+    weight_rate: float = 0.05
 
     def validate(self) -> None:
         """Range checks; raises ConfigError naming the key."""
+        require(self.weight_rate > 0.0, "weight_rate", f"must be > 0 rad/s, got {self.weight_rate!r}")
         require(self.delta_l > 0.0, "delta_l", f"must be > 0, got {self.delta_l!r}")
         require(
             self.delta_h > self.delta_l,
@@ -190,6 +200,7 @@ class SlaveConfig:
         p[P_SIGMA0] = self.damping_sigma0
         p[P_LAMBDA_MAX] = self.damping_max
         p[P_WEIGHT_FLOOR] = self.weight_floor
+        p[P_WEIGHT_RATE] = self.weight_rate
         p[P_PA_REF] = self.pa_reference
         p[P_SING_PA] = self.thesis_singular_pa
         p[P_SING_ANGLE] = self.thesis_singular_angle

@@ -89,6 +89,11 @@ class SlaveController:
         self._jtype = self.robot._jtype
         self._qidx = self.robot._qidx
         self._target = self.robot.frame_row(self.config.ee_frame)
+        # "ee" is a fixed rotation of its parent DH frame: the twist is re-expressed in
+        # the parent before (4.5); same origin, so nothing else changes.
+        self._R_parent_ee = (
+            np.ascontiguousarray(self.robot.R_parent_ee) if self.config.ee_frame == "ee" else None
+        )
         self._q_lo = np.ascontiguousarray(m.arm.position_lower, dtype=float)
         self._q_hi = np.ascontiguousarray(m.arm.position_upper, dtype=float)
         self._vmax = np.concatenate(
@@ -150,6 +155,9 @@ class SlaveController:
                 raise InvalidInputError("dt", MSG_DT, repr(dt)) from None
         if not (math.isfinite(dt) and dt > 0.0):
             raise InvalidInputError("dt", MSG_DT, repr(dt))
+        if self._R_parent_ee is not None:
+            R = self._R_parent_ee
+            tw = np.concatenate([R @ tw[:3], R @ tw[3:]])
         u = self._u
         moving, pa = control_step(
             qv, tw, dt, self._u_prev, self._moving, self._method, self._p, self._dh,

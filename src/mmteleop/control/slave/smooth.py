@@ -2,7 +2,9 @@
 
 1. Limit task as a smooth activation: ``a_i = smoothstep(1 - d_i / epsilon)`` of the
    distance d_i to the nearer limit (0 outside the zone, 1 at the limit, C1). Column i
-   of the end-effector Jacobian is weighted by ``A_i = max(1 - a_i, weight_floor)``;
+   of the end-effector Jacobian is weighted by ``A_i = max(1 - a_i g_i, weight_floor)``,
+   where ``g_i`` in [0, 1] ramps smoothly with the rate at which the unweighted solution
+   drives joint i towards its limit (0 when it leaves: one-sided, Chan and Dubey 1995);
    the task is solved in the weighted coordinates ``u = A y`` (weighted least norm), so
    a joint hands its share of the end-effector motion to the others continuously as it
    nears a limit. Activation depends on q only, never on the command, so there is no
@@ -113,10 +115,36 @@ def smooth_solve(
     A = np.ones(n)
     floor = p[C.P_WEIGHT_FLOOR]
     weighted = False
-    for k in range(N_ARM):
-        if a[k] > 0.0:
-            A[2 + k] = max(1.0 - a[k], floor)
-            weighted = True
+    if a.max() > 0.0:
+        # One-sided weighting (after Chan and Dubey 1995): a joint in the zone is
+        # weighted only as far as the unweighted solution drives it *towards* its limit;
+        # one leaving the zone keeps its full share, so a joint near a limit never
+        # blocks a task that moves it away (a stuck elbow cannot extend the arm). The
+        # ramp in the towards-rate keeps the weight continuous in q and in the twist.
+        if moving:
+            U0, s0, Vt0, off = Ub, sb, Vtb, 0
+        else:
+            U0, s0, Vt0, off = Ua, sa, Vta, 2
+        c0 = np.zeros(s0.shape[0])
+        for i in range(s0.shape[0]):
+            if s0[i] > 1e-9:
+                acc = 0.0
+                for r in range(6):
+                    acc += U0[r, i] * xi[r]
+                c0[i] = acc / s0[i]
+        vs = p[C.P_WEIGHT_RATE]
+        for k in range(N_ARM):
+            if a[k] <= 0.0:
+                continue
+            col = 2 + k - off
+            u0 = 0.0
+            for i in range(s0.shape[0]):
+                u0 += Vt0[i, col] * c0[i]
+            qk = q[3 + k]
+            towards = -u0 if (qk - q_lo[k]) < (q_hi[k] - qk) else u0
+            g = activation(vs - towards, vs) if towards > 0.0 else 0.0
+            A[2 + k] = max(1.0 - a[k] * g, floor)
+            weighted = weighted or A[2 + k] < 1.0
     sat = np.zeros(n, dtype=np.bool_)
     usat = np.zeros(n)
     Jw = np.empty((6, n))

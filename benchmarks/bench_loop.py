@@ -1,0 +1,52 @@
+"""Real-time factor of the whole teleoperation loop, and where the time goes.
+
+Runs an 18 s thesis case (case 2: 1 s delay, fixed base) at 1 kHz master, slave and
+physics rates, on the kinematic and on the MuJoCo plant, and prints the real-time factor
+and the cost split per part (device, master, channel, slave, physics, logging) in
+microseconds per 1 ms tick.
+
+Run: ``.venv/bin/python benchmarks/bench_loop.py [--case case2] [--repeat 2]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+from mmteleop.experiments.cases import case_names, case_tables
+from mmteleop.runtime.config import run_config_from_dict
+from mmteleop.runtime.session import Session
+
+PARTS = ("device", "master", "channel", "slave", "physics", "logging")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--case", default="case2", choices=case_names())
+    ap.add_argument("--repeat", type=int, default=2, help="runs per plant; the best is shown")
+    args = ap.parse_args()
+    # compile every numba kernel before timing
+    Session(run_config_from_dict(case_tables(args.case), ["duration=0.05"])).run()
+    print(f"loop benchmark: {args.case}, 1 kHz master/slave/physics")
+    head = f"{'plant':<10s} {'sim [s]':>8s} {'wall [s]':>9s} {'RTF':>7s}  " + " ".join(
+        f"{p:>8s}" for p in PARTS
+    )
+    print(head + "   [us per tick]")
+    for plant in ("kinematic", "mujoco"):
+        best = None
+        for _ in range(args.repeat):
+            config = run_config_from_dict(case_tables(args.case), [f"plant.kind={plant}"])
+            s = Session(config)
+            t0 = time.perf_counter()
+            s.run()
+            wall = time.perf_counter() - t0
+            if best is None or wall < best[0]:
+                best = (wall, s.timings, config.duration)
+        assert best is not None
+        wall, tm, dur = best
+        split = " ".join(f"{getattr(tm, p) / tm.ticks * 1e6:8.2f}" for p in PARTS)
+        print(f"{plant:<10s} {dur:8.1f} {wall:9.2f} {dur / wall:7.1f}  {split}")
+
+
+if __name__ == "__main__":
+    main()

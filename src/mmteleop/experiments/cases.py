@@ -1,0 +1,89 @@
+"""The thesis' test cases of section 7.2/7.3 as data (Table 7.1 and the gains of 7.3).
+
+Each case is a set of overrides of the default :class:`~mmteleop.runtime.config.RunConfig`
+tables, so a case is visible as plain TOML (``mmteleop run case2 --set link.policy=ordered``
+changes one thing). Delays follow REFERENCE.md item 8: cases 2 and 5 run with the 1 s
+constant delay of section 7.3 (section 7.2 lists 0.5 s, but the results and the gains
+k3 = 0.5, k4 = 0.75 belong to 1 s).
+"""
+
+from __future__ import annotations
+
+import copy
+from typing import Any
+
+from mmteleop.errors import ConfigError
+
+#: Gains of section 7.3: without delay k3 = 2, k4 = 3; with up to 1 s delay 0.5, 0.75.
+_FAST = {"k3": 2.0, "k4": 3.0}
+_SLOW = {"k3": 0.5, "k4": 0.75}
+
+CASES: dict[str, dict[str, Any]] = {
+    "case1": {
+        "description": "no delay, fixed base (7.3.1 case 1, Fig. 7.1)",
+        "duration": 18.0,
+        "master": _FAST,
+        "slave": {"allow_base_motion": False},
+        "device": {"input": "fixed_base"},
+        "link": {"channel": {"delay": 0.0, "jitter": 0.0}},
+    },
+    "case2": {
+        "description": "1 s constant delay, fixed base (7.3.1 case 2, Fig. 7.2)",
+        "duration": 18.0,
+        "master": _SLOW,
+        "slave": {"allow_base_motion": False},
+        "device": {"input": "fixed_base"},
+        "link": {"channel": {"delay": 1.0, "jitter": 0.0}},
+    },
+    "case3": {
+        "description": "0.5 s + U(0, 0.5) s delay, fixed base (7.3.1 case 3, Fig. 7.3)",
+        "duration": 18.0,
+        "master": _SLOW,
+        "slave": {"allow_base_motion": False},
+        "device": {"input": "fixed_base"},
+        "link": {"channel": {"delay": 0.5, "jitter": 0.5}},
+    },
+    "case4": {
+        "description": "no delay, movable base (7.3.2 case 4, Fig. 7.4-7.5)",
+        "duration": 22.0,
+        "master": _FAST,
+        "slave": {"allow_base_motion": True},
+        "device": {"input": "moving_base"},
+        "link": {"channel": {"delay": 0.0, "jitter": 0.0}},
+    },
+    "case5": {
+        "description": "1 s constant delay, movable base (7.3.2 case 5, Fig. 7.6-7.7)",
+        "duration": 22.0,
+        "master": _SLOW,
+        "slave": {"allow_base_motion": True},
+        "device": {"input": "moving_base"},
+        "link": {"channel": {"delay": 1.0, "jitter": 0.0}},
+    },
+    "case6": {
+        "description": "0.5 s + U(0, 0.5) s delay, movable base (7.3.2 case 6, Fig. 7.8-7.9)",
+        "duration": 22.0,
+        "master": _SLOW,
+        "slave": {"allow_base_motion": True},
+        "device": {"input": "moving_base"},
+        "link": {"channel": {"delay": 0.5, "jitter": 0.5}},
+    },
+}
+
+
+def case_names() -> list[str]:
+    """Names of the predefined-input cases."""
+    return list(CASES)
+
+
+def case_tables(name: str) -> dict[str, Any]:
+    """The configuration tables of case ``name`` (a deep copy, ``name`` filled in).
+
+    Raises:
+        ConfigError: Unknown case; the message lists the known ones.
+    """
+    if name not in CASES:
+        raise ConfigError("case", f"unknown case {name!r}; known cases: {', '.join(CASES)}")
+    tables = copy.deepcopy(CASES[name])
+    tables.pop("description")
+    tables["name"] = name
+    return tables

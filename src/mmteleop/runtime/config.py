@@ -1,0 +1,197 @@
+"""The configuration of a teleoperation run: every gain and option in one validated value.
+
+A run's TOML has one table per part (``[master]``, ``[slave]``, ``[plant]``, ``[link]``,
+``[device]``, ``[rates]``, ``[watchdog]``) plus a few top-level keys; each table is the
+frozen config dataclass of its layer, so the defaults and their reasons are documented
+where the code that uses them lives. :func:`load_run_config` reads a file or a table,
+applies ``--set key=value`` overrides, and refuses unknown keys, wrong types, negative
+delays and rates that are not whole multiples of the physics step.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import tomli_w
+
+from mmteleop.channel import LinkConfig
+from mmteleop.configtools import apply_override, from_dict, require, to_dict
+from mmteleop.control.master import MasterConfig
+from mmteleop.control.slave import SlaveConfig
+from mmteleop.errors import ConfigError
+from mmteleop.sim import PlantConfig
+
+MSG_MULTIPLE = "must be a whole multiple of rates.physics_dt = {dt} s, got {value} s"
+
+
+@dataclass(frozen=True)
+class RatesConfig:
+    """Loop periods [s]; each a whole multiple of the physics step.
+
+    Attributes:
+        physics_dt: Physics step [s] (1 ms: the thesis' simulator and the Omni's servo).
+        master_period: Master controller period [s] (1 kHz, the haptic rate).
+        slave_period: Slave controller period [s] (1 kHz by default; DESIGN.md allows
+            100 Hz - 1 kHz).
+        log_period: Period [s] of the recorded time series.
+    """
+
+    physics_dt: float = 0.001
+    master_period: float = 0.001
+    slave_period: float = 0.001
+    log_period: float = 0.001
+
+    def validate(self) -> None:
+        """Refuse non-positive periods and periods that are not multiples of the step."""
+        require(self.physics_dt > 0, "physics_dt", f"must be positive, got {self.physics_dt} s")
+        for name in ("master_period", "slave_period", "log_period"):
+            value = getattr(self, name)
+            require(value > 0, name, f"must be positive, got {value} s")
+            ratio = value / self.physics_dt
+            require(
+                abs(ratio - round(ratio)) < 1e-9 and round(ratio) >= 1,
+                name,
+                MSG_MULTIPLE.format(dt=self.physics_dt, value=value),
+            )
+
+    def ticks(self, period: float) -> int:
+        """Physics steps per ``period``."""
+        return int(round(period / self.physics_dt))
+
+
+@dataclass(frozen=True)
+class DeviceConfig:
+    """The master device of a headless run.
+
+    Attributes:
+        kind: ``"scripted"`` plays ``input``; live runs choose ``web`` or ``omni`` on the
+            command line instead.
+        input: ``"fixed_base"`` / ``"moving_base"``: the thesis' predefined inputs of
+            section 7.3.1 / 7.3.2; ``"still"``: the pen does not move.
+        clutch_from: Time [s] the scripted operator presses the clutch (held after).
+    """
+
+    kind: Literal["scripted"] = "scripted"
+    input: Literal["fixed_base", "moving_base", "still"] = "fixed_base"
+    clutch_from: float = 0.0
+
+    def validate(self) -> None:
+        """Refuse a negative clutch time."""
+        require(self.clutch_from >= 0, "clutch_from", f"must be >= 0 s, got {self.clutch_from}")
+
+
+@dataclass(frozen=True)
+class WatchdogConfig:
+    """The slave's command watchdog (DESIGN.md, "Failure").
+
+    Attributes:
+        timeout: No new forward message for this long [s] -> zero velocity.
+        max_age: A command older than this [s] is stale -> zero velocity. ``None``:
+            ``link delay + jitter + timeout`` when the forward path is delayed, else
+            ``timeout``, so that the configured delay itself never trips it.
+    """
+
+    timeout: float = 0.1
+    max_age: float | None = None
+
+    def validate(self) -> None:
+        """Refuse non-positive limits."""
+        require(self.timeout > 0, "timeout", f"must be positive, got {self.timeout} s")
+        require(
+            self.max_age is None or self.max_age > 0,
+            "max_age",
+            f"must be positive, got {self.max_age} s",
+        )
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """Everything a headless teleoperation run needs.
+
+    Attributes:
+        name: A label for the run (a case name, or free text).
+        duration: Simulated time [s].
+        robot_model: Path of a robot TOML; empty for the packaged Seekur Jr + LWA3.
+        q0: Start configuration (10,); empty for the model's home pose.
+        rates, master, slave, plant, link, device, watchdog: The parts.
+    """
+
+    name: str = "run"
+    duration: float = 18.0
+    robot_model: str = ""
+    q0: tuple[float, ...] = ()
+    rates: RatesConfig = field(default_factory=RatesConfig)
+    master: MasterConfig = field(default_factory=MasterConfig)
+    slave: SlaveConfig = field(default_factory=SlaveConfig)
+    plant: PlantConfig = field(default_factory=PlantConfig)
+    link: LinkConfig = field(default_factory=LinkConfig)
+    device: DeviceConfig = field(default_factory=DeviceConfig)
+    watchdog: WatchdogConfig = field(default_factory=WatchdogConfig)
+
+    def validate(self) -> None:
+        """Cross-part checks: duration, q0 length, one ee frame, the plant's step."""
+        require(self.duration > 0, "duration", f"must be positive, got {self.duration} s")
+        require(len(self.q0) in (0, 10), "q0", f"expected 10 values or none, got {len(self.q0)}")
+        require(
+            self.master.ee_frame == self.slave.ee_frame,
+            "slave.ee_frame",
+            f"must equal master.ee_frame = {self.master.ee_frame!r}, got {self.slave.ee_frame!r}",
+        )
+        require(
+            abs(self.plant.dt - self.rates.physics_dt) < 1e-12,
+            "plant.dt",
+            f"must equal rates.physics_dt = {self.rates.physics_dt} s, got {self.plant.dt} s",
+        )
+
+    def max_command_age(self) -> float:
+        """The watchdog's stale-command limit [s] (see :class:`WatchdogConfig`)."""
+        if self.watchdog.max_age is not None:
+            return self.watchdog.max_age
+        fwd = self.link.forward()
+        return fwd.delay + fwd.jitter + self.watchdog.timeout
+
+
+def run_config_from_dict(data: dict[str, Any], overrides: list[str] | tuple[str, ...] = ()) -> RunConfig:
+    """Build a :class:`RunConfig` from nested tables plus ``key=value`` overrides.
+
+    The physics step is shared: ``rates.physics_dt`` sets ``plant.dt`` unless the plant
+    table sets it explicitly.
+
+    Raises:
+        ConfigError: Unknown key, wrong type, or an out-of-range value.
+    """
+    import copy
+
+    tables = copy.deepcopy(data)
+    for assignment in overrides:
+        apply_override(tables, assignment)
+    rates = tables.get("rates", {})
+    if isinstance(rates, dict) and "physics_dt" in rates:
+        plant = tables.setdefault("plant", {})
+        if isinstance(plant, dict):
+            plant.setdefault("dt", rates["physics_dt"])
+    return from_dict(RunConfig, tables)
+
+
+def load_run_config(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) -> RunConfig:
+    """Read a run configuration TOML and apply overrides.
+
+    Raises:
+        ConfigError: The file is missing, not TOML, or invalid.
+    """
+    p = Path(path)
+    try:
+        data = tomllib.loads(p.read_text())
+    except FileNotFoundError:
+        raise ConfigError("<file>", f"no configuration file at '{p}'") from None
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError("<file>", f"'{p}' is not valid TOML: {e}") from None
+    return run_config_from_dict(data, overrides)
+
+
+def dump_run_config(config: RunConfig) -> str:
+    """The TOML text of ``config``, complete: every default written out."""
+    return tomli_w.dumps(to_dict(config))

@@ -1,0 +1,278 @@
+"""The closed teleoperation loop in one process (thesis chapters 4-6, DESIGN.md "The loop").
+
+device -> master -> forward channel -> slave -> plant -> backward channel -> master,
+at the configured rates, each a whole multiple of the physics step. One physics tick:
+
+1. the plant's state at time t is measured;
+2. on a master tick: the device is read, the master uses the newest feedback the
+   backward channel has delivered by t, sends its command forward and writes the force;
+3. on a slave tick: the slave takes the newest command delivered by t (or holds still
+   when the watchdog trips), computes u and sends its state backward;
+4. the plant advances one physics step under the held u.
+
+Time is simulated (:class:`~mmteleop.runtime.clock.SimClock`), so a run goes as fast as
+the computer allows; live runs use the same pieces with a wall clock.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from mmteleop.channel import DelayLine
+from mmteleop.control.master import MasterController
+from mmteleop.control.messages import MasterCommand, SlaveFeedback
+from mmteleop.control.slave import SlaveController
+from mmteleop.devices import Device, ScriptedDevice, thesis_input_fixed_base, thesis_input_moving_base
+from mmteleop.kinematics import MobileManipulator
+from mmteleop.model import load_robot
+from mmteleop.model.layout import quat_wxyz
+from mmteleop.runtime.config import RunConfig
+from mmteleop.runtime.recorder import Recorder
+from mmteleop.sim import Plant, make_plant
+
+ZERO_TWIST = np.zeros(6)
+
+
+def make_device(config: RunConfig) -> Device:
+    """The scripted device of a headless run (:class:`~mmteleop.runtime.config.DeviceConfig`)."""
+    dev = config.device
+    inputs: dict[str, Callable[[float], np.ndarray]] = {
+        "fixed_base": thesis_input_fixed_base,
+        "moving_base": thesis_input_moving_base,
+        "still": lambda t: np.zeros(3),
+    }
+    start = dev.clutch_from
+    return ScriptedDevice(inputs[dev.input], clutch=lambda t: t >= start)
+
+
+@dataclass
+class SessionTimings:
+    """Wall time [s] spent per part over a run (the cost split of bench_loop)."""
+
+    device: float = 0.0
+    master: float = 0.0
+    channel: float = 0.0
+    slave: float = 0.0
+    physics: float = 0.0
+    logging: float = 0.0
+    total: float = 0.0
+    ticks: int = 0
+
+    def as_dict(self) -> dict[str, float]:
+        """The split as plain numbers."""
+        return {k: float(v) for k, v in self.__dict__.items()}
+
+
+@dataclass
+class Watchdog:
+    """Slave-side command watchdog: no fresh or only stale commands -> hold still.
+
+    Attributes:
+        timeout: Longest silence [s] (no new sequence number) before holding.
+        max_age: Oldest command [s] the slave still applies.
+    """
+
+    timeout: float
+    max_age: float
+    last_seq: int = -1
+    last_arrival: float = -np.inf
+    reason: str = field(default="no command yet")
+
+    def check(self, t: float, seq: int | None, age: float) -> bool:
+        """True if the command may be applied at time ``t``; else :attr:`reason` says why."""
+        if seq is None:
+            self.reason = "no command yet"
+            return False
+        if seq != self.last_seq:
+            self.last_seq = seq
+            self.last_arrival = t
+        if t - self.last_arrival > self.timeout:
+            self.reason = f"no fresh command for {t - self.last_arrival:.3f} s"
+            return False
+        if age > self.max_age:
+            self.reason = f"command {age:.3f} s old (max {self.max_age:.3f} s)"
+            return False
+        self.reason = "ok"
+        return True
+
+
+class Session:
+    """One headless teleoperation run, built from a :class:`RunConfig`.
+
+    Args:
+        config: The run configuration.
+        device: Override the scripted device (e.g. a simulated operator).
+        plant: Override the plant built from ``config.plant``.
+    """
+
+    def __init__(self, config: RunConfig, device: Device | None = None, plant: Plant | None = None) -> None:
+        self.config = config
+        model = load_robot(config.robot_model or None)
+        self.robot = MobileManipulator(model)
+        self.plant = plant or make_plant(config.plant, model)
+        self.device = device or make_device(config)
+        self.master = MasterController(config.master)
+        self.slave = SlaveController(config.slave, robot=self.robot)
+        self.forward: DelayLine = DelayLine(config.link.forward())
+        self.backward: DelayLine = DelayLine(config.link.backward())
+        self.watchdog = Watchdog(config.watchdog.timeout, config.max_command_age())
+        self.timings = SessionTimings()
+        q0 = np.asarray(config.q0, dtype=float) if config.q0 else model.q_home
+        self.plant.reset(q0)
+        self.slave.reset(base_moving=False)
+        rates = config.rates
+        self._k_master = rates.ticks(rates.master_period)
+        self._k_slave = rates.ticks(rates.slave_period)
+        self._k_log = rates.ticks(rates.log_period)
+        self._n_ticks = int(round(config.duration / rates.physics_dt))
+        self.recorder = Recorder(self._n_ticks // self._k_log + 1)
+        self._u_cmd = np.zeros(9)
+        self._twist_applied = ZERO_TWIST
+        self._master_out = None
+        self._slave_cmd = None
+        self._pen = None
+        self._fwd_age = np.nan
+        self._bwd_age = np.nan
+        self._watchdog_hold = True
+        self.tick = 0
+
+    @property
+    def n_ticks(self) -> int:
+        """Physics steps in the whole run."""
+        return self._n_ticks
+
+    def step(self) -> None:
+        """Advance the loop by one physics step."""
+        k = self.tick
+        dt = self.config.rates.physics_dt
+        t = k * dt
+        clock = time.perf_counter
+        tm = self.timings
+        state = self.plant.state()
+
+        if k % self._k_master == 0:
+            t0 = clock()
+            pen = self.device.read(t)
+            t1 = clock()
+            fb = self.backward.receive(t)
+            t2 = clock()
+            out = self.master.step(t, pen, fb)
+            t3 = clock()
+            self.forward.send(t, out.command)
+            t4 = clock()
+            self.device.write_force(t, out.force)
+            t5 = clock()
+            tm.device += (t1 - t0) + (t5 - t4)
+            tm.channel += (t2 - t1) + (t4 - t3)
+            tm.master += t3 - t2
+            self._master_out = out
+            self._pen = pen
+            self._bwd_age = fb.age if fb is not None else np.nan
+
+        if k % self._k_slave == 0:
+            t0 = clock()
+            d = self.forward.receive(t)
+            t1 = clock()
+            if d is not None:
+                ok = self.watchdog.check(t, d.message.seq, d.age)
+                self._fwd_age = d.age
+            else:
+                ok = self.watchdog.check(t, None, np.inf)
+            cmd_msg: MasterCommand | None = d.message.payload if (d is not None and ok) else None
+            twist = cmd_msg.twist_ee if cmd_msg is not None and cmd_msg.clutch else ZERO_TWIST
+            self._watchdog_hold = not ok
+            self._twist_applied = twist
+            cmd = self.slave.step(state.q, twist, self.config.rates.slave_period)
+            self._u_cmd = cmd.u
+            self._slave_cmd = cmd
+            T = self.robot.fk(state.q, self.config.slave.ee_frame)
+            t2 = clock()
+            self.backward.send(
+                t,
+                SlaveFeedback(
+                    q=state.q,
+                    T_world_ee=T,
+                    base_moving=cmd.base_moving,
+                    manipulability=cmd.manipulability,
+                    command_age=self._fwd_age,
+                    status="ok" if ok else self.watchdog.reason,
+                ),
+            )
+            t3 = clock()
+            tm.channel += (t1 - t0) + (t3 - t2)
+            tm.slave += t2 - t1
+
+        if k % self._k_log == 0:
+            t0 = clock()
+            self._log(t, state)
+            tm.logging += clock() - t0
+
+        t0 = clock()
+        self.plant.step(self._u_cmd)
+        tm.physics += clock() - t0
+        tm.ticks += 1
+        self.tick += 1
+
+    def run(self, progress: Callable[[int, int], None] | None = None, should_stop: Callable[[], bool] | None = None) -> Recorder:
+        """Run to the configured duration (or until ``should_stop()``); returns the data.
+
+        Args:
+            progress: Called as ``progress(done_ticks, total_ticks)`` every 1000 ticks.
+            should_stop: Polled every 1000 ticks; True ends the run early (data kept).
+        """
+        t_start = time.perf_counter()
+        while self.tick < self._n_ticks:
+            self.step()
+            if self.tick % 1000 == 0:
+                if progress is not None:
+                    progress(self.tick, self._n_ticks)
+                if should_stop is not None and should_stop():
+                    break
+        self.timings.total += time.perf_counter() - t_start
+        return self.recorder
+
+    def _log(self, t: float, state) -> None:  # type: ignore[no-untyped-def]
+        r = self.recorder
+        i = r.row()
+        d = r.data
+        d["t"][i, 0] = t
+        d["q"][i] = state.q
+        d["u_cmd"][i] = self._u_cmd
+        d["u_meas"][i] = state.u
+        d["twist_slave"][i] = self._twist_applied
+        out = self._master_out
+        if out is not None:
+            d["twist_master"][i] = out.command.twist_ee
+            d["force"][i] = out.force
+            d["desired_change"][i] = out.desired_change
+            d["measured_change"][i] = out.measured_change
+            d["error"][i] = out.error
+            d["clutch"][i, 0] = float(out.command.clutch)
+            d["master_hold"][i, 0] = float(out.status.startswith("hold"))
+        pen = self._pen
+        if pen is not None:
+            d["pen_pos"][i] = pen.position
+            d["pen_quat"][i] = quat_wxyz(pen.rotation)
+        T = self.robot.fk(state.q, self.config.slave.ee_frame)
+        d["ee_pos"][i] = T[:3, 3]
+        d["ee_quat"][i] = quat_wxyz(T)
+        cmd = self._slave_cmd
+        if cmd is not None:
+            d["base_moving"][i, 0] = float(cmd.base_moving)
+            d["manipulability"][i, 0] = cmd.manipulability
+            d["active_limits"][i, 0] = len(cmd.active_limits)
+        d["fwd_age"][i, 0] = self._fwd_age
+        d["bwd_age"][i, 0] = self._bwd_age
+        d["watchdog"][i, 0] = float(self._watchdog_hold)
+        r.commit()
+
+
+def run_session(config: RunConfig, **kwargs) -> tuple[Session, dict[str, np.ndarray]]:  # type: ignore[no-untyped-def]
+    """Build and run a :class:`Session`; returns it and its time series."""
+    s = Session(config, device=kwargs.pop("device", None), plant=kwargs.pop("plant", None))
+    rec = s.run(**kwargs)
+    return s, rec.arrays()
