@@ -139,6 +139,8 @@ class Session:
         self._bwd_age = np.nan
         self._watchdog_hold = True
         self.tick = 0
+        # devices that watch the robot (a simulated operator) get the delivered feedback
+        self._observe = getattr(self.device, "observe", None)
 
     @property
     def n_ticks(self) -> int:
@@ -159,6 +161,8 @@ class Session:
             pen = self.device.read(t)
             t1 = clock()
             fb = self.backward.receive(t)
+            if self._observe is not None:
+                self._observe(t, fb)
             t2 = clock()
             out = self.master.step(t, pen, fb)
             t3 = clock()
