@@ -126,3 +126,13 @@ def test_toml_is_the_only_source_of_numbers():
     xml = mjcf_string()
     for value in lengths - {0.0}:
         assert f"{value:.17g}".rstrip("0") in xml
+
+
+def test_errors_survive_pickling_between_processes():
+    import pickle
+
+    from mmteleop.errors import ConfigError, InvalidInputError
+
+    for e in (ModelError("a.b", "bad", 3), InvalidInputError("q", "x", "y"), ConfigError("k", "m")):
+        back = pickle.loads(pickle.dumps(e))
+        assert type(back) is type(e) and str(back) == str(e)

@@ -26,7 +26,12 @@ class ModelError(MMTeleopError, ValueError):
     def __init__(self, field: str, message: str, value: Any = None) -> None:
         self.field = field
         self.value = value
+        self._args = (field, message, value)
         super().__init__(f"robot model field '{field}': {message}")
+
+    def __reduce__(self):  # type: ignore[no-untyped-def]
+        # picklable, so an error in a worker process reaches the parent intact
+        return (type(self), self._args)
 
 
 class InvalidInputError(MMTeleopError, ValueError):
@@ -40,7 +45,11 @@ class InvalidInputError(MMTeleopError, ValueError):
     def __init__(self, argument: str, expected: str, got: str) -> None:
         self.argument = argument
         self.expected = expected
+        self._args = (argument, expected, got)
         super().__init__(f"argument '{argument}': expected {expected}; got {got}")
+
+    def __reduce__(self):  # type: ignore[no-untyped-def]
+        return (type(self), self._args)
 
 
 class ConfigError(MMTeleopError, ValueError):
@@ -52,4 +61,8 @@ class ConfigError(MMTeleopError, ValueError):
 
     def __init__(self, key: str, message: str) -> None:
         self.key = key
+        self._args = (key, message)
         super().__init__(f"configuration '{key}': {message}")
+
+    def __reduce__(self):  # type: ignore[no-untyped-def]
+        return (type(self), self._args)

@@ -1,24 +1,25 @@
 """``mmteleop demo``: the main job a newcomer runs first (``make demo``).
 
-For now it prints the robot model summary and the end-effector pose at home; the
-experiment suite replaces it once it exists.
+Runs the whole experiment suite (the thesis' seven cases on the MuJoCo plant), prints
+the summary table, the wall time and where the report is.
 """
 
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
-from mmteleop.cli.model_cmd import model_summary
-from mmteleop.kinematics import MobileManipulator
+from mmteleop.cli.experiments_cmd import cmd_experiments
 
 
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     """Add the ``demo`` command."""
-    p = sub.add_parser("demo", help="run the main demonstration (make demo)")
+    p = sub.add_parser("demo", help="run the experiment suite (make demo)")
+    p.add_argument("--out", type=Path, default=Path("runs/demo"), help="output folder")
     p.set_defaults(func=cmd_demo)
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
-    """Print the model summary."""
-    print(model_summary(MobileManipulator.default()))
-    return 0
+    """The experiment suite with its defaults."""
+    ns = argparse.Namespace(cases=None, out=args.out, plant="mujoco", workers=None, overrides=[])
+    return cmd_experiments(ns)

@@ -69,6 +69,23 @@ CASES: dict[str, dict[str, Any]] = {
     },
 }
 
+#: Case 7 (section 7.3.3): the cylinder stands diagonally in front of the robot, 1.9 m
+#: ahead and 1.1 m to the left of the base centre (2.2 m from it), 0.45 m tall: out of
+#: the arm's reach (about 1.25 m from the base centre), so the base has to move.
+CYLINDER = (1.9, 1.1, 0.1)
+
+for _i in (1, 2, 3):
+    CASES[f"case7_op{_i}"] = {
+        "description": f"simulated operator {_i} to the top of a cylinder, 0.5 s + U(0, 0.5) s "
+        "delay, movable base (7.3.3, Figs. 7.11-7.12)",
+        "duration": 32.0,
+        "master": _SLOW,
+        "slave": {"allow_base_motion": True},
+        "device": {"kind": "operator", "operator": _i, "seed": _i},
+        "link": {"channel": {"delay": 0.5, "jitter": 0.5}},
+        "scene": {"cylinder": list(CYLINDER), "cylinder_height": 0.45},
+    }
+
 
 def case_names() -> list[str]:
     """Names of the predefined-input cases."""

@@ -28,6 +28,8 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from mmteleop.configtools import from_dict
 from mmteleop.errors import ConfigError, InvalidInputError
 from mmteleop.experiments.metrics import MetricsConfig, compute_metrics
@@ -181,6 +183,15 @@ def analyse_run(
                 meta["config.toml"] = (folder / "config.toml").read_text()
             write_mcap(target, data, metadata=meta)
         files["mcap"] = MCAP_FILE
+    scene = _table(cfg, "scene")
+    if scene.get("cylinder"):
+        from mmteleop.experiments.case7 import read_operator, task_metrics
+
+        x, y, _ = cylinder_of(cfg)  # type: ignore[misc]
+        target = np.array([x, y, float(scene.get("cylinder_height", 0.45)) + float(scene.get("clearance", 0.05))])
+        op = read_operator(folder) or {}
+        metrics["task"] = task_metrics(data, target, op.get("done_time"))
+        metrics["task"]["operator"] = op.get("operator")
     metrics["run"] = {
         "name": name,
         "thresholds": {"delta_l": mcfg.delta_l, "delta_h": mcfg.delta_h},

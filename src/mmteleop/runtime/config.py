@@ -67,20 +67,55 @@ class DeviceConfig:
     """The master device of a headless run.
 
     Attributes:
-        kind: ``"scripted"`` plays ``input``; live runs choose ``web`` or ``omni`` on the
-            command line instead.
+        kind: ``"scripted"`` plays ``input``; ``"operator"`` is the simulated operator
+            of case 7 (:mod:`mmteleop.devices.operator`) aiming at the top of
+            ``scene.cylinder``. Live runs choose ``web`` or ``omni`` on the command line.
         input: ``"fixed_base"`` / ``"moving_base"``: the thesis' predefined inputs of
             section 7.3.1 / 7.3.2; ``"still"``: the pen does not move.
         clutch_from: Time [s] the scripted operator presses the clutch (held after).
+        operator: Which of the three simulated operators (1, 2: new; 3: practised).
+        seed: Seed of the simulated operator's motor noise.
     """
 
-    kind: Literal["scripted"] = "scripted"
+    kind: Literal["scripted", "operator"] = "scripted"
     input: Literal["fixed_base", "moving_base", "still"] = "fixed_base"
     clutch_from: float = 0.0
+    operator: int = 1
+    seed: int = 0
 
     def validate(self) -> None:
-        """Refuse a negative clutch time."""
+        """Refuse a negative clutch time and an unknown operator."""
         require(self.clutch_from >= 0, "clutch_from", f"must be >= 0 s, got {self.clutch_from}")
+        require(self.operator in (1, 2, 3), "operator", f"expected 1, 2 or 3, got {self.operator}")
+
+
+@dataclass(frozen=True)
+class SceneConfig:
+    """What stands around the robot (world frame).
+
+    Attributes:
+        cylinder: ``[x, y, radius]`` [m] of the case-7 target cylinder on the floor;
+            empty for none.
+        cylinder_height: Height [m] of its top above the base frame.
+        clearance: How far above the top [m] the end-effector is to stop.
+    """
+
+    cylinder: tuple[float, ...] = ()
+    cylinder_height: float = 0.45
+    clearance: float = 0.05
+
+    def validate(self) -> None:
+        """Refuse a malformed cylinder."""
+        require(
+            len(self.cylinder) in (0, 3) and (not self.cylinder or self.cylinder[2] > 0),
+            "cylinder",
+            f"expected [x, y, radius] in m with radius > 0, got {list(self.cylinder)}",
+        )
+
+    def target(self) -> tuple[float, float, float]:
+        """The end-effector goal above the cylinder's top [m], world frame."""
+        x, y, _ = self.cylinder
+        return (x, y, self.cylinder_height + self.clearance)
 
 
 @dataclass(frozen=True)
@@ -116,7 +151,7 @@ class RunConfig:
         duration: Simulated time [s].
         robot_model: Path of a robot TOML; empty for the packaged Seekur Jr + LWA3.
         q0: Start configuration (10,); empty for the model's home pose.
-        rates, master, slave, plant, link, device, watchdog: The parts.
+        rates, master, slave, plant, link, device, watchdog, scene: The parts.
     """
 
     name: str = "run"
@@ -130,11 +165,17 @@ class RunConfig:
     link: LinkConfig = field(default_factory=LinkConfig)
     device: DeviceConfig = field(default_factory=DeviceConfig)
     watchdog: WatchdogConfig = field(default_factory=WatchdogConfig)
+    scene: SceneConfig = field(default_factory=SceneConfig)
 
     def validate(self) -> None:
         """Cross-part checks: duration, q0 length, one ee frame, the plant's step."""
         require(self.duration > 0, "duration", f"must be positive, got {self.duration} s")
         require(len(self.q0) in (0, 10), "q0", f"expected 10 values or none, got {len(self.q0)}")
+        require(
+            self.device.kind != "operator" or len(self.scene.cylinder) == 3,
+            "scene.cylinder",
+            "device.kind = 'operator' needs a target: set scene.cylinder = [x, y, radius]",
+        )
         require(
             self.master.ee_frame == self.slave.ee_frame,
             "slave.ee_frame",

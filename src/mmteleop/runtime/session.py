@@ -38,8 +38,17 @@ ZERO_TWIST = np.zeros(6)
 
 
 def make_device(config: RunConfig) -> Device:
-    """The scripted device of a headless run (:class:`~mmteleop.runtime.config.DeviceConfig`)."""
+    """The device of a headless run (:class:`~mmteleop.runtime.config.DeviceConfig`)."""
     dev = config.device
+    if dev.kind == "operator":
+        from mmteleop.devices.operator import OPERATORS, SimulatedOperator
+
+        return SimulatedOperator(
+            np.asarray(config.scene.target()),
+            OPERATORS[dev.operator - 1],
+            k1=config.master.k1,
+            seed=dev.seed,
+        )
     inputs: dict[str, Callable[[float], np.ndarray]] = {
         "fixed_base": thesis_input_fixed_base,
         "moving_base": thesis_input_moving_base,

@@ -1,0 +1,56 @@
+"""``mmteleop experiments``: run the thesis' cases, measure them, write the report."""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+from pathlib import Path
+
+from mmteleop.cli.run_cmd import prepare_out_dir
+from mmteleop.experiments.report import SUMMARY_HEAD, TASK_HEAD, markdown_table, summary_rows, task_rows
+
+
+def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    """Add the ``experiments`` command."""
+    p = sub.add_parser(
+        "experiments",
+        help="run the thesis' seven cases with metrics, figures, MCAP logs and a report",
+    )
+    p.add_argument("--cases", default=None, help="comma list, e.g. 1,2,7 (default: all)")
+    p.add_argument("--out", type=Path, default=Path("runs/experiments"), help="output folder")
+    p.add_argument("--plant", choices=("mujoco", "kinematic"), default="mujoco", help="plant")
+    p.add_argument("--workers", type=int, default=None, help="parallel processes (default: CPUs)")
+    p.add_argument(
+        "--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+        help="override a configuration entry in every run (repeatable)",
+    )  # fmt: skip
+    p.set_defaults(func=cmd_experiments)
+
+
+def print_summary(result) -> None:  # type: ignore[no-untyped-def]
+    """The summary tables of a suite on standard output."""
+    rows = summary_rows(result.metrics)
+    if rows:
+        print(markdown_table(SUMMARY_HEAD[:-1], [r[:-1] for r in rows]))
+    task = task_rows(result.metrics)
+    if task:
+        print()
+        print(markdown_table(TASK_HEAD, task))
+
+
+def cmd_experiments(args: argparse.Namespace) -> int:
+    """Run the suite; print the summary table, the wall time and the report path."""
+    from mmteleop.experiments.suite import parse_cases, run_suite
+    from mmteleop.runtime.config import run_config_from_dict
+
+    cases = parse_cases(args.cases)
+    # refuse bad overrides and an unwritable folder before anything runs
+    run_config_from_dict({}, [*args.overrides, f"plant.kind={args.plant}"])
+    out = prepare_out_dir(args.out)
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
+    result = run_suite(cases, out, plant=args.plant, overrides=args.overrides, workers=args.workers)
+    print_summary(result)
+    print(f"\nsuite wall time: {result.wall:.1f} s for {len(result.metrics)} runs")
+    print(f"report: {result.report} (and {out / 'report.html'})")
+    return 0
