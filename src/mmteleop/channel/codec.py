@@ -1,0 +1,305 @@
+"""Binary wire format of channel messages: a fixed little-endian layout per schema.
+
+Every message is the envelope :class:`~mmteleop.channel.message.Message` (``seq``,
+``t_send``, ``payload``) behind a two-byte schema tag::
+
+    offset size  field
+    0      1     schema id   (SCHEMA_IDS: 1 command, 2 feedback, 3 ping, 4 pong,
+                              5 hello, 6 hello reply, 7 bye)
+    1      1     version     (VERSION; a receiver refuses any other)
+    2      8     seq         uint64
+    10     8     t_send      float64 [s], sender's clock
+    18     ...   payload, by schema:
+
+    command   twist_ee 6 x float64, clutch uint8 (0/1), session uint64      (57 bytes)
+    feedback  q 10 x float64, T_world_ee 16 x float64 (row-major), base_moving
+              uint8 (0/1), manipulability float64, command_age float64,
+              status (uint16 length + UTF-8), extra (uint16 count, then per entry
+              uint8 key length + UTF-8 key + float64 value)       (250 bytes for "ok")
+    ping      origin uint64
+    pong      ping_seq uint64, t0 float64, t1 float64, answerer uint64
+    hello     session uint64, name (uint16 length + UTF-8)
+    reply     session uint64, accepted uint8 (0/1), holder uint64,
+              reason (uint16 length + UTF-8)
+    bye       session uint64
+
+Decoding is strict: a wrong length, an unknown schema or version, a bool byte other than
+0 or 1, invalid UTF-8 or trailing bytes raise :class:`DecodeError` naming the field.
+Non-finite floats are carried as they are (``command_age`` is legitimately ``inf``); the
+receiver's guard (:mod:`mmteleop.channel.receiver_guard`) decides what is acceptable.
+"""
+
+from __future__ import annotations
+
+import struct
+from typing import Any
+
+import numpy as np
+
+from mmteleop.channel.clock_sync import Ping, Pong
+from mmteleop.channel.message import Message
+from mmteleop.channel.receiver_guard import Bye, Hello, HelloReply
+from mmteleop.control.messages import MasterCommand, SlaveFeedback
+from mmteleop.errors import InvalidInputError, MMTeleopError
+
+VERSION = 1
+SCHEMA_IDS: dict[type, int] = {
+    MasterCommand: 1,
+    SlaveFeedback: 2,
+    Ping: 3,
+    Pong: 4,
+    Hello: 5,
+    HelloReply: 6,
+    Bye: 7,
+}
+SCHEMA_NAMES = {v: k.__name__ for k, v in SCHEMA_IDS.items()}
+
+MSG_DECODE = "message field '{field}': expected {expected}; got {got}"
+
+_HEAD = struct.Struct("<BBQd")
+_CMD = struct.Struct("<BBQd6dBQ")
+_FB = struct.Struct("<BBQd26dBdd")
+_PING = struct.Struct("<BBQdQ")
+_PONG = struct.Struct("<BBQdQddQ")
+_HELLO = struct.Struct("<BBQdQ")
+_REPLY = struct.Struct("<BBQdQBQ")
+_BYE = struct.Struct("<BBQdQ")
+_U16 = struct.Struct("<H")
+_U8 = struct.Struct("<B")
+_F64 = struct.Struct("<d")
+_OK_TAIL = b"\x02\x00ok\x00\x00"  # status "ok", no extra: the common case, prebuilt
+
+
+class DecodeError(MMTeleopError, ValueError):
+    """Bytes that are not a valid message of a known schema.
+
+    Attributes:
+        field: The offending field, e.g. ``"header.version"``, ``"feedback.status"``.
+        expected: The expected form, in words.
+    """
+
+    def __init__(self, field: str, expected: str, got: str) -> None:
+        self.field = field
+        self.expected = expected
+        super().__init__(MSG_DECODE.format(field=field, expected=expected, got=got))
+
+
+# --------------------------------------------------------------------------- encode
+
+
+def _array(value: Any, shape: tuple[int, ...], argument: str) -> np.ndarray:
+    a = np.asarray(value, dtype=np.float64)
+    if a.shape != shape:
+        raise InvalidInputError(argument, f"an array of shape {shape}", f"shape {a.shape}")
+    return a
+
+
+def _text(value: Any, argument: str, max_bytes: int = 0xFFFF) -> bytes:
+    if not isinstance(value, str):
+        raise InvalidInputError(argument, "a string", repr(value))
+    b = value.encode("utf-8")
+    if len(b) > max_bytes:
+        raise InvalidInputError(argument, f"at most {max_bytes} bytes of UTF-8", f"{len(b)} bytes")
+    return b
+
+
+def _string(value: Any, argument: str) -> bytes:
+    b = _text(value, argument)
+    return _U16.pack(len(b)) + b
+
+
+def _uint64(value: Any, argument: str) -> int:
+    if isinstance(value, bool) or not isinstance(value, int | np.integer) or not 0 <= value < 2**64:
+        raise InvalidInputError(argument, "an integer in [0, 2**64)", repr(value))
+    return int(value)
+
+
+def encode(msg: Message[Any]) -> bytes:
+    """The wire bytes of ``msg`` (layout in the module docstring).
+
+    Raises:
+        InvalidInputError: A payload of unknown type, an array of the wrong shape, a
+            sequence number or session id out of ``[0, 2**64)``, a text too long.
+    """
+    p = msg.payload
+    seq = _uint64(msg.seq, "message.seq")
+    t = float(msg.t_send)
+    kind = type(p)
+    if kind is MasterCommand:
+        tw = _array(p.twist_ee, (6,), "command.twist_ee")
+        return _CMD.pack(1, VERSION, seq, t, *tw.tolist(), 1 if p.clutch else 0,
+                         _uint64(p.session, "command.session"))
+    if kind is SlaveFeedback:
+        q = _array(p.q, (10,), "feedback.q")
+        T = _array(p.T_world_ee, (4, 4), "feedback.T_world_ee")
+        head = _FB.pack(2, VERSION, seq, t, *q.tolist(), *T.ravel().tolist(),
+                        1 if p.base_moving else 0, float(p.manipulability), float(p.command_age))
+        if p.status == "ok" and not p.extra:
+            return head + _OK_TAIL
+        parts = [head, _string(p.status, "feedback.status"), _U16.pack(len(p.extra))]
+        if len(p.extra) > 0xFFFF:
+            raise InvalidInputError("feedback.extra", "at most 65535 entries", str(len(p.extra)))
+        for k, v in p.extra.items():
+            kb = _text(k, "feedback.extra key", 0xFF)
+            parts += (_U8.pack(len(kb)), kb, _F64.pack(float(v)))
+        return b"".join(parts)
+    if kind is Ping:
+        return _PING.pack(3, VERSION, seq, t, _uint64(p.origin, "ping.origin"))
+    if kind is Pong:
+        return _PONG.pack(4, VERSION, seq, t, _uint64(p.ping_seq, "pong.ping_seq"),
+                          float(p.t0), float(p.t1), _uint64(p.answerer, "pong.answerer"))
+    if kind is Hello:
+        return _HELLO.pack(5, VERSION, seq, t, _uint64(p.session, "hello.session")) + _string(
+            p.name, "hello.name"
+        )
+    if kind is HelloReply:
+        return _REPLY.pack(
+            6, VERSION, seq, t, _uint64(p.session, "reply.session"), 1 if p.accepted else 0,
+            _uint64(p.holder, "reply.holder"),
+        ) + _string(p.reason, "reply.reason")
+    if kind is Bye:
+        return _BYE.pack(7, VERSION, seq, t, _uint64(p.session, "bye.session"))
+    raise InvalidInputError(
+        "message.payload", "one of " + ", ".join(c.__name__ for c in SCHEMA_IDS), kind.__name__
+    )
+
+
+# --------------------------------------------------------------------------- decode
+
+
+def _bool(b: int, field: str) -> bool:
+    if b > 1:
+        raise DecodeError(field, "a bool byte 0 or 1", str(b))
+    return b == 1
+
+
+def _read_string(data: bytes, pos: int, field: str) -> tuple[str, int]:
+    if pos + 2 > len(data):
+        raise DecodeError(field, "a uint16 length", f"{len(data) - pos} bytes left")
+    (n,) = _U16.unpack_from(data, pos)
+    pos += 2
+    return _read_utf8(data, pos, n, field), pos + n
+
+
+def _read_utf8(data: bytes, pos: int, n: int, field: str) -> str:
+    if pos + n > len(data):
+        raise DecodeError(field, f"{n} bytes of UTF-8", f"{len(data) - pos} bytes left")
+    try:
+        return data[pos : pos + n].decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise DecodeError(field, "valid UTF-8", f"invalid byte at {e.start}") from None
+
+
+def _exact(data: bytes, size: int, name: str) -> None:
+    if len(data) != size:
+        raise DecodeError(f"{name}.length", f"{size} bytes", f"{len(data)} bytes")
+
+
+def _at_least(data: bytes, size: int, name: str) -> None:
+    if len(data) < size:
+        raise DecodeError(f"{name}.length", f"at least {size} bytes", f"{len(data)} bytes")
+
+
+def _end(data: bytes, pos: int, name: str) -> None:
+    if pos != len(data):
+        raise DecodeError(f"{name}.length", f"{pos} bytes", f"{len(data)} bytes (trailing data)")
+
+
+def schema_of(data: bytes) -> int:
+    """The schema id of wire bytes, after checking the header is there and the version.
+
+    Raises:
+        DecodeError: Shorter than the header, unknown schema id or another version.
+    """
+    if len(data) < _HEAD.size:
+        raise DecodeError("header.length", f"at least {_HEAD.size} bytes", f"{len(data)} bytes")
+    sid, ver = data[0], data[1]
+    if sid not in SCHEMA_NAMES:
+        raise DecodeError("header.schema", f"one of {sorted(SCHEMA_NAMES)}", str(sid))
+    if ver != VERSION:
+        raise DecodeError("header.version", f"version {VERSION}", str(ver))
+    return sid
+
+
+def decode(data: bytes, expect: type | None = None) -> Message[Any]:
+    """The message in wire bytes ``data``.
+
+    Args:
+        data: The bytes.
+        expect: If given, the payload type the caller accepts (e.g. a slave accepts only
+            :class:`MasterCommand` on its command key).
+
+    Raises:
+        DecodeError: The bytes are not a valid message (of type ``expect``): the error
+            names the field.
+    """
+    sid = schema_of(data)
+    if expect is not None and SCHEMA_IDS.get(expect) != sid:
+        raise DecodeError(
+            "header.schema", f"{SCHEMA_IDS.get(expect)} ({expect.__name__})",
+            f"{sid} ({SCHEMA_NAMES[sid]})",
+        )
+    payload: Any
+    if sid == 1:
+        _exact(data, _CMD.size, "command")
+        v = _CMD.unpack(data)
+        payload = MasterCommand(
+            twist_ee=np.array(v[4:10]), clutch=_bool(v[10], "command.clutch"), session=v[11]
+        )
+    elif sid == 2:
+        _at_least(data, _FB.size + 4, "feedback")
+        v = _FB.unpack_from(data)
+        pos = _FB.size
+        status, pos = _read_string(data, pos, "feedback.status")
+        if pos + 2 > len(data):
+            raise DecodeError("feedback.extra", "a uint16 count", f"{len(data) - pos} bytes left")
+        (n,) = _U16.unpack_from(data, pos)
+        pos += 2
+        extra: dict[str, float] = {}
+        for i in range(n):
+            if pos + 1 > len(data):
+                raise DecodeError(f"feedback.extra[{i}]", "a key length", "end of data")
+            k = data[pos]
+            key = _read_utf8(data, pos + 1, k, f"feedback.extra[{i}].key")
+            pos += 1 + k
+            if pos + 8 > len(data):
+                raise DecodeError(f"feedback.extra[{i}].value", "a float64", "end of data")
+            (extra[key],) = _F64.unpack_from(data, pos)
+            pos += 8
+        _end(data, pos, "feedback")
+        payload = SlaveFeedback(
+            q=np.array(v[4:14]),
+            T_world_ee=np.array(v[14:30]).reshape(4, 4),
+            base_moving=_bool(v[30], "feedback.base_moving"),
+            manipulability=v[31],
+            command_age=v[32],
+            status=status,
+            extra=extra,
+        )
+    elif sid == 3:
+        _exact(data, _PING.size, "ping")
+        v = _PING.unpack(data)
+        payload = Ping(origin=v[4])
+    elif sid == 4:
+        _exact(data, _PONG.size, "pong")
+        v = _PONG.unpack(data)
+        payload = Pong(ping_seq=v[4], t0=v[5], t1=v[6], answerer=v[7])
+    elif sid == 5:
+        _at_least(data, _HELLO.size + 2, "hello")
+        v = _HELLO.unpack_from(data)
+        name, pos = _read_string(data, _HELLO.size, "hello.name")
+        _end(data, pos, "hello")
+        payload = Hello(session=v[4], name=name)
+    elif sid == 6:
+        _at_least(data, _REPLY.size + 2, "reply")
+        v = _REPLY.unpack_from(data)
+        reason, pos = _read_string(data, _REPLY.size, "reply.reason")
+        _end(data, pos, "reply")
+        payload = HelloReply(
+            session=v[4], accepted=_bool(v[5], "reply.accepted"), holder=v[6], reason=reason
+        )
+    else:  # sid == 7, schema_of admits nothing else
+        _exact(data, _BYE.size, "bye")
+        v = _BYE.unpack(data)
+        payload = Bye(session=v[4])
+    return Message(seq=v[2], t_send=v[3], payload=payload)

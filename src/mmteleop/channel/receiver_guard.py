@@ -1,0 +1,272 @@
+"""What a receiver refuses: bad messages are dropped and counted, never applied.
+
+Two pieces, both free of I/O and clocks (time comes in as an argument):
+
+- :class:`ReceiverGuard` checks each decoded message before it may reach the controller:
+  non-finite values, a command from a master that does not hold the robot, a sequence
+  number not newer than the last accepted one (a replay or an old copy), and a send stamp
+  from the future (after the clock offset is taken off). Messages that fail to decode are
+  counted here too (reason ``"schema"``). It also counts gaps in the sequence numbers of
+  accepted messages: the messages the network lost.
+- :class:`MasterLock` lets one master session hold the robot at a time; a second master
+  that says hello gets a refusal with a clear message. A holder that falls silent for
+  ``timeout`` seconds loses the lock, so a crashed master does not lock the robot forever.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from enum import StrEnum
+from typing import Any
+
+import numpy as np
+
+from mmteleop.channel.clock_sync import Pong
+from mmteleop.channel.message import Message
+from mmteleop.configtools import require
+from mmteleop.control.messages import MasterCommand, SlaveFeedback
+
+MSG_MASTER_REFUSED = (
+    "robot '{robot}' is held by master '{holder_name}' (session {holder:#018x}); "
+    "refused master '{name}' (session {session:#018x}): try again after it disconnects "
+    "or has been silent for {timeout:g} s"
+)
+
+
+class DropReason(StrEnum):
+    """Why a received message was dropped."""
+
+    SCHEMA = "schema"  # did not decode: unknown schema or version, bad length or field
+    NON_FINITE = "non_finite"  # a NaN or infinity where a finite number belongs
+    NOT_HOLDER = "not_holder"  # a command from a master that does not hold the robot
+    REPLAY = "replay"  # sequence number not newer than the last accepted one
+    FUTURE = "future"  # send stamp later than the arrival, beyond the tolerance
+    OVERFLOW = "overflow"  # the inbox was full (receiver not polling)
+
+
+@dataclass(frozen=True)
+class GuardConfig:
+    """Checks of one receiver.
+
+    Attributes:
+        future_tolerance: How far [s] a send stamp, put on the local clock with the
+            estimated offset, may lie after the arrival time before the message counts as
+            from the future. The offset's own uncertainty (half the best round trip) is
+            added to it at each check.
+    """
+
+    future_tolerance: float = 0.002
+
+    def validate(self) -> None:
+        """Range checks.
+
+        Raises:
+            ConfigError: A negative tolerance.
+        """
+        require(
+            self.future_tolerance >= 0.0,
+            "future_tolerance",
+            f"expected a tolerance >= 0 s, got {self.future_tolerance!r}",
+        )
+
+
+def _finite(a: np.ndarray) -> bool:
+    return bool(np.isfinite(a).all())
+
+
+def payload_is_finite(payload: Any) -> bool:
+    """Whether every number of a payload that must be finite is.
+
+    ``SlaveFeedback.command_age`` may be ``+inf`` (the slave has no command yet) but not
+    NaN or negative.
+    """
+    if isinstance(payload, MasterCommand):
+        return _finite(payload.twist_ee)
+    if isinstance(payload, SlaveFeedback):
+        age = payload.command_age
+        return (
+            _finite(payload.q)
+            and _finite(payload.T_world_ee)
+            and math.isfinite(payload.manipulability)
+            and not math.isnan(age)
+            and age >= 0.0
+            and all(math.isfinite(v) for v in payload.extra.values())
+        )
+    if isinstance(payload, Pong):
+        return math.isfinite(payload.t0) and math.isfinite(payload.t1)
+    return True
+
+
+class ReceiverGuard:
+    """Accepts or drops each message of one receiving stream, and counts why.
+
+    Args:
+        config: Tolerances; checked here.
+
+    Raises:
+        ConfigError: ``config`` fails its range checks.
+    """
+
+    def __init__(self, config: GuardConfig | None = None) -> None:
+        self.config = config or GuardConfig()
+        self.config.validate()
+        self.last_seq = -1
+        self.accepted = 0
+        self.missing = 0  # seq numbers skipped between accepted messages (network loss)
+        self.dropped: dict[str, int] = {r.value: 0 for r in DropReason}
+
+    def reset(self) -> None:
+        """Start a new sequence-number domain (a new master took the robot, a reconnect)."""
+        self.last_seq = -1
+
+    def drop(self, reason: DropReason) -> None:
+        """Count a message dropped for ``reason`` outside :meth:`check` (decode, overflow)."""
+        self.dropped[reason.value] += 1
+
+    def check(
+        self,
+        msg: Message[Any],
+        t_send_local: float,
+        t_arrival: float,
+        uncertainty: float = 0.0,
+        holder: int | None = None,
+    ) -> DropReason | None:
+        """Accept ``msg`` (return ``None``) or drop it (return why, and count it).
+
+        Args:
+            msg: The decoded message.
+            t_send_local: Its send stamp on the local clock [s] (offset taken off).
+            t_arrival: When it arrived [s], local clock.
+            uncertainty: Bound [s] on the error of the clock offset, added to the
+                tolerance of the future check.
+            holder: For commands: the master session that holds the robot (``None``: no
+                master holds it, every command is refused).
+
+        Returns:
+            ``None`` if accepted, else the :class:`DropReason`.
+        """
+        reason = self._reason(msg, t_send_local, t_arrival, uncertainty, holder)
+        if reason is not None:
+            self.dropped[reason.value] += 1
+            return reason
+        if self.last_seq >= 0:
+            self.missing += msg.seq - self.last_seq - 1
+        self.last_seq = msg.seq
+        self.accepted += 1
+        return None
+
+    def _reason(
+        self,
+        msg: Message[Any],
+        t_send_local: float,
+        t_arrival: float,
+        uncertainty: float,
+        holder: int | None,
+    ) -> DropReason | None:
+        if not math.isfinite(msg.t_send) or not payload_is_finite(msg.payload):
+            return DropReason.NON_FINITE
+        # Holder before replay: a refused master's numbers must not move last_seq.
+        if isinstance(msg.payload, MasterCommand) and msg.payload.session != holder:
+            return DropReason.NOT_HOLDER
+        if msg.seq <= self.last_seq:
+            return DropReason.REPLAY
+        if t_send_local > t_arrival + self.config.future_tolerance + uncertainty:
+            return DropReason.FUTURE
+        return None
+
+
+@dataclass(frozen=True)
+class Hello:
+    """A master asks to hold the robot.
+
+    Attributes:
+        session: The master's session id (random, 64 bits).
+        name: A human-readable name of the master (host, user), for refusal messages.
+    """
+
+    session: int
+    name: str
+
+
+@dataclass(frozen=True)
+class HelloReply:
+    """The slave's answer to a :class:`Hello`.
+
+    Attributes:
+        session: The session that asked.
+        accepted: Whether it now holds the robot.
+        holder: The session that holds the robot after this hello.
+        reason: Empty when accepted, else the refusal in words
+            (:data:`MSG_MASTER_REFUSED`).
+    """
+
+    session: int
+    accepted: bool
+    holder: int
+    reason: str
+
+
+@dataclass(frozen=True)
+class Bye:
+    """A master gives the robot up.
+
+    Attributes:
+        session: The master's session id.
+    """
+
+    session: int
+
+
+class MasterLock:
+    """One master session holds the robot at a time.
+
+    Args:
+        robot: Name of the robot, for messages.
+        timeout: A holder silent (no command, ping or hello) for longer than this [s]
+            loses the lock to the next master that says hello.
+    """
+
+    def __init__(self, robot: str, timeout: float = 1.0) -> None:
+        self.robot = robot
+        self.timeout = float(timeout)
+        self.holder: int | None = None
+        self.holder_name = ""
+        self._last_seen = -math.inf
+        self.refused = 0
+        self.grants = 0  # times the lock changed hands (a new seq domain each time)
+
+    def hello(self, hello: Hello, t: float) -> HelloReply:
+        """Grant the robot to ``hello.session`` or refuse it, at local time ``t`` [s]."""
+        holder = self.holder
+        if holder is None or t - self._last_seen > self.timeout or holder == hello.session:
+            if self.holder != hello.session:
+                self.grants += 1
+            self.holder = hello.session
+            self.holder_name = hello.name
+            self._last_seen = t
+            return HelloReply(hello.session, True, hello.session, "")
+        self.refused += 1
+        reason = MSG_MASTER_REFUSED.format(
+            robot=self.robot,
+            holder_name=self.holder_name,
+            holder=holder,
+            name=hello.name,
+            session=hello.session,
+            timeout=self.timeout,
+        )
+        return HelloReply(hello.session, False, holder, reason)
+
+    def seen(self, session: int, t: float) -> bool:
+        """Note that ``session`` is alive at ``t`` [s]; return whether it holds the robot."""
+        if session == self.holder:
+            self._last_seen = t
+            return True
+        return False
+
+    def bye(self, bye: Bye) -> None:
+        """Release the robot if ``bye.session`` holds it."""
+        if bye.session == self.holder:
+            self.holder = None
+            self.holder_name = ""
+            self._last_seen = -math.inf
