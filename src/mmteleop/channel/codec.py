@@ -15,7 +15,7 @@ Every message is the envelope :class:`~mmteleop.channel.message.Message` (``seq`
     feedback  q 10 x float64, T_world_ee 16 x float64 (row-major), base_moving
               uint8 (0/1), manipulability float64, command_age float64,
               status (uint16 length + UTF-8), extra (uint16 count, then per entry
-              uint8 key length + UTF-8 key + float64 value)       (250 bytes for "ok")
+              uint8 key length + UTF-8 key + float64 value)  (231 bytes for "ok", no extra)
     ping      origin uint64
     pong      ping_seq uint64, t0 float64, t1 float64, answerer uint64
     hello     session uint64, name (uint16 length + UTF-8)
