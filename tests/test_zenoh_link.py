@@ -1,0 +1,320 @@
+"""The Zenoh transport on loopback: flow, ages, clock offset, bad input, master lock, 1 kHz.
+
+Every test listens on 127.0.0.1 only (multicast scouting off) and bounds its loops in
+count and time. The last test runs the slave in a second process.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import socket
+import subprocess
+import sys
+import textwrap
+import time
+from collections.abc import Iterator
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+zenoh = pytest.importorskip("zenoh")
+
+from mmteleop.channel.codec import encode  # noqa: E402
+from mmteleop.channel.message import Message  # noqa: E402
+from mmteleop.channel.receiver_guard import MSG_MASTER_REFUSED  # noqa: E402
+from mmteleop.channel.zenoh_link import (  # noqa: E402
+    MSG_NO_SLAVE,
+    MSG_NOT_CONNECTED,
+    InjectionConfig,
+    MasterLink,
+    MasterRefusedError,
+    SlaveLink,
+    TransportError,
+    ZenohLinkConfig,
+    zenoh_config,
+)
+from mmteleop.control.messages import MasterCommand, SlaveFeedback  # noqa: E402
+from mmteleop.errors import ConfigError, InvalidInputError  # noqa: E402
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@pytest.fixture
+def cfg() -> ZenohLinkConfig:
+    return ZenohLinkConfig(robot=f"test{os.getpid()}", endpoint=f"tcp/127.0.0.1:{free_port()}")
+
+
+@pytest.fixture
+def pair(cfg: ZenohLinkConfig) -> Iterator[tuple[MasterLink, SlaveLink]]:
+    with SlaveLink(cfg) as slave, MasterLink(replace(cfg, name="alice")) as master:
+        master.connect()
+        slave.wait_synced()
+        yield master, slave
+
+
+def cmd(v: float = 0.0) -> MasterCommand:
+    return MasterCommand(np.full(6, v), clutch=True)
+
+
+FB = SlaveFeedback(q=np.arange(10.0), T_world_ee=np.eye(4), base_moving=False, manipulability=0.2)
+
+
+def poll(link: MasterLink | SlaveLink, until, timeout: float = 2.0):  # type: ignore[no-untyped-def]
+    """Receive until ``until(delivery)`` holds or ``timeout`` [s] passes; the last delivery."""
+    deadline = time.monotonic() + timeout
+    d = None
+    while time.monotonic() < deadline:
+        link.wait(0.01)
+        d = link.receive(link.clock())
+        if d is not None and until(d):
+            return d
+    return d
+
+
+def test_both_channels_deliver_the_newest_message_with_its_age(pair) -> None:  # type: ignore[no-untyped-def]
+    master, slave = pair
+    for i in range(50):
+        master.send(master.clock(), cmd(float(i)))
+        slave.send(slave.clock(), replace(FB, manipulability=float(i)))
+        time.sleep(0.001)
+    d = poll(slave, lambda d: d.message.seq == 49)
+    e = poll(master, lambda d: d.message.seq == 49)
+    assert d is not None and e is not None
+    assert d.message.payload.twist_ee[0] == 49.0 and d.message.payload.session == master.session
+    assert e.message.payload.manipulability == 49.0
+    for link, dl in ((slave, d), (master, e)):
+        assert 0.0 <= dl.age < 0.1
+        s = link.stats
+        assert (s.accepted, s.missing, s.received) == (50, 0, 50)
+        assert sum(s.dropped.values()) == 0
+    # One clock for both ends here: the offset estimate must be ~0 within its own bound.
+    assert abs(master.clock_sync.offset) <= master.clock_sync.uncertainty + 1e-5
+    # Age keeps growing while no newer message comes (what the watchdog reads).
+    time.sleep(0.02)
+    assert slave.receive(slave.clock()).age >= d.age + 0.02  # type: ignore[union-attr]
+
+
+def test_clocks_that_differ_are_measured_and_ages_corrected(cfg: ZenohLinkConfig) -> None:
+    def slave_clock() -> float:
+        return time.monotonic() + 1000.0  # the robot's clock is 1000 s ahead
+
+    with SlaveLink(cfg, clock=slave_clock) as slave, MasterLink(cfg) as master:
+        master.connect()
+        slave.wait_synced()
+        assert master.clock_sync.offset == pytest.approx(1000.0, abs=master.clock_sync.uncertainty + 1e-5)
+        assert slave.clock_sync.offset == pytest.approx(-1000.0, abs=slave.clock_sync.uncertainty + 1e-5)
+        master.send(master.clock(), cmd(1.0))
+        slave.send(slave.clock(), FB)
+        d = poll(slave, lambda d: True)
+        e = poll(master, lambda d: True)
+        assert d is not None and e is not None
+        assert -slave.clock_sync.uncertainty - 1e-5 <= d.age < 0.1
+        assert -master.clock_sync.uncertainty - 1e-5 <= e.age < 0.1
+        assert sum(slave.stats.dropped.values()) == 0  # no stamp was taken for the future
+
+
+def test_second_master_is_refused_until_the_first_leaves(pair, cfg: ZenohLinkConfig) -> None:  # type: ignore[no-untyped-def]
+    master, slave = pair
+    bob = MasterLink(replace(cfg, name="bob"))
+    with bob, pytest.raises(MasterRefusedError) as e:
+        bob.connect()
+    assert str(e.value) == MSG_MASTER_REFUSED.format(
+        robot=cfg.robot, holder_name="alice", holder=master.session, name="bob",
+        session=bob.session, timeout=cfg.lock_timeout,
+    )
+    assert e.value.holder == master.session and slave.lock.refused == 1
+    with pytest.raises(TransportError, match=r"does not hold robot .*: call connect\(\) first"):
+        bob.send(bob.clock(), cmd())
+    master.close()  # says bye
+    carol = MasterLink(replace(cfg, name="carol"))
+    with carol:
+        carol.connect()
+        assert slave.lock.holder == carol.session
+        carol.send(carol.clock(), cmd(7.0))
+        d = poll(slave, lambda d: True)
+        assert d is not None and d.message.payload.session == carol.session
+
+
+def test_bad_messages_on_the_wire_are_dropped_counted_and_never_applied(pair, cfg: ZenohLinkConfig) -> None:  # type: ignore[no-untyped-def]
+    master, slave = pair
+    raw = zenoh.open(zenoh_config(connect=(cfg.endpoint,)))
+    try:
+        pub = raw.declare_publisher(f"mmteleop/{cfg.robot}/cmd")
+        deadline = time.monotonic() + 2.0
+        while not pub.matching_status and time.monotonic() < deadline:
+            time.sleep(0.005)
+        s = master.session
+        now = master.clock()
+
+        def good(seq: int, v: float, t: float = now, session: int = s) -> bytes:
+            return encode(Message(seq, t, MasterCommand(np.full(6, v), True, session)))
+
+        wire = [
+            good(5, 1.0),  # accepted
+            b"\x01\x01garbage",  # schema: too short
+            good(6, 2.0)[:1] + b"\x07" + good(6, 2.0)[2:],  # schema: unknown version
+            good(5, 3.0),  # replay of seq 5
+            good(4, 3.0),  # older
+            good(7, 3.0, t=now + 10.0),  # stamped 10 s in the future
+            good(8, math.nan),  # non-finite
+            encode(Message(9, now, MasterCommand(np.array([0, 0, 0, math.inf, 0, 0]), True, s))),
+            good(10, 3.0, session=12345),  # another master
+        ]
+        for b in wire:
+            pub.put(b)
+        deadline = time.monotonic() + 2.0
+        while slave.stats.received < len(wire) and time.monotonic() < deadline:
+            slave.wait(0.01)
+            slave.receive(slave.clock())
+        st = slave.stats
+        assert st.received == len(wire) and st.accepted == 1
+        assert st.dropped == {"schema": 2, "non_finite": 2, "not_holder": 1, "replay": 2, "future": 1, "overflow": 0}
+        d = slave.receive(slave.clock())
+        assert d is not None and d.message.seq == 5 and np.all(d.message.payload.twist_ee == 1.0)
+    finally:
+        raw.close()
+
+
+def test_injected_delay_holds_messages_back(cfg: ZenohLinkConfig) -> None:
+    slow = replace(cfg, inject=InjectionConfig(delay=0.05))
+    with SlaveLink(slow) as slave, MasterLink(cfg) as master:
+        master.connect()
+        slave.wait_synced()
+        t_sent = master.clock()
+        master.send(t_sent, cmd(1.0))
+        seen = None
+        deadline = time.monotonic() + 1.0
+        while seen is None and time.monotonic() < deadline:
+            seen = slave.receive(slave.clock())
+            t_seen = slave.clock()
+            time.sleep(0.0005)
+        assert seen is not None
+        assert t_seen - t_sent >= 0.05  # never visible before the injected delay
+        assert 0.05 <= seen.age < 0.1  # network delay + injected delay
+
+
+def test_injected_loss_and_duplication_follow_the_seed(cfg: ZenohLinkConfig) -> None:
+    inj = InjectionConfig(loss=0.3, duplicate=0.2, seed=7)
+    n = 200
+    with SlaveLink(replace(cfg, inject=inj)) as slave, MasterLink(cfg) as master:
+        master.connect()
+        slave.wait_synced()
+        for i in range(n):
+            master.send(master.clock(), cmd(float(i)))
+            if i % 20 == 0:
+                time.sleep(0.002)
+        deadline = time.monotonic() + 2.0
+        while slave.stats.accepted < n and time.monotonic() < deadline:
+            slave.wait(0.01)
+            slave.receive(slave.clock())
+        st = slave.stats
+    # Independent route: the same four draws per message from the same seed.
+    u = np.random.default_rng(7).random((n, 4))
+    lost = u[:, 0] < 0.3
+    assert st.accepted == n and st.lost == int(lost.sum())
+    assert st.duplicated == int(((u[:, 2] < 0.2) & ~lost).sum())
+
+
+def test_misuse_gets_clear_errors(cfg: ZenohLinkConfig) -> None:
+    with pytest.raises(ConfigError, match="'robot': expected a non-empty name without any of"):
+        MasterLink(replace(cfg, robot="a/b"))
+    with pytest.raises(ConfigError, match="'loss': expected a probability in"):
+        SlaveLink(replace(cfg, inject=InjectionConfig(loss=1.0)))
+    with MasterLink(replace(cfg, hello_timeout=0.2)) as lonely:
+        with pytest.raises(TransportError) as e:
+            lonely.connect()
+        assert str(e.value) == MSG_NO_SLAVE.format(
+            key=f"mmteleop/{cfg.robot}/control/hello", timeout=0.2, robot=cfg.robot, endpoint=cfg.endpoint
+        )
+        with pytest.raises(TransportError) as e2:
+            lonely.send(lonely.clock(), cmd())
+        assert str(e2.value) == MSG_NOT_CONNECTED.format(session=lonely.session, robot=cfg.robot)
+        with pytest.raises(InvalidInputError, match="argument 'payload': expected a MasterCommand; got SlaveFeedback"):
+            lonely.send(0.0, FB)  # type: ignore[arg-type]
+        lonely.receive(5.0)
+        with pytest.raises(InvalidInputError, match="argument 't': expected a finite time"):
+            lonely.receive(4.0)
+
+
+SLAVE_PROGRAM = textwrap.dedent(
+    """
+    import json, sys, time
+    import numpy as np
+    from mmteleop.channel.zenoh_link import SlaveLink, ZenohLinkConfig
+    from mmteleop.control.messages import SlaveFeedback
+
+    endpoint, robot, n, limit = sys.argv[1], sys.argv[2], int(sys.argv[3]), float(sys.argv[4])
+    cfg = ZenohLinkConfig(robot=robot, endpoint=endpoint, sync_timeout=10.0)
+    fb = SlaveFeedback(np.zeros(10), np.eye(4), False, 0.2)
+    last, in_order, ages = -1, True, []
+    with SlaveLink(cfg) as link:
+        deadline = time.monotonic() + limit
+        nxt = time.monotonic()
+        while time.monotonic() < deadline and last < n - 1:
+            t = link.clock()
+            d = link.receive(t)
+            if d is not None:
+                in_order &= d.message.seq >= last
+                last = d.message.seq
+                ages.append(d.age)
+                link.send(t, fb)  # 1 kHz back while the master is there
+            nxt += 0.001
+            time.sleep(max(0.0, nxt - time.monotonic()))
+        time.sleep(0.2)
+        s = link.stats
+        print(json.dumps(dict(sent=s.sent, accepted=s.accepted, missing=s.missing,
+                              dropped=s.dropped, last=last, in_order=in_order,
+                              age_median=float(np.median(ages)) if ages else None)), flush=True)
+    """
+)
+
+
+def test_two_processes_at_1khz_both_ways_lose_nothing(cfg: ZenohLinkConfig) -> None:
+    n = 3000  # 3 s at 1 kHz
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(p for p in sys.path if p))
+    proc = subprocess.Popen(
+        [sys.executable, "-c", SLAVE_PROGRAM, cfg.endpoint, cfg.robot, str(n), "12"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
+    )
+    try:
+        with MasterLink(replace(cfg, hello_timeout=10.0)) as master:
+            master.connect()
+            last, in_order = -1, True
+            t_start = time.monotonic()
+            nxt = t_start
+            for _ in range(n):
+                t = master.clock()
+                master.send(t, cmd(1.0))
+                d = master.receive(t)
+                if d is not None:
+                    in_order &= d.message.seq >= last
+                    last = d.message.seq
+                nxt += 0.001
+                time.sleep(max(0.0, nxt - time.monotonic()))
+            elapsed = time.monotonic() - t_start
+            out, err = proc.communicate(timeout=15)
+            master.receive(master.clock())  # what the slave sent last
+            ms = master.stats
+        assert proc.returncode == 0, err
+        sl = json.loads(out.strip().splitlines()[-1])
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(5)
+    print(sl, ms, f"elapsed {elapsed:.3f} s")
+    assert elapsed < 1.5 * n * 1e-3, f"1 kHz not kept: {n} sends took {elapsed:.2f} s"
+    # Forward: every command arrived, in order, none dropped.
+    assert (sl["accepted"], sl["missing"], sl["last"], sl["in_order"]) == (n, 0, n - 1, True)
+    assert sum(sl["dropped"].values()) == 0
+    # Backward: every feedback message the slave sent arrived, in order.
+    assert sl["sent"] > 0.9 * n
+    assert (ms.accepted, ms.missing, in_order) == (sl["sent"], 0, True)
+    assert sum(ms.dropped.values()) == 0
+    assert 0.0 <= sl["age_median"] < 0.005
