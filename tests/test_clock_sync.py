@@ -12,7 +12,9 @@ from mmteleop.channel.clock_sync import ClockSync
 from mmteleop.errors import InvalidInputError
 
 
-def exchange(theta: float, t0: float, up: float, proc: float, down: float) -> tuple[float, float, float, float]:
+def exchange(
+    theta: float, t0: float, up: float, proc: float, down: float
+) -> tuple[float, float, float, float]:
     """Stamps of one ping: remote clock = local + theta; one-way times up and down [s]."""
     t1 = t0 + up + theta
     t2 = t1 + proc
@@ -33,12 +35,14 @@ def test_symmetric_paths_give_the_exact_offset_and_round_trip() -> None:
     ups=st.lists(st.floats(1e-5, 0.2), min_size=1, max_size=20),
     downs=st.lists(st.floats(1e-5, 0.2), min_size=20, max_size=20),
 )
-def test_true_offset_is_within_half_the_best_round_trip(theta: float, ups: list[float], downs: list[float]) -> None:
+def test_true_offset_is_within_half_the_best_round_trip(
+    theta: float, ups: list[float], downs: list[float]
+) -> None:
     s = ClockSync(window=8)
     for i, up in enumerate(ups):
         s.add(*exchange(theta, t0=100.0 + i, up=up, proc=1e-4, down=downs[i]))
     assert abs(s.offset - theta) <= s.uncertainty + 1e-6
-    window = list(zip(ups, downs))[-8:]
+    window = list(zip(ups, downs[: len(ups)], strict=True))[-8:]
     assert s.rtt == pytest.approx(min(u + d for u, d in window), abs=1e-6)
 
 
@@ -65,5 +69,7 @@ def test_corrupt_exchanges_are_refused() -> None:
 
 
 def test_window_must_be_positive() -> None:
-    with pytest.raises(InvalidInputError, match="argument 'window': expected a positive integer; got 0"):
+    with pytest.raises(
+        InvalidInputError, match="argument 'window': expected a positive integer; got 0"
+    ):
         ClockSync(0)

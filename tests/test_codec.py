@@ -40,10 +40,14 @@ others = st.one_of(
     st.builds(Ping, origin=u64),
     st.builds(Pong, ping_seq=u64, t0=floats, t1=floats, answerer=u64),
     st.builds(Hello, session=u64, name=st.text(max_size=30)),
-    st.builds(HelloReply, session=u64, accepted=st.booleans(), holder=u64, reason=st.text(max_size=80)),
+    st.builds(
+        HelloReply, session=u64, accepted=st.booleans(), holder=u64, reason=st.text(max_size=80)
+    ),
     st.builds(Bye, session=u64),
 )
-messages = st.builds(Message, seq=u64, t_send=floats, payload=st.one_of(commands, feedbacks, others))
+messages = st.builds(
+    Message, seq=u64, t_send=floats, payload=st.one_of(commands, feedbacks, others)
+)
 
 
 def same_float(a: float, b: float) -> bool:
@@ -83,8 +87,11 @@ def test_round_trip_is_exact(msg: Message) -> None:
 
 def feedback(**kw: object) -> SlaveFeedback:
     base: dict[str, object] = dict(
-        q=np.arange(10.0), T_world_ee=np.arange(16.0).reshape(4, 4) / 7, base_moving=True,
-        manipulability=0.25, command_age=0.0125,
+        q=np.arange(10.0),
+        T_world_ee=np.arange(16.0).reshape(4, 4) / 7,
+        base_moving=True,
+        manipulability=0.25,
+        command_age=0.0125,
     )
     base.update(kw)
     return SlaveFeedback(**base)  # type: ignore[arg-type]
@@ -94,11 +101,22 @@ def test_feedback_layout_matches_documented_offsets() -> None:
     # An independent reader: a numpy structured dtype built from the documented table.
     fb = feedback()
     data = encode(Message(12345, 6.5, fb))
-    dt = np.dtype([
-        ("schema", "u1"), ("version", "u1"), ("seq", "<u8"), ("t_send", "<f8"),
-        ("q", "<f8", 10), ("T", "<f8", 16), ("base_moving", "u1"), ("manip", "<f8"),
-        ("age", "<f8"), ("status_len", "<u2"), ("status", "S2"), ("n_extra", "<u2"),
-    ])
+    dt = np.dtype(
+        [
+            ("schema", "u1"),
+            ("version", "u1"),
+            ("seq", "<u8"),
+            ("t_send", "<f8"),
+            ("q", "<f8", 10),
+            ("T", "<f8", 16),
+            ("base_moving", "u1"),
+            ("manip", "<f8"),
+            ("age", "<f8"),
+            ("status_len", "<u2"),
+            ("status", "S2"),
+            ("n_extra", "<u2"),
+        ]
+    )
     assert len(data) == dt.itemsize == 249
     r = np.frombuffer(data, dtype=dt)[0]
     assert (r["schema"], r["version"], r["seq"], r["t_send"]) == (2, VERSION, 12345, 6.5)
@@ -129,9 +147,17 @@ def good_command_bytes() -> bytes:
     ("mutate", "field", "text"),
     [
         (lambda b: b[:10], "header.length", "expected at least 18 bytes; got 10 bytes"),
-        (lambda b: b"\x09" + b[1:], "header.schema", "expected one of [1, 2, 3, 4, 5, 6, 7]; got 9"),
+        (
+            lambda b: b"\x09" + b[1:],
+            "header.schema",
+            "expected one of [1, 2, 3, 4, 5, 6, 7]; got 9",
+        ),
         (lambda b: b[:1] + b"\x02" + b[2:], "header.version", "expected version 1; got 2"),
-        (lambda b: b[:-9] + b"\x02" + b[-8:], "command.clutch", "expected a bool byte 0 or 1; got 2"),
+        (
+            lambda b: b[:-9] + b"\x02" + b[-8:],
+            "command.clutch",
+            "expected a bool byte 0 or 1; got 2",
+        ),
         (lambda b: b + b"\x00", "command.length", "expected 75 bytes; got 76 bytes"),
         (lambda b: b[:-1], "command.length", "expected 75 bytes; got 74 bytes"),
     ],
@@ -148,20 +174,27 @@ def test_bad_feedback_tail_names_the_field() -> None:
     good = encode(Message(0, 0.0, feedback(status="ok")))
     with pytest.raises(DecodeError, match=r"'feedback\.status': expected valid UTF-8"):
         decode(good[:-6] + b"\x02\x00\xff\xfe\x00\x00")
-    with pytest.raises(DecodeError, match=r"'feedback\.length': expected 249 bytes; got 250 bytes \(trailing"):
+    with pytest.raises(
+        DecodeError, match=r"'feedback\.length': expected 249 bytes; got 250 bytes \(trailing"
+    ):
         decode(good + b"\x00")
     with pytest.raises(DecodeError, match=r"'feedback\.extra\[0\]\.value': expected a float64"):
         decode(good[:-2] + b"\x01\x00\x01k\x00\x00")
 
 
 def test_expected_schema_is_enforced() -> None:
-    with pytest.raises(DecodeError, match=r"'header\.schema': expected 2 \(SlaveFeedback\); got 1 \(MasterCommand\)"):
+    with pytest.raises(
+        DecodeError,
+        match=r"'header\.schema': expected 2 \(SlaveFeedback\); got 1 \(MasterCommand\)",
+    ):
         decode(good_command_bytes(), SlaveFeedback)
 
 
 @settings(max_examples=200, deadline=None)
 @given(messages, st.data())
-def test_any_truncation_or_corruption_is_a_decode_error_or_a_valid_message(msg: Message, data: st.DataObject) -> None:
+def test_any_truncation_or_corruption_is_a_decode_error_or_a_valid_message(
+    msg: Message, data: st.DataObject
+) -> None:
     raw = encode(msg)
     cut = data.draw(st.integers(0, len(raw) - 1))
     with pytest.raises(DecodeError):
@@ -176,11 +209,20 @@ def test_any_truncation_or_corruption_is_a_decode_error_or_a_valid_message(msg: 
 
 
 def test_encode_refuses_bad_payloads() -> None:
-    with pytest.raises(InvalidInputError, match=r"'feedback\.q': expected an array of shape \(10,\); got shape \(9,\)"):
+    with pytest.raises(
+        InvalidInputError,
+        match=r"'feedback\.q': expected an array of shape \(10,\); got shape \(9,\)",
+    ):
         encode(Message(0, 0.0, feedback(q=np.zeros(9))))
-    with pytest.raises(InvalidInputError, match=r"'command\.twist_ee': expected an array of shape \(6,\)"):
+    with pytest.raises(
+        InvalidInputError, match=r"'command\.twist_ee': expected an array of shape \(6,\)"
+    ):
         encode(Message(0, 0.0, MasterCommand(np.zeros(3), True)))
-    with pytest.raises(InvalidInputError, match=r"'message\.seq': expected an integer in \[0, 2\*\*64\)"):
+    with pytest.raises(
+        InvalidInputError, match=r"'message\.seq': expected an integer in \[0, 2\*\*64\)"
+    ):
         encode(Message(-1, 0.0, MasterCommand(np.zeros(6), True)))
-    with pytest.raises(InvalidInputError, match=r"'message\.payload': expected one of MasterCommand"):
+    with pytest.raises(
+        InvalidInputError, match=r"'message\.payload': expected one of MasterCommand"
+    ):
         encode(Message(0, 0.0, "hello"))

@@ -23,12 +23,16 @@ from mmteleop.errors import ConfigError
 HOLDER = 0xABC
 
 
-def cmd(seq: int, t: float = 1.0, session: int = HOLDER, twist: np.ndarray | None = None) -> Message[MasterCommand]:
+def cmd(
+    seq: int, t: float = 1.0, session: int = HOLDER, twist: np.ndarray | None = None
+) -> Message[MasterCommand]:
     return Message(seq, t, MasterCommand(np.zeros(6) if twist is None else twist, True, session))
 
 
 def fb(seq: int, **kw: object) -> Message[SlaveFeedback]:
-    base: dict[str, object] = dict(q=np.zeros(10), T_world_ee=np.eye(4), base_moving=False, manipulability=0.2)
+    base: dict[str, object] = dict(
+        q=np.zeros(10), T_world_ee=np.eye(4), base_moving=False, manipulability=0.2
+    )
     base.update(kw)
     return Message(seq, 1.0, SlaveFeedback(**base))  # type: ignore[arg-type]
 
@@ -93,7 +97,9 @@ def test_commands_of_another_master_are_dropped_without_moving_the_numbering() -
 
 
 def test_guard_config_is_checked() -> None:
-    with pytest.raises(ConfigError, match="'future_tolerance': expected a tolerance >= 0 s, got -1.0"):
+    with pytest.raises(
+        ConfigError, match="'future_tolerance': expected a tolerance >= 0 s, got -1.0"
+    ):
         ReceiverGuard(GuardConfig(future_tolerance=-1.0))
 
 

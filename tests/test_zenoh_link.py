@@ -108,8 +108,12 @@ def test_clocks_that_differ_are_measured_and_ages_corrected(cfg: ZenohLinkConfig
     with SlaveLink(cfg, clock=slave_clock) as slave, MasterLink(cfg) as master:
         master.connect()
         slave.wait_synced()
-        assert master.clock_sync.offset == pytest.approx(1000.0, abs=master.clock_sync.uncertainty + 1e-5)
-        assert slave.clock_sync.offset == pytest.approx(-1000.0, abs=slave.clock_sync.uncertainty + 1e-5)
+        assert master.clock_sync.offset == pytest.approx(
+            1000.0, abs=master.clock_sync.uncertainty + 1e-5
+        )
+        assert slave.clock_sync.offset == pytest.approx(
+            -1000.0, abs=slave.clock_sync.uncertainty + 1e-5
+        )
         master.send(master.clock(), cmd(1.0))
         slave.send(slave.clock(), FB)
         d = poll(slave, lambda d: True)
@@ -126,8 +130,12 @@ def test_second_master_is_refused_until_the_first_leaves(pair, cfg: ZenohLinkCon
     with bob, pytest.raises(MasterRefusedError) as e:
         bob.connect()
     assert str(e.value) == MSG_MASTER_REFUSED.format(
-        robot=cfg.robot, holder_name="alice", holder=master.session, name="bob",
-        session=bob.session, timeout=cfg.lock_timeout,
+        robot=cfg.robot,
+        holder_name="alice",
+        holder=master.session,
+        name="bob",
+        session=bob.session,
+        timeout=cfg.lock_timeout,
     )
     assert e.value.holder == master.session and slave.lock.refused == 1
     with pytest.raises(TransportError, match=r"does not hold robot .*: call connect\(\) first"):
@@ -142,7 +150,9 @@ def test_second_master_is_refused_until_the_first_leaves(pair, cfg: ZenohLinkCon
         assert d is not None and d.message.payload.session == carol.session
 
 
-def test_bad_messages_on_the_wire_are_dropped_counted_and_never_applied(pair, cfg: ZenohLinkConfig) -> None:  # type: ignore[no-untyped-def]
+def test_bad_messages_on_the_wire_are_dropped_counted_and_never_applied(
+    pair, cfg: ZenohLinkConfig
+) -> None:  # type: ignore[no-untyped-def]
     master, slave = pair
     raw = zenoh.open(zenoh_config(connect=(cfg.endpoint,)))
     try:
@@ -175,7 +185,13 @@ def test_bad_messages_on_the_wire_are_dropped_counted_and_never_applied(pair, cf
             slave.receive(slave.clock())
         st = slave.stats
         assert st.received == len(wire) and st.accepted == 1
-        assert st.dropped == {"schema": 2, "non_finite": 2, "not_holder": 1, "replay": 2, "future": 1, "overflow": 0}
+        assert st.dropped == {
+            "schema": 2,
+            "non_finite": 2,
+            "not_holder": 1,
+            "replay": 2,
+            "future": 1,
+        }
         d = slave.receive(slave.clock())
         assert d is not None and d.message.seq == 5 and np.all(d.message.payload.twist_ee == 1.0)
     finally:
@@ -231,12 +247,18 @@ def test_misuse_gets_clear_errors(cfg: ZenohLinkConfig) -> None:
         with pytest.raises(TransportError) as e:
             lonely.connect()
         assert str(e.value) == MSG_NO_SLAVE.format(
-            key=f"mmteleop/{cfg.robot}/control/hello", timeout=0.2, robot=cfg.robot, endpoint=cfg.endpoint
+            key=f"mmteleop/{cfg.robot}/control/hello",
+            timeout=0.2,
+            robot=cfg.robot,
+            endpoint=cfg.endpoint,
         )
         with pytest.raises(TransportError) as e2:
             lonely.send(lonely.clock(), cmd())
         assert str(e2.value) == MSG_NOT_CONNECTED.format(session=lonely.session, robot=cfg.robot)
-        with pytest.raises(InvalidInputError, match="argument 'payload': expected a MasterCommand; got SlaveFeedback"):
+        with pytest.raises(
+            InvalidInputError,
+            match="argument 'payload': expected a MasterCommand; got SlaveFeedback",
+        ):
             lonely.send(0.0, FB)  # type: ignore[arg-type]
         lonely.receive(5.0)
         with pytest.raises(InvalidInputError, match="argument 't': expected a finite time"):
@@ -281,7 +303,10 @@ def test_two_processes_at_1khz_both_ways_lose_nothing(cfg: ZenohLinkConfig) -> N
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(p for p in sys.path if p))
     proc = subprocess.Popen(
         [sys.executable, "-c", SLAVE_PROGRAM, cfg.endpoint, cfg.robot, str(n), "12"],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env,
     )
     try:
         with MasterLink(replace(cfg, hello_timeout=10.0)) as master:
@@ -308,7 +333,6 @@ def test_two_processes_at_1khz_both_ways_lose_nothing(cfg: ZenohLinkConfig) -> N
         if proc.poll() is None:
             proc.kill()
             proc.wait(5)
-    print(sl, ms, f"elapsed {elapsed:.3f} s")
     assert elapsed < 1.5 * n * 1e-3, f"1 kHz not kept: {n} sends took {elapsed:.2f} s"
     # Forward: every command arrived, in order, none dropped.
     assert (sl["accepted"], sl["missing"], sl["last"], sl["in_order"]) == (n, 0, n - 1, True)

@@ -149,9 +149,9 @@ class ClockSync:
         return 0.5 * self.rtt
 
     def to_local(self, t_remote: float) -> float:
-        """A remote-clock time [s] on the local clock."""
+        """Put a remote-clock time [s] on the local clock."""
         return t_remote - self.offset
 
     def age(self, t_local: float, t_send_remote: float) -> float:
-        """Estimated age [s] at local time ``t_local`` of a message stamped on the remote clock."""
+        """Estimate the age [s] at local ``t_local`` of a message stamped on the remote clock."""
         return t_local - (t_send_remote - self.offset)

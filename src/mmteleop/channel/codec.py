@@ -115,7 +115,7 @@ def _uint64(value: Any, argument: str) -> int:
 
 
 def encode(msg: Message[Any]) -> bytes:
-    """The wire bytes of ``msg`` (layout in the module docstring).
+    """Encode ``msg`` as wire bytes (layout in the module docstring).
 
     Raises:
         InvalidInputError: A payload of unknown type, an array of the wrong shape, a
@@ -127,13 +127,29 @@ def encode(msg: Message[Any]) -> bytes:
     kind = type(p)
     if kind is MasterCommand:
         tw = _array(p.twist_ee, (6,), "command.twist_ee")
-        return _CMD.pack(1, VERSION, seq, t, *tw.tolist(), 1 if p.clutch else 0,
-                         _uint64(p.session, "command.session"))
+        return _CMD.pack(
+            1,
+            VERSION,
+            seq,
+            t,
+            *tw.tolist(),
+            1 if p.clutch else 0,
+            _uint64(p.session, "command.session"),
+        )
     if kind is SlaveFeedback:
         q = _array(p.q, (10,), "feedback.q")
         T = _array(p.T_world_ee, (4, 4), "feedback.T_world_ee")
-        head = _FB.pack(2, VERSION, seq, t, *q.tolist(), *T.ravel().tolist(),
-                        1 if p.base_moving else 0, float(p.manipulability), float(p.command_age))
+        head = _FB.pack(
+            2,
+            VERSION,
+            seq,
+            t,
+            *q.tolist(),
+            *T.ravel().tolist(),
+            1 if p.base_moving else 0,
+            float(p.manipulability),
+            float(p.command_age),
+        )
         if p.status == "ok" and not p.extra:
             return head + _OK_TAIL
         parts = [head, _string(p.status, "feedback.status"), _U16.pack(len(p.extra))]
@@ -146,15 +162,28 @@ def encode(msg: Message[Any]) -> bytes:
     if kind is Ping:
         return _PING.pack(3, VERSION, seq, t, _uint64(p.origin, "ping.origin"))
     if kind is Pong:
-        return _PONG.pack(4, VERSION, seq, t, _uint64(p.ping_seq, "pong.ping_seq"),
-                          float(p.t0), float(p.t1), _uint64(p.answerer, "pong.answerer"))
+        return _PONG.pack(
+            4,
+            VERSION,
+            seq,
+            t,
+            _uint64(p.ping_seq, "pong.ping_seq"),
+            float(p.t0),
+            float(p.t1),
+            _uint64(p.answerer, "pong.answerer"),
+        )
     if kind is Hello:
         return _HELLO.pack(5, VERSION, seq, t, _uint64(p.session, "hello.session")) + _string(
             p.name, "hello.name"
         )
     if kind is HelloReply:
         return _REPLY.pack(
-            6, VERSION, seq, t, _uint64(p.session, "reply.session"), 1 if p.accepted else 0,
+            6,
+            VERSION,
+            seq,
+            t,
+            _uint64(p.session, "reply.session"),
+            1 if p.accepted else 0,
             _uint64(p.holder, "reply.holder"),
         ) + _string(p.reason, "reply.reason")
     if kind is Bye:
@@ -206,7 +235,7 @@ def _end(data: bytes, pos: int, name: str) -> None:
 
 
 def schema_of(data: bytes) -> int:
-    """The schema id of wire bytes, after checking the header is there and the version.
+    """Read the schema id of wire bytes, checking the header is there and its version.
 
     Raises:
         DecodeError: Shorter than the header, unknown schema id or another version.
@@ -222,7 +251,7 @@ def schema_of(data: bytes) -> int:
 
 
 def decode(data: bytes, expect: type | None = None) -> Message[Any]:
-    """The message in wire bytes ``data``.
+    """Decode the message in wire bytes ``data``.
 
     Args:
         data: The bytes.
@@ -236,7 +265,8 @@ def decode(data: bytes, expect: type | None = None) -> Message[Any]:
     sid = schema_of(data)
     if expect is not None and SCHEMA_IDS.get(expect) != sid:
         raise DecodeError(
-            "header.schema", f"{SCHEMA_IDS.get(expect)} ({expect.__name__})",
+            "header.schema",
+            f"{SCHEMA_IDS.get(expect)} ({expect.__name__})",
             f"{sid} ({SCHEMA_NAMES[sid]})",
         )
     payload: Any
@@ -267,9 +297,10 @@ def decode(data: bytes, expect: type | None = None) -> Message[Any]:
             (extra[key],) = _F64.unpack_from(data, pos)
             pos += 8
         _end(data, pos, "feedback")
+        a = np.frombuffer(data, "<f8", 26, _HEAD.size).copy()  # q and T in one copy
         payload = SlaveFeedback(
-            q=np.array(v[4:14]),
-            T_world_ee=np.array(v[14:30]).reshape(4, 4),
+            q=a[:10],
+            T_world_ee=a[10:].reshape(4, 4),
             base_moving=_bool(v[30], "feedback.base_moving"),
             manipulability=v[31],
             command_age=v[32],

@@ -42,7 +42,6 @@ class DropReason(StrEnum):
     NOT_HOLDER = "not_holder"  # a command from a master that does not hold the robot
     REPLAY = "replay"  # sequence number not newer than the last accepted one
     FUTURE = "future"  # send stamp later than the arrival, beyond the tolerance
-    OVERFLOW = "overflow"  # the inbox was full (receiver not polling)
 
 
 @dataclass(frozen=True)
@@ -121,7 +120,7 @@ class ReceiverGuard:
         self.last_seq = -1
 
     def drop(self, reason: DropReason) -> None:
-        """Count a message dropped for ``reason`` outside :meth:`check` (decode, overflow)."""
+        """Count a message dropped for ``reason`` outside :meth:`check` (a decode error)."""
         self.dropped[reason.value] += 1
 
     def check(

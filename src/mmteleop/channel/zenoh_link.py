@@ -22,18 +22,20 @@ The slave listens on ``config.endpoint`` and the master connects to it; multicas
 gossip scouting are off and nothing else listens, so the link goes where it is told and
 nowhere else (two machines: give the slave's address).
 
-Receiving. Zenoh's thread stamps each sample with the local clock on arrival and puts
-the bytes in an inbox; :meth:`receive` (the caller's thread) decodes them
-(:mod:`~mmteleop.channel.codec`), passes them through the :class:`ReceiverGuard` (bad
-schema, non-finite values, a command from a master that does not hold the robot, an old
-or replayed sequence number, a stamp from the future: dropped and counted), then through
-the optional delay injection (a hold-back queue: a message becomes visible at its arrival
-plus ``delay + U(0, jitter)``, redrawn per message, with loss and duplication, seedable),
-and keeps the newest. The age it reports is ``t - (t_send - offset)`` with the clock
-offset measured by pings (:mod:`~mmteleop.channel.clock_sync`): the network's own delay
-plus the injected one plus the time the message has been waiting to be replaced. While
-the clock is not synchronised yet the inbox is kept as it is, so nothing is lost and the
-ages are right once it is.
+Receiving. Zenoh keeps arrivals in a ring of ``max_inbox`` samples (in Rust: no Python
+thread on the data path). :meth:`receive` (the caller's thread) takes them, stamped with
+its ``t`` as arrival time, decodes them (:mod:`~mmteleop.channel.codec`), passes them
+through the :class:`ReceiverGuard` (bad schema, non-finite values, a command from a master
+that does not hold the robot, an old or replayed sequence number, a stamp later than
+``t`` after offset correction: dropped and counted), then through the optional delay
+injection (a hold-back queue: a message becomes visible at its arrival plus ``delay +
+U(0, jitter)``, redrawn per message, with loss and duplication, seedable), and keeps the
+newest. The age it reports is ``t - (t_send - offset)`` with the clock offset measured
+by pings (:mod:`~mmteleop.channel.clock_sync`): the network's own delay plus the
+injected one plus the time the message has waited to be read or replaced. While the
+clock is not synchronised yet, arrivals wait in the inbox, so nothing is lost and the
+ages are right once it is. A receiver that stops reading for so long that the ring fills
+loses the oldest arrivals; they show as ``missing`` sequence numbers.
 """
 
 from __future__ import annotations
@@ -48,7 +50,7 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Any, Generic, Self, TypeVar
 
 import numpy as np
@@ -80,7 +82,9 @@ MSG_NOT_SYNCED = (
     "clock of the peer not synchronised within {timeout:g} s (no pong on '{key}'); "
     "is the peer running?"
 )
-MSG_NOT_CONNECTED = "master session {session:#018x} does not hold robot '{robot}': call connect() first"
+MSG_NOT_CONNECTED = (
+    "master session {session:#018x} does not hold robot '{robot}': call connect() first"
+)
 MSG_TIME_BACKWARDS = "a finite time [s] not earlier than the previous {what} at {last!r} s"
 _BAD_KEY_CHARS = set("/*$?#")
 
@@ -131,7 +135,9 @@ class InjectionConfig:
         """
         require(self.delay >= 0.0, "delay", f"expected a delay >= 0 s, got {self.delay!r}")
         require(self.jitter >= 0.0, "jitter", f"expected a jitter >= 0 s, got {self.jitter!r}")
-        require(0.0 <= self.loss < 1.0, "loss", f"expected a probability in [0, 1), got {self.loss!r}")
+        require(
+            0.0 <= self.loss < 1.0, "loss", f"expected a probability in [0, 1), got {self.loss!r}"
+        )
         require(
             0.0 <= self.duplicate <= 1.0,
             "duplicate",
@@ -160,8 +166,8 @@ class ZenohLinkConfig:
         sync_timeout: How long [s] opening waits for the first exchange.
         hello_timeout: How long [s] a master waits for the slave's answer.
         lock_timeout: A master silent for longer than this [s] loses the robot.
-        max_inbox: Arrivals kept before :meth:`receive` is called; more are dropped
-            (reason ``"overflow"``).
+        max_inbox: Arrivals the Zenoh ring keeps between two :meth:`receive` calls; beyond
+            it the oldest are lost (counted as ``missing``).
         guard: Receiver checks.
         inject: Delay injection on top of the network.
     """
@@ -191,7 +197,11 @@ class ZenohLinkConfig:
             "robot",
             f"expected a non-empty name without any of '/*$?#', got {self.robot!r}",
         )
-        require("/" in self.endpoint, "endpoint", f"expected a locator like 'tcp/127.0.0.1:7447', got {self.endpoint!r}")
+        require(
+            "/" in self.endpoint,
+            "endpoint",
+            f"expected a locator like 'tcp/127.0.0.1:7447', got {self.endpoint!r}",
+        )
         for key in ("ping_period", "sync_timeout", "hello_timeout", "lock_timeout"):
             v = getattr(self, key)
             require(v > 0, key, f"expected a time > 0 s, got {v!r}")
@@ -208,7 +218,7 @@ class ZenohLinkConfig:
 
 
 def zenoh_config(listen: tuple[str, ...] = (), connect: tuple[str, ...] = ()) -> Any:
-    """A peer-mode Zenoh configuration that listens and connects exactly where told.
+    """Build a peer-mode Zenoh configuration that listens and connects exactly where told.
 
     Multicast and gossip scouting are off, and the default listener (every interface)
     is replaced by ``listen``, so no traffic goes anywhere else.
@@ -279,7 +289,8 @@ class _Endpoint(Generic[S, R]):
         self._guard = ReceiverGuard(self.config.guard)
         self._sync = ClockSync(self.config.sync_window)
         self._inbox: deque[tuple[float, bytes]] = deque()
-        self._arrived = threading.Event()
+        self._data: Any = None
+        self._waiting_until: float | None = None  # deadline of a wait() in progress
         self._rng = np.random.default_rng(self.config.inject.seed)
         self._flight: list[tuple[float, int, int, Message[R]]] = []
         self._current: Message[R] | None = None
@@ -288,7 +299,9 @@ class _Endpoint(Generic[S, R]):
         self._ping_seq = 0
         self._last_send = -math.inf
         self._last_receive = -math.inf
-        self._counts = {k: 0 for k in ("sent", "lost", "duplicated", "delivered", "dropped_old", "received")}
+        self._counts = {
+            k: 0 for k in ("sent", "lost", "duplicated", "delivered", "dropped_old", "received")
+        }
         self._stop = threading.Event()
         self._wake = threading.Event()
         self._ping_thread: threading.Thread | None = None
@@ -311,14 +324,22 @@ class _Endpoint(Generic[S, R]):
 
         self._session = zenoh.open(self._zenoh_config())
         self._pub = self._session.declare_publisher(
-            f"{self._prefix}/{self._send_suffix}", express=True,
-            congestion_control=zenoh.CongestionControl.DROP, priority=zenoh.Priority.REAL_TIME,
+            f"{self._prefix}/{self._send_suffix}",
+            express=True,
+            congestion_control=zenoh.CongestionControl.DROP,
+            priority=zenoh.Priority.REAL_TIME,
         )
-        self._subs.append(
-            self._session.declare_subscriber(f"{self._prefix}/{self._recv_suffix}", self._on_data)
+        # A ring in Zenoh (Rust) holds arrivals until receive() takes them: no Python
+        # thread on the data path, and a receiver that stops polling loses the oldest
+        # (seen as missing sequence numbers) instead of stalling the session.
+        self._data = self._session.declare_subscriber(
+            f"{self._prefix}/{self._recv_suffix}", zenoh.handlers.RingChannel(self.config.max_inbox)
         )
+        self._subs.append(self._data)
         self._declare()
-        self._ping_thread = threading.Thread(target=self._ping_loop, name="mmteleop-ping", daemon=True)
+        self._ping_thread = threading.Thread(
+            target=self._ping_loop, name="mmteleop-ping", daemon=True
+        )
         self._ping_thread.start()
         return self
 
@@ -345,6 +366,11 @@ class _Endpoint(Generic[S, R]):
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+    @property
+    def zenoh_session(self) -> Any:
+        """The endpoint's Zenoh session (``None`` while closed), e.g. for extra keys."""
+        return self._session
 
     # ---------------------------------------------------------------- clock
 
@@ -379,7 +405,8 @@ class _Endpoint(Generic[S, R]):
             if self._ping_target():
                 self._ping_seq += 1
                 self._ping_pub.put(encode(Message(self._ping_seq, self.clock(), Ping(self.id))))
-            fast = self._sync.count < self.config.sync_min
+            self._end_wait()
+            fast = self._sync.count < self.config.sync_min or self._waiting_until is not None
             self._wake.wait(0.01 if fast else self.config.ping_period)
             self._wake.clear()
 
@@ -406,21 +433,47 @@ class _Endpoint(Generic[S, R]):
 
     # ---------------------------------------------------------------- data
 
-    def _on_data(self, sample: Any) -> None:
-        # Zenoh's thread: stamp and queue only; decoding happens in receive().
-        if len(self._inbox) >= self.config.max_inbox:
-            self._guard.drop(DropReason.OVERFLOW)
-            return
-        self._inbox.append((self.clock(), sample.payload.to_bytes()))
-        self._arrived.set()
+    def _take_arrivals(self, t: float) -> None:
+        take = self._data.try_recv
+        inbox = self._inbox
+        while (sample := take()) is not None:
+            if sample.payload:  # empty: a wake-up of wait(), not a message
+                inbox.append((t, sample.payload.to_bytes()))
 
     def wait(self, timeout: float) -> bool:
-        """Block until something has arrived since the inbox was last emptied, at most ``timeout`` [s]."""
+        """Block until something has arrived; whether something did within ``timeout`` [s].
+
+        For event-driven callers (tests, benchmarks); a fixed-rate loop just calls
+        :meth:`receive` every period. It blocks inside Zenoh without holding the GIL;
+        the ping thread ends a wait that is over by a local, empty sample, so the bound
+        is ``timeout`` plus up to one ping period.
+        """
         if self._inbox:
             return True
-        ok = self._arrived.wait(timeout)
-        self._arrived.clear()
-        return ok or bool(self._inbox)
+        deadline = time.monotonic() + timeout
+        sample = self._data.try_recv()
+        while sample is None or not sample.payload:
+            if time.monotonic() >= deadline:
+                return False
+            self._waiting_until = deadline
+            try:
+                sample = self._data.recv()
+            finally:
+                self._waiting_until = None
+        self._inbox.append((self.clock(), sample.payload.to_bytes()))
+        return True
+
+    def _end_wait(self) -> None:
+        # The ping thread's side of wait(): an empty sample that only this session sees.
+        import zenoh
+
+        until = self._waiting_until
+        if until is not None and time.monotonic() >= until:
+            self._session.put(
+                f"{self._prefix}/{self._recv_suffix}",
+                b"",
+                allowed_destination=zenoh.Locality.SESSION_LOCAL,
+            )
 
     def send(self, t: float, payload: S) -> Message[S]:
         """Send ``payload`` stamped ``t`` [s] (this endpoint's clock); return the message.
@@ -432,7 +485,9 @@ class _Endpoint(Generic[S, R]):
                 the robot).
         """
         if type(payload) is not self._send_type:
-            raise InvalidInputError("payload", f"a {self._send_type.__name__}", type(payload).__name__)
+            raise InvalidInputError(
+                "payload", f"a {self._send_type.__name__}", type(payload).__name__
+            )
         t = _check_time(t, self._last_send, "send")
         payload = self._prepare(payload)
         self._last_send = t
@@ -455,7 +510,7 @@ class _Endpoint(Generic[S, R]):
         pass
 
     def receive(self, t: float) -> Delivery[R] | None:
-        """The newest message at local time ``t`` [s], with its estimated age; ``None`` before any.
+        """Return the newest message at local time ``t`` [s] with its age (``None`` before any).
 
         ``t`` must be read from this endpoint's :attr:`clock` (arrivals are stamped with it).
 
@@ -465,6 +520,7 @@ class _Endpoint(Generic[S, R]):
         t = _check_time(t, self._last_receive, "receive")
         self._last_receive = t
         self._start_domain()
+        self._take_arrivals(t)
         sync = self._sync
         if sync.synced:
             inbox, guard, inject = self._inbox, self._guard, self.config.inject.active
@@ -476,7 +532,9 @@ class _Endpoint(Generic[S, R]):
                 except DecodeError:
                     guard.drop(DropReason.SCHEMA)
                     continue
-                if guard.check(msg, sync.to_local(msg.t_send), t_arr, sync.uncertainty, self._holder()):
+                if guard.check(
+                    msg, sync.to_local(msg.t_send), t_arr, sync.uncertainty, self._holder()
+                ):
                     continue
                 self._accepted(msg, t_arr)
                 if inject:
@@ -594,7 +652,9 @@ class MasterLink(_Endpoint[MasterCommand, SlaveFeedback]):
         self._ping_pub = s.declare_publisher(f"{p}/ping/master", express=True)
         self._subs.append(s.declare_subscriber(f"{p}/{self._pong_key()}", self._on_pong))
         self._subs.append(s.declare_subscriber(f"{p}/ping/slave", self._on_ping))
-        self._subs.append(s.declare_subscriber(f"{p}/control/reply/{_hex(self.session)}", self._on_reply))
+        self._subs.append(
+            s.declare_subscriber(f"{p}/control/reply/{_hex(self.session)}", self._on_reply)
+        )
 
     def _on_pong(self, sample: Any) -> None:
         self._take_pong(sample.payload.to_bytes())
@@ -637,8 +697,10 @@ class MasterLink(_Endpoint[MasterCommand, SlaveFeedback]):
             if time.monotonic() > deadline:
                 raise TransportError(
                     MSG_NO_SLAVE.format(
-                        key=f"{self._prefix}/control/hello", timeout=timeout,
-                        robot=self.config.robot, endpoint=self.config.endpoint,
+                        key=f"{self._prefix}/control/hello",
+                        timeout=timeout,
+                        robot=self.config.robot,
+                        endpoint=self.config.endpoint,
                     )
                 )
         reply = self._reply
@@ -661,9 +723,11 @@ class MasterLink(_Endpoint[MasterCommand, SlaveFeedback]):
     def _prepare(self, payload: MasterCommand) -> MasterCommand:
         payload = super()._prepare(payload)
         if not self.holds_robot:
-            raise TransportError(MSG_NOT_CONNECTED.format(session=self.session, robot=self.config.robot))
+            raise TransportError(
+                MSG_NOT_CONNECTED.format(session=self.session, robot=self.config.robot)
+            )
         if payload.session != self.session:
-            payload = replace(payload, session=self.session)
+            payload = MasterCommand(payload.twist_ee, payload.clutch, self.session)
         return payload
 
     def _before_close(self) -> None:
