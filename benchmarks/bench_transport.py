@@ -7,7 +7,7 @@ interleaved in blocks so that drift of the machine's load hits both alike:
 - ``raw``: ``put`` of bytes of the size of an encoded MasterCommand (75 B); the echo's
   subscriber (FIFO handler, ``recv()`` in its main thread) answers with bytes of the size
   of an encoded SlaveFeedback (249 B), received the same way. Same publisher settings
-  (express, REAL_TIME priority) as the transport.
+  (express, REAL_TIME priority, BLOCK congestion control) as the transport.
 - ``mmteleop``: ``MasterLink.send(t, MasterCommand)`` -> the echo's loop
   ``SlaveLink.wait(); receive(t)`` -> ``SlaveLink.send(t, SlaveFeedback)`` -> the
   parent's ``MasterLink.wait(); receive(t)``: encode, Zenoh, decode, guard, clock
@@ -57,7 +57,7 @@ def _raw_publisher(session, key: str):  # type: ignore[no-untyped-def]
     return session.declare_publisher(
         key,
         express=True,
-        congestion_control=zenoh.CongestionControl.DROP,
+        congestion_control=zenoh.CongestionControl.BLOCK,
         priority=zenoh.Priority.REAL_TIME,
     )
 

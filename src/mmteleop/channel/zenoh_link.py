@@ -24,10 +24,10 @@ nowhere else (two machines: give the slave's address).
 
 Receiving. Zenoh keeps arrivals in a ring of ``max_inbox`` samples (in Rust: no Python
 thread on the data path). :meth:`receive` (the caller's thread) takes them, stamped with
-its ``t`` as arrival time, decodes them (:mod:`~mmteleop.channel.codec`), passes them
+the link's clock as arrival time, decodes them (:mod:`~mmteleop.channel.codec`), passes them
 through the :class:`ReceiverGuard` (bad schema, non-finite values, a command from a master
 that does not hold the robot, an old or replayed sequence number, a stamp later than
-``t`` after offset correction: dropped and counted), then through the optional delay
+the arrival after offset correction: dropped and counted), then through the optional delay
 injection (a hold-back queue: a message becomes visible at its arrival plus ``delay +
 U(0, jitter)``, redrawn per message, with loss and duplication, seedable), and keeps the
 newest. The age it reports is ``t - (t_send - offset)`` with the clock offset measured
@@ -51,7 +51,7 @@ import time
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Generic, Self, TypeVar
+from typing import Any, Generic, Literal, Self, TypeVar
 
 import numpy as np
 
@@ -71,6 +71,7 @@ from mmteleop.configtools import require
 from mmteleop.control.messages import MasterCommand, SlaveFeedback
 from mmteleop.errors import InvalidInputError, MMTeleopError
 
+Congestion = Literal["block", "drop"]
 S = TypeVar("S")
 R = TypeVar("R")
 
@@ -166,6 +167,11 @@ class ZenohLinkConfig:
         sync_timeout: How long [s] opening waits for the first exchange.
         hello_timeout: How long [s] a master waits for the slave's answer.
         lock_timeout: A master silent for longer than this [s] loses the robot.
+        congestion: What a send does when Zenoh's transmit queue is full: ``"block"``
+            waits (no loss; the default, as the loop's zero-loss requirement on a loaded
+            machine needs it: with ``"drop"`` a 2-core machine lost messages), ``"drop"``
+            drops after Zenoh's short wait (the loop never stalls on the network; the
+            receiver counts the gap as ``missing``).
         max_inbox: Arrivals the Zenoh ring keeps between two :meth:`receive` calls; beyond
             it the oldest are lost (counted as ``missing``).
         guard: Receiver checks.
@@ -181,6 +187,7 @@ class ZenohLinkConfig:
     sync_timeout: float = 5.0
     hello_timeout: float = 2.0
     lock_timeout: float = 1.0
+    congestion: Congestion = "block"
     max_inbox: int = 100_000
     guard: GuardConfig = field(default_factory=GuardConfig)
     inject: InjectionConfig = field(default_factory=InjectionConfig)
@@ -212,6 +219,11 @@ class ZenohLinkConfig:
         )
         require(self.sync_window >= 1, "sync_window", f"expected >= 1, got {self.sync_window!r}")
         require(self.sync_min >= 1, "sync_min", f"expected >= 1, got {self.sync_min!r}")
+        require(
+            self.congestion in ("block", "drop"),
+            "congestion",
+            f"expected one of ['block', 'drop'], got {self.congestion!r}",
+        )
         require(self.max_inbox >= 1, "max_inbox", f"expected >= 1, got {self.max_inbox!r}")
         self.guard.validate()
         self.inject.validate()
@@ -326,7 +338,9 @@ class _Endpoint(Generic[S, R]):
         self._pub = self._session.declare_publisher(
             f"{self._prefix}/{self._send_suffix}",
             express=True,
-            congestion_control=zenoh.CongestionControl.DROP,
+            congestion_control=zenoh.CongestionControl.BLOCK
+            if self.config.congestion == "block"
+            else zenoh.CongestionControl.DROP,
             priority=zenoh.Priority.REAL_TIME,
         )
         # A ring in Zenoh (Rust) holds arrivals until receive() takes them: no Python
@@ -433,9 +447,12 @@ class _Endpoint(Generic[S, R]):
 
     # ---------------------------------------------------------------- data
 
-    def _take_arrivals(self, t: float) -> None:
+    def _take_arrivals(self) -> None:
+        # Stamped with the clock now, not the caller's t: a t read before a descheduled
+        # stretch would make fresh messages look as if they came from the future.
         take = self._data.try_recv
         inbox = self._inbox
+        t = self.clock()
         while (sample := take()) is not None:
             if sample.payload:  # empty: a wake-up of wait(), not a message
                 inbox.append((t, sample.payload.to_bytes()))
@@ -520,7 +537,7 @@ class _Endpoint(Generic[S, R]):
         t = _check_time(t, self._last_receive, "receive")
         self._last_receive = t
         self._start_domain()
-        self._take_arrivals(t)
+        self._take_arrivals()
         sync = self._sync
         if sync.synced:
             inbox, guard, inject = self._inbox, self._guard, self.config.inject.active
