@@ -7,12 +7,33 @@ of an in-process link; :class:`LinkConfig` says where the delay sits.
 
 from typing import Any
 
+from mmteleop.channel.clock_sync import ClockSync
+from mmteleop.channel.codec import DecodeError, decode, encode
 from mmteleop.channel.config import ChannelConfig, DelayMode, LinkConfig, Policy
 from mmteleop.channel.delay_line import ChannelStats, DelayLine
 from mmteleop.channel.message import Delivery, Message
+from mmteleop.channel.receiver_guard import (
+    MSG_MASTER_REFUSED,
+    DropReason,
+    GuardConfig,
+    MasterLock,
+    ReceiverGuard,
+)
+
+#: The Zenoh transport lives in mmteleop.channel.zenoh_link (the optional [live] extra);
+#: it imports zenoh only when a link is opened.
 
 __all__ = [
+    "MSG_MASTER_REFUSED",
     "ChannelConfig",
+    "ClockSync",
+    "DecodeError",
+    "DropReason",
+    "GuardConfig",
+    "MasterLock",
+    "ReceiverGuard",
+    "decode",
+    "encode",
     "ChannelStats",
     "DelayLine",
     "DelayMode",
