@@ -93,8 +93,8 @@ def cylinder_of(cfg: Mapping[str, Any]) -> tuple[float, float, float] | None:
         ConfigError: The value is not three numbers with a positive radius.
     """
     v = _table(cfg, "scene").get("cylinder")
-    if v is None:
-        return None
+    if v is None or (isinstance(v, list | tuple) and len(v) == 0):
+        return None  # no cylinder (a run configuration writes an empty list)
     ok = isinstance(v, list | tuple) and len(v) == 3 and all(isinstance(x, int | float) for x in v)
     if not ok or v[2] <= 0:
         raise ConfigError(

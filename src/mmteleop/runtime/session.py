@@ -133,6 +133,7 @@ class Session:
         q0 = np.asarray(config.q0, dtype=float) if config.q0 else model.q_home
         self.plant.reset(q0)
         self.slave.reset(base_moving=False)
+        self._preroll_feedback(q0)
         rates = config.rates
         self._k_master = rates.ticks(rates.master_period)
         self._k_slave = rates.ticks(rates.slave_period)
@@ -150,6 +151,16 @@ class Session:
         self.tick = 0
         # devices that watch the robot (a simulated operator) get the delivered feedback
         self._observe = getattr(self.device, "observe", None)
+
+    def _preroll_feedback(self, q0: np.ndarray) -> None:
+        """The robot stood at ``q0`` before t = 0 and said so: one feedback message sent
+        early enough to have arrived by t = 0 whatever the delay, so the master can set
+        its start at once (the thesis' robot was running before each case began)."""
+        link = self.config.link.backward()
+        t_pre = -(link.delay + link.jitter) - self.config.rates.physics_dt
+        T = self.robot.fk(q0, self.config.slave.ee_frame)
+        pa = self.robot.manipulability(q0, "P_a")
+        self.backward.send(t_pre, SlaveFeedback(q=q0.copy(), T_world_ee=T, base_moving=False, manipulability=pa))
 
     @property
     def n_ticks(self) -> int:
