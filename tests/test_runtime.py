@@ -84,8 +84,11 @@ def test_one_second_delay_with_k3_three_does_not_converge(plant):
     # the real loop, not a threshold: the error keeps swinging after the input stops.
     _, data = _run("case2", f"plant.kind={plant}", "master.k3=3.0", "duration=24", "master.k1=2.5")
     late = _window_rms(data, 18, 24)
-    assert late > 0.1
-    assert late > 0.5 * _window_rms(data, 12, 18)
+    t = data["t"]
+    peak = _error_norm(data)[(t >= 18) & (t < 24)].max()
+    # k3 = 0.5 ends below 1 mm here (test above); k3 = 3 still swings by decimetres,
+    # bounded only by the velocity and joint limits (a limit cycle, not convergence)
+    assert late > 0.1 and peak > 0.3, (late, peak)
     assert np.all(np.isfinite(data["q"]))
 
 
