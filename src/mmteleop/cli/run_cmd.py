@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import signal
 import time
 from pathlib import Path
 
@@ -62,19 +63,44 @@ def prepare_out_dir(out: Path) -> Path:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    """Run the session and write ``config.toml`` and ``timeseries.npz``."""
+    """Run the session; write ``config.toml``, ``timeseries.npz`` and ``run.mcap``.
+
+    Ctrl-C or SIGTERM stops the run early: what was recorded so far is saved and logged
+    as a complete, readable MCAP file, and the command says where.
+    """
+    from mmteleop.experiments.report_data import MCAP_FILE
+    from mmteleop.runtime.mcap_log import write_mcap
     from mmteleop.runtime.session import Session
 
     config = resolve_config(args.target, args.overrides)
     out = prepare_out_dir(args.out or Path("runs") / config.name)
     (out / "config.toml").write_text(dump_run_config(config))
     session = Session(config)
-    t0 = time.perf_counter()
-    recorder = session.run()
-    wall = time.perf_counter() - t0
+    stop = {"signal": None}
+
+    def _on_signal(signum, _frame):  # type: ignore[no-untyped-def]
+        stop["signal"] = signal.Signals(signum).name
+
+    old = {s: signal.signal(s, _on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        t0 = time.perf_counter()
+        recorder = session.run(should_stop=lambda: stop["signal"] is not None)
+        wall = time.perf_counter() - t0
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
     path = recorder.save(out)
+    data = recorder.arrays()
+    write_mcap(out / MCAP_FILE, data, metadata={"name": config.name, "config.toml": dump_run_config(config)})
+    simulated = float(data["t"][-1]) if len(data["t"]) else 0.0
+    if stop["signal"] is not None:
+        print(
+            f"{config.name}: stopped by {stop['signal']} at t = {simulated:.2f} s of {config.duration:.1f} s; "
+            f"saved what ran to {path} and the log {out / MCAP_FILE}"
+        )
+        return 130 if stop["signal"] == "SIGINT" else 143
     print(
         f"{config.name}: {config.duration:.1f} s simulated in {wall:.2f} s "
-        f"({config.duration / wall:.1f}x real time); wrote {path} and {out / 'config.toml'}"
+        f"({config.duration / wall:.1f}x real time); wrote {path}, {out / MCAP_FILE} and {out / 'config.toml'}"
     )
     return 0
