@@ -1,0 +1,253 @@
+"""``mmteleop slave``, ``mmteleop master``, ``mmteleop teleop``: the live loop over Zenoh.
+
+- ``slave``: plant + slave controller, listening for a master (the robot side);
+- ``master --device web|omni|scripted``: device + master controller, connecting to a
+  slave (the operator side);
+- ``teleop``: both on this machine in one command (the slave as a child process).
+
+Each takes the run configuration like ``mmteleop run`` (a case name or a TOML file, and
+``--set key=value``). Endpoints default to this machine only (tcp/127.0.0.1:7447).
+See docs/live.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from mmteleop.errors import ConfigError, MMTeleopError
+from mmteleop.runtime.config import RunConfig, run_config_from_dict
+from mmteleop.runtime.realtime import DEFAULT_ENDPOINT, DEFAULT_ROBOT, live_link_config
+
+MSG_SLAVE_EXITED = "the slave process exited with status {rc} before it was ready (see above)"
+MSG_SLAVE_SLOW = "the slave process was not ready within {timeout:g} s"
+#: How long ``teleop`` waits for its slave to open the link [s].
+SLAVE_READY_TIMEOUT = 60.0
+
+
+def _positive(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a time in s, got {text!r}") from None
+    if not v > 0:
+        raise argparse.ArgumentTypeError(f"expected a time > 0 s, got {text!r}")
+    return v
+
+
+def _common(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "target",
+        nargs="?",
+        default=None,
+        metavar="CONFIG_OR_CASE",
+        help="a case name or a run configuration TOML (default: the default configuration)",
+    )
+    p.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override one configuration entry, e.g. --set master.k3=0.5 (repeatable)",
+    )
+    p.add_argument(
+        "--robot", default=DEFAULT_ROBOT, help=f"robot name in the Zenoh keys (default {DEFAULT_ROBOT})"
+    )
+    p.add_argument(
+        "--duration",
+        type=_positive,
+        default=None,
+        metavar="S",
+        help="stop after S seconds of wall time (default: run until Ctrl-C)",
+    )
+
+
+def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    """Add the ``slave``, ``master`` and ``teleop`` commands."""
+    from mmteleop.runtime.live_master import DEVICE_KINDS
+
+    s = sub.add_parser(
+        "slave",
+        help="run the robot side live: plant + slave controller, waiting for a master",
+        description="Run the simulated robot and the slave controller in real time, "
+        "listening for a master over Zenoh. Ctrl-C stops the robot, then exits.",
+    )
+    _common(s)
+    s.add_argument(
+        "--endpoint",
+        "--listen",
+        "--connect",
+        dest="endpoint",
+        default=DEFAULT_ENDPOINT,
+        help=f"Zenoh locator to listen on (default {DEFAULT_ENDPOINT}: this machine only)",
+    )
+    s.add_argument("--stats", default="", metavar="PATH", help="write final statistics (JSON)")
+    s.add_argument("--log", default="", metavar="PATH", help="write the time series (.npz)")
+    s.add_argument("--ready-file", default="", help=argparse.SUPPRESS)
+    s.set_defaults(func=cmd_slave)
+
+    m = sub.add_parser(
+        "master",
+        help="run the operator side live: device + master controller, connecting to a slave",
+        description="Read a master device, run the master controller in real time and "
+        "drive the slave over Zenoh. Ctrl-C releases the robot, then exits.",
+    )
+    _common(m)
+    _device_args(m, DEVICE_KINDS)
+    m.add_argument(
+        "--endpoint",
+        "--connect",
+        dest="endpoint",
+        default=DEFAULT_ENDPOINT,
+        help=f"Zenoh locator of the slave (default {DEFAULT_ENDPOINT})",
+    )
+    m.add_argument("--name", default="", help="this master's name in messages (default host:pid)")
+    m.add_argument(
+        "--connect-timeout",
+        type=_positive,
+        default=5.0,
+        metavar="S",
+        help="how long to wait for the slave's answer (default 5 s)",
+    )
+    m.add_argument("--stats", default="", metavar="PATH", help="write final statistics (JSON)")
+    m.add_argument("--ready-file", default="", help=argparse.SUPPRESS)
+    m.set_defaults(func=cmd_master)
+
+    t = sub.add_parser(
+        "teleop",
+        help="run slave and master together on this machine (start here)",
+        description="Start a slave (child process) and a master on this machine, "
+        "connected over Zenoh on loopback. With --device web it prints the page's URL.",
+    )
+    _common(t)
+    _device_args(t, DEVICE_KINDS)
+    t.add_argument(
+        "--endpoint",
+        default=DEFAULT_ENDPOINT,
+        help=f"loopback locator for the pair (default {DEFAULT_ENDPOINT})",
+    )
+    t.add_argument("--stats-dir", default="", metavar="DIR", help="write slave.json and master.json")
+    t.set_defaults(func=cmd_teleop)
+
+
+def _device_args(p: argparse.ArgumentParser, kinds: tuple[str, ...]) -> None:
+    p.add_argument(
+        "--device",
+        choices=kinds,
+        default="web",
+        help="master device: web (browser page), omni (Phantom Omni, needs OpenHaptics), "
+        "scripted (the configuration's [device] input) (default web)",
+    )
+    p.add_argument(
+        "--web-port", type=int, default=None, help="port of the web device's page"
+    )
+
+
+def _config(args: argparse.Namespace) -> RunConfig:
+    if args.target is None:
+        return run_config_from_dict({}, args.overrides)
+    from mmteleop.cli.run_cmd import resolve_config
+
+    return resolve_config(args.target, args.overrides)
+
+
+def cmd_slave(args: argparse.Namespace) -> int:
+    """Run the slave until Ctrl-C/SIGTERM or ``--duration``."""
+    from mmteleop.runtime.live_slave import SlaveOptions, run_slave
+
+    config = _config(args)
+    link = live_link_config(config, "slave", args.endpoint, args.robot)
+    opts = SlaveOptions(
+        duration=args.duration,
+        stats_path=args.stats,
+        log_path=args.log,
+        ready_path=args.ready_file,
+    )
+    run_slave(config, link, opts)
+    return 0
+
+
+def cmd_master(args: argparse.Namespace) -> int:
+    """Run the master until Ctrl-C/SIGTERM or ``--duration``."""
+    from mmteleop.runtime.live_master import MasterOptions, open_device, run_master
+
+    config = _config(args)
+    device = open_device(args.device, config, args.web_port)
+    link = live_link_config(
+        config, "master", args.endpoint, args.robot, args.name, args.connect_timeout
+    )
+    opts = MasterOptions(args.duration, args.stats, ready_path=args.ready_file)
+    run_master(config, link, device, opts)
+    return 0
+
+
+def _slave_argv(args: argparse.Namespace, ready: str, stats: str) -> list[str]:
+    argv = [sys.executable, "-m", "mmteleop", "slave"]
+    if args.target is not None:
+        argv.append(args.target)
+    for o in args.overrides:
+        argv += ["--set", o]
+    argv += ["--endpoint", args.endpoint, "--robot", args.robot, "--ready-file", ready]
+    if stats:
+        argv += ["--stats", stats]
+    return argv
+
+
+def cmd_teleop(args: argparse.Namespace) -> int:
+    """Start the slave as a child, wait until it listens, run the master here."""
+    from mmteleop.runtime.live_master import MasterOptions, open_device, run_master
+
+    config = _config(args)  # refuse a bad configuration before anything starts
+    if not args.endpoint.startswith(("tcp/127.", "tcp/localhost:", "tcp/[::1]:")):
+        raise ConfigError("--endpoint", f"teleop runs on loopback only, got {args.endpoint!r}")
+    device = open_device(args.device, config, args.web_port)
+    stats_dir = Path(args.stats_dir) if args.stats_dir else None
+    if stats_dir is not None:
+        stats_dir.mkdir(parents=True, exist_ok=True)
+    slave_stats = str(stats_dir / "slave.json") if stats_dir else ""
+    master_stats = str(stats_dir / "master.json") if stats_dir else ""
+    with tempfile.TemporaryDirectory(prefix="mmteleop-") as tmp:
+        ready = os.path.join(tmp, "slave.ready")
+        # The child runs this installation's code (the parent's import path).
+        env = dict(os.environ, PYTHONPATH=os.pathsep.join(p for p in sys.path if p))
+        slave = subprocess.Popen(_slave_argv(args, ready, slave_stats), env=env)
+        try:
+            try:
+                _wait_ready(slave, ready)
+            except BaseException:
+                device.close()  # run_master closes it from here on
+                raise
+            link = live_link_config(config, "master", args.endpoint, args.robot, "teleop")
+            run_master(config, link, device, MasterOptions(args.duration, master_stats))
+        finally:
+            _stop_child(slave)
+    return 0 if slave.returncode == 0 else 1
+
+
+def _wait_ready(slave: subprocess.Popen[bytes], ready: str) -> None:
+    deadline = time.monotonic() + SLAVE_READY_TIMEOUT
+    while not os.path.exists(ready):
+        rc = slave.poll()
+        if rc is not None:
+            raise MMTeleopError(MSG_SLAVE_EXITED.format(rc=rc))
+        if time.monotonic() > deadline:
+            raise MMTeleopError(MSG_SLAVE_SLOW.format(timeout=SLAVE_READY_TIMEOUT))
+        time.sleep(0.02)
+
+
+def _stop_child(slave: subprocess.Popen[bytes]) -> None:
+    # SIGINT as Ctrl-C would (a terminal's Ctrl-C reaches it already): it stops the robot.
+    if slave.poll() is None:
+        slave.send_signal(signal.SIGINT)
+    try:
+        slave.wait(timeout=10.0)
+    except subprocess.TimeoutExpired:
+        slave.kill()
+        slave.wait()

@@ -1,0 +1,266 @@
+"""The operator side of a live run: device + master controller behind a Zenoh link.
+
+One :class:`MasterProcess` reads a master device, runs the
+:class:`~mmteleop.control.master.MasterController` (clutch, desired twist (4.13)-(4.15),
+force (4.17)-(4.18)) on the newest :class:`~mmteleop.control.messages.SlaveFeedback` the
+:class:`~mmteleop.channel.zenoh_link.MasterLink` has delivered, sends the command and
+writes the force to the device, every ``rates.master_period`` in real time. One tick at
+clock time ``t``:
+
+1. the device is read (at device time ``t - t_start``: a scripted device plays from 0);
+2. the newest feedback is taken (its ``T_world_ee`` is the delayed pose of (4.13));
+3. the master steps and the command is sent;
+4. the force is written: every tick, so that a device whose servo runs at the same rate
+   (the Phantom Omni's 1 kHz) gets a fresh force every servo cycle.
+
+Devices (:func:`open_device`): ``"scripted"`` plays the run configuration's
+``[device]`` input (the thesis' predefined inputs; a simulated operator), ``"omni"`` the
+Phantom Omni through OpenHaptics (its master period must be the servo's 1 ms),
+``"web"`` the browser device ``mmteleop.devices.web.WebDevice`` (a viser page).
+
+Connecting: the master asks the slave for the robot; if another master holds it the
+slave refuses and :class:`~mmteleop.channel.zenoh_link.MasterRefusedError` says who.
+Stopping (Ctrl-C, SIGTERM or ``duration``): one last command with the clutch released,
+zero force, the device closed, then ``Bye`` (the slave frees the robot at once and its
+watchdog stops the robot).
+"""
+
+from __future__ import annotations
+
+import importlib
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+
+from mmteleop.channel.zenoh_link import MasterLink, ZenohLinkConfig
+from mmteleop.control.master import MasterController
+from mmteleop.control.messages import MasterCommand
+from mmteleop.devices import Device, DeviceUnavailableError
+from mmteleop.errors import ConfigError
+from mmteleop.runtime.clock import WallClock
+from mmteleop.runtime.config import RunConfig
+from mmteleop.runtime.realtime import FixedRateLoop, StopFlag, write_stats
+
+DeviceKind = Literal["web", "omni", "scripted"]
+DEVICE_KINDS: tuple[str, ...] = ("web", "omni", "scripted")
+
+#: The Phantom Omni's servo period [s] (OpenHaptics runs its scheduler at 1 kHz).
+OMNI_SERVO_PERIOD = 0.001
+MSG_WEB_MISSING = (
+    "the browser device (mmteleop.devices.web) is not part of this installation ({error}); "
+    "use --device scripted, or --device omni with a Phantom Omni"
+)
+MSG_OMNI_PERIOD = (
+    "must be the Phantom Omni's servo period {servo} s with --device omni (the force is "
+    "written every servo cycle), got {value} s"
+)
+MSG_DEVICE = "expected one of {kinds}, got {value!r}"
+
+
+def open_device(kind: str, config: RunConfig, web_port: int | None = None) -> Device:
+    """The master device ``kind`` names.
+
+    Args:
+        kind: ``"scripted"`` (``config.device``), ``"omni"`` or ``"web"``.
+        config: The run configuration.
+        web_port: Port of the web device's page (its own default if ``None``).
+
+    Raises:
+        ConfigError: An unknown kind, or ``omni`` with a master period other than 1 ms.
+        DeviceUnavailableError: The device's library or module is missing (one line
+            that says what to use instead).
+    """
+    if kind == "scripted":
+        from mmteleop.runtime.session import make_device
+
+        return make_device(config)
+    if kind == "omni":
+        period = config.rates.master_period
+        if abs(period - OMNI_SERVO_PERIOD) > 1e-12:
+            raise ConfigError(
+                "rates.master_period",
+                MSG_OMNI_PERIOD.format(servo=OMNI_SERVO_PERIOD, value=period),
+            )
+        from mmteleop.devices import PhantomOmni
+
+        return PhantomOmni(max_force=config.master.max_force)
+    if kind == "web":
+        try:
+            module = importlib.import_module("mmteleop.devices.web")
+            web_device = module.WebDevice
+        except ImportError as e:  # ModuleNotFoundError, or the module lacks WebDevice
+            raise DeviceUnavailableError("web", MSG_WEB_MISSING.format(error=e)) from None
+        return web_device() if web_port is None else web_device(port=web_port)  # type: ignore[no-any-return]
+    raise ConfigError("--device", MSG_DEVICE.format(kinds=list(DEVICE_KINDS), value=kind))
+
+
+@dataclass(frozen=True)
+class MasterOptions:
+    """How a live master runs (the control options are in the :class:`RunConfig`).
+
+    Attributes:
+        duration: Stop after this long [s] of wall time; ``None``: until Ctrl-C/SIGTERM.
+        stats_path: Write the final statistics (JSON) here; empty for none.
+        linger: Wait [s] between the last command and ``Bye``.
+        ready_path: Create this file once this master holds the robot; empty for none.
+    """
+
+    duration: float | None = None
+    stats_path: str = ""
+    linger: float = 0.1
+    ready_path: str = ""
+
+
+class MasterProcess:
+    """Device + :class:`MasterController` + :class:`MasterLink`, in real time.
+
+    Args:
+        config: The run configuration (master gains, rates, the backward path's delay).
+        link: The Zenoh endpoint (see :func:`~mmteleop.runtime.realtime.live_link_config`).
+        device: The master device (closed by :meth:`run`).
+        options: Duration and output.
+
+    Raises:
+        ConfigError: A bad configuration.
+    """
+
+    def __init__(
+        self,
+        config: RunConfig,
+        link: ZenohLinkConfig,
+        device: Device,
+        options: MasterOptions | None = None,
+    ) -> None:
+        self.config = config
+        self.options = options or MasterOptions()
+        self.device = device
+        self.master = MasterController(config.master)
+        self.period = config.rates.master_period
+        self.clock = WallClock()
+        self.link_config = link
+        self.link = MasterLink(link, clock=self.clock.now)
+        self.loop = FixedRateLoop(self.period, self.clock)
+        self.stop = StopFlag()
+        # devices that watch the robot (a simulated operator, the web page) get the feedback
+        self._observe = getattr(device, "observe", None)
+        self._t_dev0 = 0.0
+        self.force_writes = 0
+        self.clutch_ticks = 0
+        self.hold_ticks = 0
+        self.feedback_ticks = 0
+        self.last_status = ""
+
+    def tick(self, k: int, t: float) -> None:
+        """One master period at clock time ``t`` [s] (deadline ``k``)."""
+        t_dev = t - self._t_dev0
+        pen = self.device.read(t_dev)
+        fb = self.link.receive(t)
+        if self._observe is not None:
+            self._observe(t_dev, fb)
+        out = self.master.step(t, pen, fb)
+        self.link.send(t, out.command)
+        self.device.write_force(t_dev, out.force)
+        self.force_writes += 1
+        if fb is not None:
+            self.feedback_ticks += 1
+        if out.command.clutch:
+            self.clutch_ticks += 1
+        self.last_status = out.status
+        if out.status.startswith("hold"):
+            self.hold_ticks += 1
+
+    def run(self) -> dict[str, Any]:
+        """Connect, run until stopped, release the robot; returns the statistics.
+
+        Raises:
+            MasterRefusedError: Another master holds the robot.
+            TransportError: No slave answered, or the clocks did not synchronise.
+        """
+        try:
+            with self.stop.installed():
+                self.link.connect()
+                if self.options.ready_path:
+                    Path(self.options.ready_path).touch()
+                self._t_dev0 = self.clock.now()
+                until = self._t_dev0 + self.options.duration if self.options.duration else None
+                self.loop.run(self.tick, self.stop, until)
+                # Leave the robot still: clutch released, then Bye (in close()).
+                self.link.send(self.clock.now(), MasterCommand(np.zeros(6), clutch=False))
+                self.device.write_force(self.clock.now() - self._t_dev0, np.zeros(3))
+                # The slave reads commands once per period but handles Bye at once: give
+                # it time to read the last ones before Bye frees the robot (they would be
+                # dropped as from a master that no longer holds it).
+                time.sleep(self.options.linger)
+        finally:
+            self.device.close()
+            self.link.close()
+        stats = self.statistics()
+        write_stats(self.options.stats_path, stats)
+        return stats
+
+    def statistics(self) -> dict[str, Any]:
+        """Counts of the loop and of both channels as this process saw them."""
+        s = self.link.stats
+        return {
+            "role": "master",
+            "robot": self.link_config.robot,
+            "endpoint": self.link_config.endpoint,
+            "session": f"{self.link.session:#018x}",
+            "device": type(self.device).__name__,
+            "loop": self.loop.stats().as_dict(),
+            "commands": {"sent": s.sent},
+            "feedback": {
+                "received": s.received,
+                "accepted": s.accepted,
+                "missing": s.missing,
+                "dropped": s.dropped,
+                "delivered": s.delivered,
+                "dropped_old": s.dropped_old,
+                "lost_injected": s.lost,
+            },
+            "force_writes": self.force_writes,
+            "clutch_ticks": self.clutch_ticks,
+            "hold_ticks": self.hold_ticks,
+            "feedback_ticks": self.feedback_ticks,
+            "stop": {"reason": self.stop.signal or "duration"},
+            "clock_epoch_monotonic": time.monotonic() - self.clock.now(),
+        }
+
+
+def run_master(
+    config: RunConfig, link: ZenohLinkConfig, device: Device, options: MasterOptions
+) -> dict[str, Any]:
+    """Build and run a :class:`MasterProcess`; print a summary line to stderr."""
+    proc = MasterProcess(config, link, device, options)
+    print(
+        f"master: {type(device).__name__} at {1.0 / proc.period:g} Hz, connecting to robot "
+        f"'{link.robot}' on {link.endpoint}; Ctrl-C releases the robot and exits",
+        file=sys.stderr,
+        flush=True,
+    )
+    url = getattr(device, "url", None)
+    if url:
+        print(f"open {url} in a browser", flush=True)
+    stats = proc.run()
+    f = stats["feedback"]
+    print(proc.loop.stats().summary("master"), file=sys.stderr)
+    print(
+        f"master: commands sent {stats['commands']['sent']}; feedback accepted "
+        f"{f['accepted']}, missing {f['missing']}, dropped {sum(f['dropped'].values())}",
+        file=sys.stderr,
+        flush=True,
+    )
+    return stats
+
+
+__all__ = [
+    "DEVICE_KINDS",
+    "MasterOptions",
+    "MasterProcess",
+    "open_device",
+    "run_master",
+]

@@ -1,0 +1,338 @@
+"""The robot side of a live run: plant + slave controller + watchdog behind a Zenoh link.
+
+One :class:`SlaveProcess` holds the simulated robot (``make_plant(config.plant)``), the
+:class:`~mmteleop.control.slave.SlaveController` and the command
+:class:`~mmteleop.runtime.session.Watchdog`, and listens on a
+:class:`~mmteleop.channel.zenoh_link.SlaveLink`. It runs in real time at
+``rates.slave_period`` on a :class:`~mmteleop.runtime.clock.WallClock`. One tick:
+
+1. the plant's state at ``t`` is measured;
+2. the newest command the link has delivered is checked by the watchdog (no new
+   sequence number for ``watchdog.timeout``, or older than the stale limit: hold);
+3. applied: ``u`` from the slave controller for the commanded twist (zero twist while the
+   clutch is released, thesis 4.2.1); held: ``u = 0`` at once and the controller's
+   previous command is forgotten, so that motion resumes from rest under its
+   acceleration limits when fresh commands come;
+4. :class:`~mmteleop.control.messages.SlaveFeedback` (q, ``T_world_ee``, base mode, P_a,
+   command age, status) goes back to the master;
+5. the plant advances by the wall time since the previous tick (one slave period, or
+   more after a stall), holding ``u``.
+
+A new master taking the robot starts a fresh watchdog: nothing it did not send is ever
+applied, and since its master controller stores its start poses only when its clutch is
+pressed (4.2.1), the robot does not move before that.
+
+Stopping (Ctrl-C, SIGTERM or ``duration``): the slave commands zero and keeps stepping
+the plant in real time until every measured speed is below ``rest_speed`` (or
+``stop_timeout`` passes), publishing feedback with status ``"stopping"``, then closes
+the link and writes its statistics and log.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mmteleop.channel.zenoh_link import SlaveLink, TransportError, ZenohLinkConfig
+from mmteleop.control.messages import SlaveFeedback
+from mmteleop.control.slave import SlaveController
+from mmteleop.errors import MMTeleopError
+from mmteleop.kinematics import MobileManipulator
+from mmteleop.model import load_robot
+from mmteleop.runtime.clock import WallClock
+from mmteleop.runtime.config import RunConfig
+from mmteleop.runtime.realtime import FixedRateLoop, StopFlag, write_stats
+from mmteleop.runtime.session import Watchdog
+from mmteleop.sim import make_plant
+
+ZERO_TWIST = np.zeros(6)
+ZERO_U = np.zeros(9)
+STATUS_STOPPING = "stopping"
+MSG_LISTEN = "cannot listen on {endpoint}: {error} (is another slave using that port?)"
+
+#: Columns of the slave's log (name -> width); units and frames as docs/conventions.md.
+LOG_COLUMNS: dict[str, int] = {
+    "t": 1,  # slave clock [s] when the tick started
+    "t_plant": 1,  # simulated time [s] of the measured state (tracks the clock)
+    "seq": 1,  # sequence number of the command delivered (-1: none)
+    "clutch": 1,  # 1 if the command applied had the clutch pressed
+    "watchdog": 1,  # 1 while the slave holds (no, stale or absent command; stopping)
+    "fwd_age": 1,  # age [s] of the delivered command (nan: none)
+    "u_cmd": 9,  # u commanded to the plant [m/s, rad/s, rad/s...]
+    "u_meas": 9,  # measured u
+    "ee_pos": 3,  # end-effector position, world [m] (config.slave.ee_frame)
+    "q": 10,  # measured configuration
+}
+_CHUNK = 60_000  # log rows per allocation (60 s at 1 kHz)
+
+
+class _Log:
+    """Rows of :data:`LOG_COLUMNS` in chunks of preallocated memory (no copying at 1 kHz)."""
+
+    def __init__(self) -> None:
+        self.width = sum(LOG_COLUMNS.values())
+        self._chunks: list[np.ndarray] = []
+        self._i = _CHUNK
+
+    def row(self) -> np.ndarray:
+        if self._i == _CHUNK:
+            self._chunks.append(np.empty((_CHUNK, self.width)))
+            self._i = 0
+        r = self._chunks[-1][self._i]
+        self._i += 1
+        return r
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        if not self._chunks:
+            data = np.empty((0, self.width))
+        else:
+            data = np.concatenate([*self._chunks[:-1], self._chunks[-1][: self._i]])
+        out, c = {}, 0
+        for name, w in LOG_COLUMNS.items():
+            out[name] = data[:, c] if w == 1 else data[:, c : c + w]
+            c += w
+        return out
+
+
+@dataclass(frozen=True)
+class SlaveOptions:
+    """How a live slave runs (the control options are in the :class:`RunConfig`).
+
+    Attributes:
+        duration: Stop after this long [s] of wall time; ``None``: until Ctrl-C/SIGTERM.
+        stats_path: Write the final statistics (JSON) here; empty for none.
+        log_path: Write the time series (``.npz``, :data:`LOG_COLUMNS`) here; empty for none.
+        ready_path: Create this file once the link is open and the loop about to start
+            (for a parent process that waits); empty for none.
+        stop_timeout: Longest time [s] the stopping phase waits for the robot to rest.
+        rest_speed: Every measured ``|u_i|`` below this [m/s, rad/s] counts as at rest.
+    """
+
+    duration: float | None = None
+    stats_path: str = ""
+    log_path: str = ""
+    ready_path: str = ""
+    stop_timeout: float = 3.0
+    rest_speed: float = 1e-3
+
+
+class SlaveProcess:
+    """Plant + slave controller + watchdog + :class:`SlaveLink`, in real time.
+
+    Args:
+        config: The run configuration (plant, slave, rates, watchdog, link delays).
+        link: The Zenoh endpoint (see :func:`~mmteleop.runtime.realtime.live_link_config`).
+        options: Duration, output files, stopping.
+
+    Raises:
+        ConfigError: A bad configuration.
+    """
+
+    def __init__(
+        self, config: RunConfig, link: ZenohLinkConfig, options: SlaveOptions | None = None
+    ) -> None:
+        self.config = config
+        self.options = options or SlaveOptions()
+        model = load_robot(config.robot_model or None)
+        self.robot = MobileManipulator(model)
+        self.plant = make_plant(config.plant, model)
+        self.slave = SlaveController(config.slave, robot=self.robot)
+        q0 = np.asarray(config.q0, dtype=float) if config.q0 else model.q_home
+        self.plant.reset(q0)
+        self.slave.reset(base_moving=False)
+        self.period = config.rates.slave_period
+        self._n_phys = config.rates.ticks(self.period)  # physics steps per slave period
+        self._ee = config.slave.ee_frame
+        self._max_age = config.max_command_age()
+        self.watchdog = Watchdog(config.watchdog.timeout, self._max_age)
+        self.clock = WallClock()
+        self.link_config = link
+        self.link = SlaveLink(link, clock=self.clock.now)
+        self.loop = FixedRateLoop(self.period, self.clock)
+        self.stop = StopFlag()
+        self.log = _Log() if self.options.log_path else None
+        self._k_prev = -1
+        self._grants = 0
+        self._stopping = False
+        self._u = ZERO_U
+        self.hold_ticks = 0
+        self.applied_ticks = 0
+        self._rest_ticks = 0
+        self._warm_up()
+
+    def _warm_up(self) -> None:
+        # The first call of each compiled kernel loads it from numba's cache (~0.5 s):
+        # do it before the clock runs, not in the first ticks.
+        q = self.plant.state().q
+        self.slave.step(q, ZERO_TWIST, self.period)
+        self.slave.reset(base_moving=False)
+        self.robot.fk(q, self._ee)
+
+    def tick(self, k: int, t: float) -> None:
+        """One slave period at clock time ``t`` [s] (deadline ``k``)."""
+        state = self.plant.state()
+        q = state.q
+        grants = self.link.lock.grants
+        if grants != self._grants:  # a new master: its commands only, from now on
+            self._grants = grants
+            self.watchdog = Watchdog(self.config.watchdog.timeout, self._max_age)
+        d = self.link.receive(t)
+        wd = self.watchdog
+        if d is None:
+            ok = wd.check(t, None, math.inf)
+            seq, age, clutch = -1, math.nan, False
+        else:
+            seq, age = d.message.seq, d.age
+            ok = wd.check(t, seq, age)
+            clutch = d.message.payload.clutch
+        if self._stopping:
+            ok = False
+        slave = self.slave
+        if ok:
+            cmd = d.message.payload  # type: ignore[union-attr]
+            sc = slave.step(q, cmd.twist_ee if clutch else ZERO_TWIST, self.period)
+            u = sc.u
+            self.applied_ticks += 1
+            status = "ok"
+        else:
+            # Hold: zero at once; forget the previous command so that a later start
+            # ramps up from rest. The step still gives P_a and the base mode.
+            slave.reset(base_moving=slave.base_moving)
+            sc = slave.step(q, ZERO_TWIST, self.period)
+            u = ZERO_U
+            self.hold_ticks += 1
+            status = STATUS_STOPPING if self._stopping else wd.reason
+        T = self.robot.fk(q, self._ee)
+        self.link.send(
+            t,
+            SlaveFeedback(
+                q=q,
+                T_world_ee=T,
+                base_moving=sc.base_moving,
+                manipulability=sc.manipulability,
+                # an arrival read just after t can look a few us younger than zero
+                command_age=max(age, 0.0) if d is not None else math.inf,
+                status=status,
+            ),
+        )
+        dk = k - self._k_prev if self._k_prev >= 0 else 1
+        self._k_prev = k
+        self.plant.step(u, dk * self._n_phys)
+        self._u = u
+        if self._stopping:
+            at_rest = float(np.max(np.abs(state.u))) < self.options.rest_speed
+            self._rest_ticks = self._rest_ticks + 1 if at_rest else 0
+        if self.log is not None:
+            r = self.log.row()
+            r[0] = t
+            r[1] = state.t
+            r[2] = seq
+            r[3] = 1.0 if (ok and clutch) else 0.0
+            r[4] = 0.0 if ok else 1.0
+            r[5] = age
+            r[6:15] = u
+            r[15:24] = state.u
+            r[24:27] = T[:3, 3]
+            r[27:37] = q
+
+    def run(self) -> dict[str, Any]:
+        """Listen, run until stopped, bring the robot to rest; returns the statistics.
+
+        Raises:
+            TransportError: The endpoint cannot be opened (e.g. its port is taken).
+        """
+        opt = self.options
+        try:
+            self.link.open()
+        except Exception as e:  # zenoh raises its own ZError, not an MMTeleopError
+            self.link.close()
+            if isinstance(e, MMTeleopError):
+                raise
+            msg = MSG_LISTEN.format(endpoint=self.link_config.endpoint, error=e)
+            raise TransportError(msg) from None
+        # monotonic time of the clock's zero, so other processes' events can be placed
+        epoch = time.monotonic() - self.clock.now()
+        try:
+            with self.stop.installed():
+                if opt.ready_path:
+                    Path(opt.ready_path).touch()
+                t_start = self.clock.now()
+                until = t_start + opt.duration if opt.duration is not None else None
+                self.loop.run(self.tick, self.stop, until)
+                # Stopping: zero command, plant still stepped until it rests.
+                self._stopping = True
+                t_stop = self.clock.now()
+                rest_for = max(1, int(round(0.05 / self.period)))  # 50 ms at rest
+                self.loop.run(
+                    self.tick,
+                    lambda: self._rest_ticks >= rest_for,
+                    until=t_stop + opt.stop_timeout,
+                )
+                rest_time = self.clock.now() - t_stop
+        finally:
+            self.link.close()
+        stats = self.statistics(epoch, rest_time)
+        write_stats(opt.stats_path, stats)
+        if self.log is not None:
+            np.savez_compressed(opt.log_path, clock_epoch_monotonic=epoch, **self.log.arrays())
+        return stats
+
+    def statistics(self, epoch: float, rest_time: float) -> dict[str, Any]:
+        """Counts of the loop and of both channels as this process saw them."""
+        s = self.link.stats
+        loop = self.loop.stats()
+        return {
+            "role": "slave",
+            "robot": self.link_config.robot,
+            "endpoint": self.link_config.endpoint,
+            "loop": loop.as_dict(),
+            "commands": {
+                "received": s.received,
+                "accepted": s.accepted,
+                "missing": s.missing,
+                "dropped": s.dropped,
+                "delivered": s.delivered,
+                "dropped_old": s.dropped_old,
+                "lost_injected": s.lost,
+            },
+            "feedback": {"sent": s.sent},
+            "masters": {"grants": self.link.lock.grants, "refused": self.link.lock.refused},
+            "applied_ticks": self.applied_ticks,
+            "hold_ticks": self.hold_ticks,
+            "stop": {
+                "reason": self.stop.signal or "duration",
+                "rest_time": rest_time,
+                "at_rest": self._rest_ticks > 0,
+                "u_meas_max": float(np.max(np.abs(self.plant.state().u))),
+            },
+            "clock_epoch_monotonic": epoch,
+        }
+
+
+def run_slave(config: RunConfig, link: ZenohLinkConfig, options: SlaveOptions) -> dict[str, Any]:
+    """Build and run a :class:`SlaveProcess`; print a summary line to stderr."""
+    proc = SlaveProcess(config, link, options)
+    print(
+        f"slave: robot '{link.robot}' listening on {link.endpoint} "
+        f"({config.plant.kind} plant, {1.0 / proc.period:g} Hz); Ctrl-C stops the robot and exits",
+        file=sys.stderr,
+        flush=True,
+    )
+    stats = proc.run()
+    loop = proc.loop.stats()
+    c = stats["commands"]
+    print(loop.summary("slave"), file=sys.stderr)
+    print(
+        f"slave: commands accepted {c['accepted']}, missing {c['missing']}, dropped "
+        f"{sum(c['dropped'].values())}; feedback sent {stats['feedback']['sent']}; stopped "
+        f"({stats['stop']['reason']}) and at rest after {stats['stop']['rest_time']:.2f} s",
+        file=sys.stderr,
+        flush=True,
+    )
+    return stats

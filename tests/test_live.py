@@ -1,0 +1,330 @@
+"""Live processes: the fixed-rate loop, the CLI's errors, and slave + master over Zenoh.
+
+The process tests start real ``python -m mmteleop slave`` / ``master`` processes on a
+free loopback port and judge them by the statistics each writes about itself (and the
+slave's time series). The 30 s 1 kHz zero-loss run is marked ``slow`` (select or skip it
+with ``-m slow`` / ``-m "not slow"``) but runs in the normal suite.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("zenoh")
+
+from mmteleop.channel.config import ChannelConfig, LinkConfig  # noqa: E402
+from mmteleop.cli import main  # noqa: E402
+from mmteleop.devices import DeviceUnavailableError  # noqa: E402
+from mmteleop.errors import ConfigError  # noqa: E402
+from mmteleop.runtime.clock import WallClock  # noqa: E402
+from mmteleop.runtime.config import RunConfig, RatesConfig  # noqa: E402
+from mmteleop.runtime.live_master import open_device  # noqa: E402
+from mmteleop.runtime.realtime import FixedRateLoop, StopFlag, live_link_config  # noqa: E402
+
+ENV = dict(os.environ, PYTHONPATH=os.pathsep.join(p for p in sys.path if p))
+WATCHDOG_TIMEOUT = 0.1  # RunConfig's default [s]
+PERIOD = 0.001  # default slave and master period [s]
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+# ----------------------------------------------------------------- fixed-rate loop
+
+
+def test_loop_keeps_deadlines_catches_up_and_skips_after_a_stall() -> None:
+    period = 0.002
+    loop = FixedRateLoop(period, WallClock(), max_catchup=10)
+    starts: list[tuple[int, float]] = []
+
+    def body(k: int, t: float) -> None:
+        starts.append((k, t))
+        if k == 20:
+            time.sleep(0.007)  # 3.5 periods late: caught up tick by tick
+        if k == 60:
+            time.sleep(0.05)  # 25 periods: more than max_catchup, skipped
+
+    loop.run(body, lambda: False, until=0.3)
+    st = loop.stats()
+    ks = [k for k, _ in starts]
+    # every deadline up to the end of the run was either run or skipped, none twice
+    assert ks == sorted(set(ks))
+    assert st.ticks + st.skipped == pytest.approx(0.3 / period, abs=2)
+    assert 20 <= st.skipped <= 26
+    assert max(b - a for a, b in zip(ks, ks[1:])) >= 21  # the jump over the stall
+    assert st.overruns >= 3 and st.worst_lateness >= 0.004
+    assert st.body_max >= 0.05
+    # a tick never starts before its deadline
+    t0 = starts[0][1]
+    assert all(t >= t0 + k * period - 1e-4 for k, t in starts)
+    assert "overruns" in st.summary("test") and st.as_dict()["ticks"] == st.ticks
+
+
+def test_loop_refuses_a_bad_period() -> None:
+    with pytest.raises(ConfigError, match="'period'.*must be a time > 0 s, got 0.0"):
+        FixedRateLoop(0.0)
+
+
+def test_stop_flag_takes_sigint_and_sigterm_then_restores_the_handlers() -> None:
+    before = signal.getsignal(signal.SIGINT)
+    flag = StopFlag()
+    with flag.installed():
+        os.kill(os.getpid(), signal.SIGTERM)
+        deadline = time.monotonic() + 1.0
+        while not flag() and time.monotonic() < deadline:
+            time.sleep(0.001)
+    assert flag() and flag.signal == "SIGTERM"
+    assert signal.getsignal(signal.SIGINT) is before
+
+
+def test_link_configs_put_the_run_delay_on_the_right_side() -> None:
+    ch = ChannelConfig(delay=0.2, jitter=0.05, loss=0.1, duplicate=0.02, seed=7)
+    cfg = RunConfig(link=LinkConfig(mode="feedback", channel=ch))
+    slave = live_link_config(cfg, "slave", "tcp/127.0.0.1:1234", "r2")
+    master = live_link_config(cfg, "master", "tcp/127.0.0.1:1234", "r2", "alice", 3.0)
+    assert not slave.inject.active  # thesis mode: the forward path is ideal
+    assert (master.inject.delay, master.inject.jitter, master.inject.loss) == (0.2, 0.05, 0.1)
+    assert master.inject.seed == 8  # the backward path's own seed, as headless
+    assert (master.name, master.hello_timeout, slave.robot) == ("alice", 3.0, "r2")
+    both = live_link_config(RunConfig(link=LinkConfig(mode="both", channel=ch)), "slave")
+    assert both.inject.delay == 0.2 and both.endpoint == "tcp/127.0.0.1:7447"
+
+
+# ----------------------------------------------------------------- devices and errors
+
+
+def test_omni_needs_the_servo_period_and_without_libhd_suggests_web(capsys) -> None:  # type: ignore[no-untyped-def]
+    slow = RunConfig(rates=RatesConfig(master_period=0.002, slave_period=0.002, log_period=0.002))
+    with pytest.raises(ConfigError, match=r"'rates.master_period'.*servo period 0.001 s.*got 0.002"):
+        open_device("omni", slow)
+    if importlib.util.find_spec("pyOpenHaptics") is None:
+        with pytest.raises(DeviceUnavailableError, match="OpenHaptics"):
+            open_device("omni", RunConfig())
+        assert main(["master", "--device", "omni"]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and err[0].startswith("mmteleop: error: device 'phantom_omni'")
+        assert "--device web" in err[0]
+
+
+@pytest.mark.skipif(
+    importlib.util.find_spec("mmteleop.devices.web") is not None, reason="web device present"
+)
+def test_web_device_missing_is_one_line(capsys) -> None:  # type: ignore[no-untyped-def]
+    assert main(["teleop", "--endpoint", f"tcp/127.0.0.1:{free_port()}"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "device 'web' unavailable" in err[0] and "--device scripted" in err[0]
+
+
+def test_master_without_a_slave_says_so(capsys) -> None:  # type: ignore[no-untyped-def]
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    argv = ["master", "--device", "scripted", "--endpoint", ep, "--connect-timeout", "0.3"]
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert err.startswith("mmteleop: error: no slave answered the hello") and ep in err
+
+
+def test_slave_on_a_taken_port_says_so(capsys) -> None:  # type: ignore[no-untyped-def]
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        ep = f"tcp/127.0.0.1:{s.getsockname()[1]}"
+        assert main(["slave", "--endpoint", ep, "--duration", "0.5"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert err.startswith(f"mmteleop: error: cannot listen on {ep}")
+
+
+def test_teleop_refuses_a_non_loopback_endpoint(capsys) -> None:  # type: ignore[no-untyped-def]
+    assert main(["teleop", "--device", "scripted", "--endpoint", "tcp/10.0.0.1:7447"]) == 2
+    assert "teleop runs on loopback only" in capsys.readouterr().err
+
+
+# ----------------------------------------------------------------- real processes
+
+
+class Procs:
+    """Child processes of one test, all killed at the end whatever happens."""
+
+    def __init__(self, tmp: Path, endpoint: str, robot: str) -> None:
+        self.tmp, self.endpoint, self.robot = tmp, endpoint, robot
+        self.all: list[subprocess.Popen[str]] = []
+
+    def start(self, role: str, *args: str, name: str = "") -> subprocess.Popen[str]:
+        argv = [sys.executable, "-m", "mmteleop", role, "--endpoint", self.endpoint]
+        argv += ["--robot", self.robot, *args]
+        if name:
+            argv += ["--name", name]
+        p = subprocess.Popen(
+            argv, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+        )
+        self.all.append(p)
+        return p
+
+    def kill_all(self) -> None:
+        for p in self.all:
+            if p.poll() is None:
+                p.kill()
+            p.communicate(timeout=10)
+
+
+@pytest.fixture
+def procs(tmp_path: Path) -> Iterator[Procs]:
+    ps = Procs(tmp_path, f"tcp/127.0.0.1:{free_port()}", f"live{os.getpid()}")
+    try:
+        yield ps
+    finally:
+        ps.kill_all()
+
+
+def wait_file(path: Path, proc: subprocess.Popen[str], timeout: float = 30.0) -> None:
+    deadline = time.monotonic() + timeout
+    while not path.exists():
+        if proc.poll() is not None:
+            raise AssertionError(f"exited {proc.returncode}: {proc.communicate()[1]}")
+        assert time.monotonic() < deadline, f"{path.name} not ready within {timeout} s"
+        time.sleep(0.02)
+
+
+def finish(proc: subprocess.Popen[str], timeout: float) -> tuple[int, str]:
+    _, err = proc.communicate(timeout=timeout)
+    return proc.returncode, err
+
+
+def stop_slave(slave: subprocess.Popen[str]) -> str:
+    slave.send_signal(signal.SIGINT)  # Ctrl-C
+    rc, err = finish(slave, 15)
+    assert rc == 0, err
+    return err
+
+
+@pytest.mark.slow
+def test_two_processes_1khz_for_30s_lose_nothing(procs: Procs) -> None:
+    tmp = procs.tmp
+    slave = procs.start("slave", "--stats", str(tmp / "s.json"), "--ready-file", str(tmp / "s.rdy"))
+    wait_file(tmp / "s.rdy", slave)
+    master = procs.start(
+        "master", "--device", "scripted", "--duration", "30", "--stats", str(tmp / "m.json")
+    )
+    rc, err = finish(master, 60)
+    assert rc == 0, err
+    slave_err = stop_slave(slave)
+    s = json.loads((tmp / "s.json").read_text())
+    m = json.loads((tmp / "m.json").read_text())
+
+    # Forward: every command the master sent was accepted, none missing or dropped.
+    assert s["commands"]["accepted"] == s["commands"]["received"] == m["commands"]["sent"]
+    assert s["commands"]["missing"] == 0 and sum(s["commands"]["dropped"].values()) == 0
+    # Backward: no feedback lost or dropped, and it flowed the whole time.
+    fb = m["feedback"]
+    assert fb["missing"] == 0 and sum(fb["dropped"].values()) == 0
+    assert fb["accepted"] == fb["received"] >= 0.9 * m["loop"]["ticks"]
+    # Both loops held 1 kHz; overruns are counted and reported.
+    ml, sl = m["loop"], s["loop"]
+    assert ml["ticks"] + ml["skipped"] == pytest.approx(30_000, abs=3)
+    assert ml["ticks"] >= 0.95 * 30_000 and sl["rate"] > 950
+    assert isinstance(ml["overruns"], int) and isinstance(sl["overruns"], int)
+    assert "overruns" in err and "overruns" in slave_err
+    # The force went to the device every cycle; the slave stopped on Ctrl-C, at rest.
+    assert m["force_writes"] == ml["ticks"] and m["clutch_ticks"] > 0.9 * ml["ticks"]
+    assert s["stop"]["reason"] == "SIGINT" and s["stop"]["at_rest"]
+
+
+def test_killed_master_stops_the_robot_refuses_a_second_and_a_new_one_does_not_jump(
+    procs: Procs,
+) -> None:
+    tmp = procs.tmp
+    slave = procs.start(
+        "slave", "--log", str(tmp / "s.npz"), "--stats", str(tmp / "s.json"),
+        "--ready-file", str(tmp / "s.rdy"),
+    )  # fmt: skip
+    wait_file(tmp / "s.rdy", slave)
+    alice = procs.start("master", "--device", "scripted", "--ready-file", str(tmp / "a.rdy"), name="alice")
+    wait_file(tmp / "a.rdy", alice)
+
+    # Bad input: a second master while alice holds the robot.
+    bob = procs.start("master", "--device", "scripted", name="bob")
+    rc, err = finish(bob, 30)
+    errors = [line for line in err.splitlines() if line.startswith("mmteleop: error:")]
+    assert rc == 2 and len(errors) == 1, err
+    assert f"robot '{procs.robot}' is held by master 'alice'" in errors[0]
+    assert "refused master 'bob'" in errors[0] and "try again after it disconnects" in errors[0]
+
+    time.sleep(0.3)
+    alice.send_signal(signal.SIGKILL)
+    t_kill = time.monotonic()
+    alice.wait(5)
+    time.sleep(1.3)  # past the lock timeout (1 s): the robot is free again
+    # carol: clutch released for her first 2 s, then the thesis input
+    carol = procs.start(
+        "master", "--device", "scripted", "--set", "device.clutch_from=2.0",
+        "--duration", "4", "--stats", str(tmp / "c.json"), name="carol",
+    )  # fmt: skip
+    rc, err = finish(carol, 40)
+    assert rc == 0, err
+    stop_slave(slave)
+
+    s = json.loads((tmp / "s.json").read_text())
+    assert (s["masters"]["grants"], s["masters"]["refused"]) == (2, 1)
+    log = dict(np.load(tmp / "s.npz"))
+    t, seq, u, ee = log["t"], log["seq"], log["u_cmd"], log["ee_pos"]
+    t_kill_slave = t_kill - float(log["clock_epoch_monotonic"])
+    speed = np.linalg.norm(u, axis=1)
+
+    # Alice was driving the robot when she was killed.
+    before = (t > t_kill_slave - 0.3) & (t < t_kill_slave)
+    assert speed[before].max() > 1e-3
+    # Her last command reached the slave just before the kill; from one watchdog timeout
+    # after it the slave commands exactly zero, until carol's commands arrive.
+    alice_rows = np.nonzero((t < t_kill_slave + 0.05) & (seq >= 0))[0]
+    last_seq = seq[alice_rows[-1]]
+    first_new = alice_rows[np.argmax(seq[alice_rows] == last_seq)]
+    t_last_cmd = t[first_new]
+    assert t_kill_slave - 0.02 < t_last_cmd < t_kill_slave + 0.01
+    carol_start = np.nonzero((t > t_kill_slave) & (seq >= 0) & (seq < last_seq - 100))[0][0]
+    gap = (t > t_last_cmd + WATCHDOG_TIMEOUT) & (np.arange(len(t)) < carol_start)
+    assert gap.sum() > 1000 and speed[gap].max() == 0.0
+    stopped = t[(t > t_kill_slave) & (speed == 0.0)][0]
+    # within the timeout + one period (+ 20 ms for scheduling on a loaded 2-core machine)
+    assert stopped - t_kill_slave < WATCHDOG_TIMEOUT + PERIOD + 0.02
+
+    # Carol: nothing moves while her clutch is released ...
+    clutch = log["clutch"]
+    pressed = np.nonzero((np.arange(len(t)) >= carol_start) & (clutch > 0))[0][0]
+    idle = slice(carol_start, pressed)
+    assert t[pressed] - t[carol_start] > 1.5
+    assert np.abs(u[idle]).max() < 1e-9
+    assert np.linalg.norm(ee[idle] - ee[carol_start], axis=1).max() < 1e-5
+    # ... and once pressed, the end-effector follows without a jump.
+    tp = log["t_plant"]
+    v = np.linalg.norm(np.diff(ee[pressed:], axis=0), axis=1) / np.diff(tp[pressed:])
+    assert np.linalg.norm(ee[-1] - ee[pressed]) > 0.01
+    assert v.max() < 0.3
+    first = tp[pressed + 1 :] < tp[pressed] + 0.1
+    assert v[first].max() < 0.05
+
+
+def test_teleop_runs_both_in_one_command(tmp_path: Path) -> None:
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    argv = [sys.executable, "-m", "mmteleop", "teleop", "--device", "scripted", "--duration", "2"]
+    argv += ["--endpoint", ep, "--robot", f"tele{os.getpid()}", "--stats-dir", str(tmp_path)]
+    p = subprocess.run(argv, env=ENV, capture_output=True, text=True, timeout=60)
+    assert p.returncode == 0, p.stderr
+    m = json.loads((tmp_path / "master.json").read_text())
+    s = json.loads((tmp_path / "slave.json").read_text())
+    assert s["commands"]["accepted"] == m["commands"]["sent"] >= 1900
+    assert s["stop"]["reason"] == "SIGINT" and s["stop"]["at_rest"]
+    assert "slave loop:" in p.stderr and "master loop:" in p.stderr
