@@ -28,6 +28,7 @@ watchdog stops the robot).
 from __future__ import annotations
 
 import importlib
+import math
 import sys
 import time
 from dataclasses import dataclass
@@ -48,6 +49,8 @@ from mmteleop.runtime.realtime import FixedRateLoop, StopFlag, write_stats
 DeviceKind = Literal["web", "omni", "scripted"]
 DEVICE_KINDS: tuple[str, ...] = ("web", "omni", "scripted")
 
+#: Margin [s] on top of a round trip before feedback counts as sent after a command arrived.
+DRAIN_MARGIN = 0.02
 #: The Phantom Omni's servo period [s] (OpenHaptics runs its scheduler at 1 kHz).
 OMNI_SERVO_PERIOD = 0.001
 MSG_WEB_MISSING = (
@@ -105,13 +108,14 @@ class MasterOptions:
     Attributes:
         duration: Stop after this long [s] of wall time; ``None``: until Ctrl-C/SIGTERM.
         stats_path: Write the final statistics (JSON) here; empty for none.
-        linger: Wait [s] between the last command and ``Bye``.
+        linger: Longest wait [s] between the last command and ``Bye`` for feedback that
+            shows the slave has read it.
         ready_path: Create this file once this master holds the robot; empty for none.
     """
 
     duration: float | None = None
     stats_path: str = ""
-    linger: float = 0.1
+    linger: float = 2.0
     ready_path: str = ""
 
 
@@ -189,18 +193,33 @@ class MasterProcess:
                 until = self._t_dev0 + self.options.duration if self.options.duration else None
                 self.loop.run(self.tick, self.stop, until)
                 # Leave the robot still: clutch released, then Bye (in close()).
-                self.link.send(self.clock.now(), MasterCommand(np.zeros(6), clutch=False))
-                self.device.write_force(self.clock.now() - self._t_dev0, np.zeros(3))
-                # The slave reads commands once per period but handles Bye at once: give
-                # it time to read the last ones before Bye frees the robot (they would be
-                # dropped as from a master that no longer holds it).
-                time.sleep(self.options.linger)
+                t_last = self.clock.now()
+                self.link.send(t_last, MasterCommand(np.zeros(6), clutch=False))
+                self.device.write_force(t_last - self._t_dev0, np.zeros(3))
+                self._drain(t_last)
         finally:
             self.device.close()
             self.link.close()
         stats = self.statistics()
         write_stats(self.options.stats_path, stats)
         return stats
+
+    def _drain(self, t_last: float) -> None:
+        """Wait until the slave has read the last command, before ``Bye`` frees the robot.
+
+        The slave reads commands once per period but handles ``Bye`` at once, so commands
+        still in its inbox would be dropped as from a master that no longer holds the
+        robot. Feedback the slave sent at a (local) time later than ``t_last`` plus a
+        round trip and a margin comes from a tick that had the last command already.
+        """
+        sync = self.link.clock_sync
+        margin = DRAIN_MARGIN + (sync.rtt if math.isfinite(sync.rtt) else 0.0)
+        deadline = t_last + self.options.linger
+        while (now := self.clock.now()) < deadline:
+            d = self.link.receive(now)
+            if d is not None and now - d.age > t_last + margin:
+                return
+            time.sleep(0.001)
 
     def statistics(self) -> dict[str, Any]:
         """Counts of the loop and of both channels as this process saw them."""

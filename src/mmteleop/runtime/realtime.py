@@ -31,6 +31,7 @@ from typing import Any, Literal
 import numpy as np
 
 from mmteleop.channel.config import ChannelConfig
+from mmteleop.channel.receiver_guard import GuardConfig
 from mmteleop.channel.zenoh_link import InjectionConfig, ZenohLinkConfig
 from mmteleop.configtools import require
 from mmteleop.runtime.clock import WallClock
@@ -38,6 +39,13 @@ from mmteleop.runtime.config import RunConfig
 
 #: Where the slave listens by default: this machine only (docs/transport.md).
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+#: How far [s] a message's send stamp may lie after its arrival stamp in a live process.
+#: The link stamps a batch of arrivals with the clock read before it takes them, so a
+#: message that comes in while the taking thread waits for the GIL (switch interval
+#: 5 ms) or is descheduled looks that much younger than zero; the transport's 2 ms
+#: dropped a few such messages per 30 s at 1 kHz on a loaded 2-core machine. A clock
+#: that is wrong by more than this is still caught.
+LIVE_FUTURE_TOLERANCE = 0.05
 #: Robot name of the live processes by default (the second segment of every key).
 DEFAULT_ROBOT = "seekur"
 
@@ -271,5 +279,10 @@ def live_link_config(
     if timeout is not None:
         extra = {"hello_timeout": timeout, "sync_timeout": timeout}
     return ZenohLinkConfig(
-        robot=robot, endpoint=endpoint, name=name, inject=injection(path), **extra
+        robot=robot,
+        endpoint=endpoint,
+        name=name,
+        inject=injection(path),
+        guard=GuardConfig(future_tolerance=LIVE_FUTURE_TOLERANCE),
+        **extra,
     )
