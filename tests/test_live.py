@@ -32,7 +32,7 @@ from mmteleop.cli import main  # noqa: E402
 from mmteleop.devices import DeviceUnavailableError  # noqa: E402
 from mmteleop.errors import ConfigError  # noqa: E402
 from mmteleop.runtime.clock import WallClock  # noqa: E402
-from mmteleop.runtime.config import RunConfig, RatesConfig  # noqa: E402
+from mmteleop.runtime.config import RatesConfig, RunConfig  # noqa: E402
 from mmteleop.runtime.live_master import open_device  # noqa: E402
 from mmteleop.runtime.realtime import FixedRateLoop, StopFlag, live_link_config  # noqa: E402
 
@@ -69,7 +69,7 @@ def test_loop_keeps_deadlines_catches_up_and_skips_after_a_stall() -> None:
     assert ks == sorted(set(ks))
     assert st.ticks + st.skipped == pytest.approx(0.3 / period, abs=2)
     assert 20 <= st.skipped <= 26
-    assert max(b - a for a, b in zip(ks, ks[1:])) >= 21  # the jump over the stall
+    assert max(b - a for a, b in zip(ks, ks[1:], strict=False)) >= 21  # the jump over the stall
     assert st.overruns >= 3 and st.worst_lateness >= 0.004
     assert st.body_max >= 0.05
     # a tick never starts before its deadline
@@ -114,7 +114,9 @@ def test_link_configs_put_the_run_delay_on_the_right_side() -> None:
 
 def test_omni_needs_the_servo_period_and_without_libhd_suggests_web(capsys) -> None:  # type: ignore[no-untyped-def]
     slow = RunConfig(rates=RatesConfig(master_period=0.002, slave_period=0.002, log_period=0.002))
-    with pytest.raises(ConfigError, match=r"'rates.master_period'.*servo period 0.001 s.*got 0.002"):
+    with pytest.raises(
+        ConfigError, match=r"'rates.master_period'.*servo period 0.001 s.*got 0.002"
+    ):
         open_device("omni", slow)
     if importlib.util.find_spec("pyOpenHaptics") is None:
         with pytest.raises(DeviceUnavailableError, match="OpenHaptics"):
@@ -258,7 +260,9 @@ def test_killed_master_stops_the_robot_refuses_a_second_and_a_new_one_does_not_j
         "--ready-file", str(tmp / "s.rdy"),
     )  # fmt: skip
     wait_file(tmp / "s.rdy", slave)
-    alice = procs.start("master", "--device", "scripted", "--ready-file", str(tmp / "a.rdy"), name="alice")
+    alice = procs.start(
+        "master", "--device", "scripted", "--ready-file", str(tmp / "a.rdy"), name="alice"
+    )
     wait_file(tmp / "a.rdy", alice)
 
     # Bad input: a second master while alice holds the robot.
@@ -331,7 +335,9 @@ def test_teleop_runs_both_in_one_command(tmp_path: Path) -> None:
     assert p.returncode == 0, p.stderr
     m = json.loads((tmp_path / "master.json").read_text())
     s = json.loads((tmp_path / "slave.json").read_text())
-    assert s["commands"]["accepted"] == m["commands"]["sent"] >= 1900
+    ml = m["loop"]
+    assert s["commands"]["accepted"] == m["commands"]["sent"] == ml["ticks"] + 1  # + final
+    assert ml["ticks"] + ml["skipped"] == pytest.approx(2000, abs=3) and ml["ticks"] > 1000
     assert s["stop"]["reason"] == "SIGINT" and s["stop"]["at_rest"]
     assert "slave loop:" in p.stderr and "master loop:" in p.stderr
 

@@ -58,7 +58,9 @@ def _common(p: argparse.ArgumentParser) -> None:
         help="override one configuration entry, e.g. --set master.k3=0.5 (repeatable)",
     )
     p.add_argument(
-        "--robot", default=DEFAULT_ROBOT, help=f"robot name in the Zenoh keys (default {DEFAULT_ROBOT})"
+        "--robot",
+        default=DEFAULT_ROBOT,
+        help=f"robot name in the Zenoh keys (default {DEFAULT_ROBOT})",
     )
     p.add_argument(
         "--duration",
@@ -133,7 +135,9 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         default=DEFAULT_ENDPOINT,
         help=f"loopback locator for the pair (default {DEFAULT_ENDPOINT})",
     )
-    t.add_argument("--stats-dir", default="", metavar="DIR", help="write slave.json and master.json")
+    t.add_argument(
+        "--stats-dir", default="", metavar="DIR", help="write slave.json and master.json"
+    )
     t.set_defaults(func=cmd_teleop)
 
 
@@ -145,9 +149,7 @@ def _device_args(p: argparse.ArgumentParser, kinds: tuple[str, ...]) -> None:
         help="master device: web (browser page), omni (Phantom Omni, needs OpenHaptics), "
         "scripted (the configuration's [device] input) (default web)",
     )
-    p.add_argument(
-        "--web-port", type=int, default=None, help="port of the web device's page"
-    )
+    p.add_argument("--web-port", type=int, default=None, help="port of the web device's page")
 
 
 def _config(args: argparse.Namespace) -> RunConfig:

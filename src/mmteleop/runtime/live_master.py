@@ -65,7 +65,7 @@ MSG_DEVICE = "expected one of {kinds}, got {value!r}"
 
 
 def open_device(kind: str, config: RunConfig, web_port: int | None = None) -> Device:
-    """The master device ``kind`` names.
+    """Open the master device that ``kind`` names.
 
     Args:
         kind: ``"scripted"`` (``config.device``), ``"omni"`` or ``"web"``.
@@ -222,7 +222,7 @@ class MasterProcess:
             time.sleep(0.001)
 
     def statistics(self) -> dict[str, Any]:
-        """Counts of the loop and of both channels as this process saw them."""
+        """Return the counts of the loop and of both channels as this process saw them."""
         s = self.link.stats
         return {
             "role": "master",

@@ -280,11 +280,12 @@ class SlaveProcess:
         stats = self.statistics(epoch, rest_time)
         write_stats(opt.stats_path, stats)
         if self.log is not None:
-            np.savez_compressed(opt.log_path, clock_epoch_monotonic=epoch, **self.log.arrays())
+            columns: dict[str, Any] = dict(self.log.arrays(), clock_epoch_monotonic=epoch)
+            np.savez_compressed(opt.log_path, **columns)
         return stats
 
     def statistics(self, epoch: float, rest_time: float) -> dict[str, Any]:
-        """Counts of the loop and of both channels as this process saw them."""
+        """Return the counts of the loop and of both channels as this process saw them."""
         s = self.link.stats
         loop = self.loop.stats()
         return {

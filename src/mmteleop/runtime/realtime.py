@@ -25,7 +25,7 @@ import signal
 import threading
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from typing import Any, Literal
 
 import numpy as np
@@ -84,7 +84,7 @@ class LoopStats:
     body_max: float
 
     def as_dict(self) -> dict[str, float | int]:
-        """The stats as plain numbers (JSON-ready)."""
+        """Return the stats as plain numbers (JSON-ready)."""
         return asdict(self)
 
     def summary(self, name: str) -> str:
@@ -112,7 +112,9 @@ class FixedRateLoop:
         ConfigError: A non-finite or non-positive period, or ``max_catchup < 1``.
     """
 
-    def __init__(self, period: float, clock: WallClock | None = None, max_catchup: int = 10) -> None:
+    def __init__(
+        self, period: float, clock: WallClock | None = None, max_catchup: int = 10
+    ) -> None:
         require(
             math.isfinite(period) and period > 0, "period", f"must be a time > 0 s, got {period!r}"
         )
@@ -172,7 +174,7 @@ class FixedRateLoop:
             self._t_end = t_done
 
     def stats(self) -> LoopStats:
-        """The loop's counts and timings so far."""
+        """Return the loop's counts and timings so far."""
         n = min(self.ticks, BODY_WINDOW)
         body = self._body[:n]
         elapsed = self._t_end - self._t_start if self._t_start is not None else 0.0
@@ -224,8 +226,8 @@ class StopFlag:
         try:
             yield self
         finally:
-            for s, h in previous.items():
-                signal.signal(s, h)
+            for sig, h in previous.items():
+                signal.signal(sig, h)
 
 
 def write_stats(path: str | None, stats: dict[str, Any]) -> None:
@@ -237,7 +239,7 @@ def write_stats(path: str | None, stats: dict[str, Any]) -> None:
 
 
 def injection(channel: ChannelConfig) -> InjectionConfig:
-    """The Zenoh receiver's injection for one path of a run's ``[link]`` table.
+    """Return the Zenoh receiver's injection for one path of a run's ``[link]`` table.
 
     The network transport has one policy, the delay line's ``"ordered"`` one (the newest
     sequence number that has become visible wins); ``channel.policy`` is not used.
@@ -259,7 +261,7 @@ def live_link_config(
     name: str = "",
     timeout: float | None = None,
 ) -> ZenohLinkConfig:
-    """The Zenoh endpoint of one live process, with the run's delay on top of the network.
+    """Build the Zenoh endpoint of a live process, the run's delay on top of the network.
 
     The slave injects the forward path's delay (``config.link.forward()``) on the
     commands it receives, the master the backward path's on the feedback, so a live run
@@ -275,14 +277,13 @@ def live_link_config(
             exchange (the link's defaults if ``None``).
     """
     path = config.link.forward() if side == "slave" else config.link.backward()
-    extra: dict[str, float] = {}
-    if timeout is not None:
-        extra = {"hello_timeout": timeout, "sync_timeout": timeout}
-    return ZenohLinkConfig(
+    cfg = ZenohLinkConfig(
         robot=robot,
         endpoint=endpoint,
         name=name,
         inject=injection(path),
         guard=GuardConfig(future_tolerance=LIVE_FUTURE_TOLERANCE),
-        **extra,
     )
+    if timeout is not None:
+        cfg = replace(cfg, hello_timeout=timeout, sync_timeout=timeout)
+    return cfg
