@@ -56,7 +56,7 @@ from typing import TYPE_CHECKING, Literal
 import numpy as np
 
 from mmteleop.configtools import require
-from mmteleop.control.force import RunningVelocity, feedback_force
+from mmteleop.control import _master_kernel as _K
 from mmteleop.control.messages import MasterCommand, SlaveFeedback
 
 if TYPE_CHECKING:
@@ -240,35 +240,16 @@ def rotation_vector(R: np.ndarray) -> np.ndarray:
     return np.array([x * scale, y * scale, z * scale])
 
 
-_rotvec = rotation_vector
-
-
-def _rz(phi: float) -> np.ndarray:
-    c, s = np.cos(phi), np.sin(phi)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-
-
 _EYE3 = np.eye(3)
-
-
-def _is_rotation(R: np.ndarray) -> bool:
-    """Finite, orthonormal to :data:`ROTATION_TOL`, and proper (det = +1)."""
-    if R.shape != (3, 3) or not np.isfinite(R).all():
-        return False
-    if float(np.abs(R.T @ R - _EYE3).max()) >= ROTATION_TOL:
-        return False
-    # Orthonormal, so det = +-1: the sign of the triple product decides.
-    a, b, c = R.tolist()
-    det = (
-        a[0] * (b[1] * c[2] - b[2] * c[1])
-        - a[1] * (b[0] * c[2] - b[2] * c[0])
-        + a[2] * (b[0] * c[1] - b[1] * c[0])
-    )
-    return det > 0.0
 
 
 class MasterController:
     """Clutch, desired end-effector twist (4.13)-(4.15) and force feedback (4.17)-(4.18).
+
+    The arithmetic of :meth:`step` runs in one compiled call
+    (:func:`mmteleop.control._master_kernel.master_step`); this class converts the
+    inputs, keeps the state arrays of the kernel and turns its result into a
+    :class:`MasterOutput`.
 
     Args:
         config: Gains and limits; checked here.
@@ -280,9 +261,17 @@ class MasterController:
     def __init__(self, config: MasterConfig | None = None) -> None:
         self.config = config or MasterConfig()
         self.config.validate()
-        self._velocity = RunningVelocity(self.config.velocity_window)
+        cfg = self.config
+        self._window = int(cfg.velocity_window)
+        self._frame = {"ee": _K.FRAME_EE, "world": _K.FRAME_WORLD, "base": _K.FRAME_BASE}[cfg.frame]
+        P = np.zeros(_K.N_P)
+        P[_K.P_K1], P[_K.P_K2], P[_K.P_K3], P[_K.P_K4] = cfg.k1, cfg.k2, cfg.k3, cfg.k4
+        P[_K.P_KM], P[_K.P_BM] = cfg.Km, cfg.Bm
+        P[_K.P_MAX_FORCE], P[_K.P_MAX_JUMP], P[_K.P_ROT_TOL] = cfg.max_force, cfg.max_jump, ROTATION_TOL
+        self._P = P
+        self._S = np.zeros(_K.state_size(self._window))
+        self._I = np.zeros(4, dtype=np.int64)
         self._start: _Start | None = None
-        self._last_position: np.ndarray | None = None
 
     @property
     def start(self) -> _Start | None:
@@ -292,8 +281,7 @@ class MasterController:
     def reset(self) -> None:
         """Forget the clutch session and the velocity history."""
         self._start = None
-        self._last_position = None
-        self._velocity.reset()
+        self._I[:] = 0
 
     def _output(
         self,
@@ -303,6 +291,7 @@ class MasterController:
     ) -> MasterOutput:
         """Return a still output (zero twist, zero force) and end the clutch session."""
         self._start = None
+        self._I[0] = 0
         z = np.zeros(3)
         return MasterOutput(
             command=MasterCommand(twist_ee=np.zeros(6), clutch=False, session=self.config.session),
@@ -318,15 +307,6 @@ class MasterController:
             t0=None,
             status=status,
         )
-
-    def _check_device(self, device: DeviceState) -> tuple[np.ndarray, np.ndarray] | str:
-        p = np.asarray(device.position, dtype=float)
-        if p.shape != (3,) or not np.isfinite(p).all():
-            return HOLD_POSITION
-        R = np.asarray(device.rotation, dtype=float)
-        if not _is_rotation(R):
-            return HOLD_ROTATION
-        return p, R
 
     def step(
         self, t: float, device: DeviceState, feedback: Delivery[SlaveFeedback] | None
@@ -346,75 +326,103 @@ class MasterController:
         cfg = self.config
         if not math.isfinite(t):
             return self._output(HOLD_TIME)
-        checked = self._check_device(device)
-        if isinstance(checked, str):
-            # Never difference across a bad sample; the next good one starts afresh.
-            self._velocity.reset()
-            return self._output(checked)
-        p_pen, R_pen = checked
-        if self._last_position is not None:
-            jump = float(np.linalg.norm(p_pen - self._last_position))
-            if jump > cfg.max_jump:
-                self._last_position = p_pen
-                self._velocity.reset()
-                return self._output(HOLD_JUMP.format(jump=jump, limit=cfg.max_jump))
-        self._last_position = p_pen
-        velocity = self._velocity.update(t, p_pen)
-
-        if not device.clutch:
-            return self._output(STATUS_RELEASED, velocity)
-        if feedback is None:
-            return self._output(HOLD_NO_FEEDBACK, velocity)
-        fb = feedback.message.payload
-        age = float(feedback.age)
-        T = np.asarray(fb.T_world_ee, dtype=float)
-        if T.shape != (4, 4) or not np.isfinite(T).all() or not _is_rotation(T[:3, :3]):
-            return self._output(HOLD_FEEDBACK_POSE, velocity, age)
-        p_ee, R_we = T[:3, 3], T[:3, :3]
-        phi = 0.0
-        if cfg.frame == "base":
-            q = np.asarray(fb.q, dtype=float)
-            if q.shape != (10,) or not np.isfinite(q).all():
-                return self._output(HOLD_FEEDBACK_Q, velocity, age)
-            phi = float(q[2])
-
-        if self._start is None:
-            self._start = _Start(t, p_pen.copy(), R_pen.copy(), p_ee.copy(), R_we.copy())
+        # Conversions here, checks in the kernel, in the order of the module docstring.
+        # A conversion that raises is re-raised only where the checks reach it (else the
+        # earlier hold wins, as when each input was converted just before its check).
+        late: tuple[int, BaseException] | None = None
+        flags = 0
+        p = device.position
+        if type(p) is not np.ndarray or p.dtype != np.float64:
+            p = np.asarray(p, dtype=float)
+        if p.shape != (3,):
+            flags |= _K.F_POSITION_SHAPE
+            p = _Z3
+        try:
+            R = device.rotation
+            if type(R) is not np.ndarray or R.dtype != np.float64:
+                R = np.asarray(R, dtype=float)
+        except (TypeError, ValueError) as e:
+            late, R = (_K.BAD_ROTATION, e), _EYE3
+        if R.shape != (3, 3):
+            flags |= _K.F_ROTATION_SHAPE
+            R = _EYE3
+        T, q, age = _EYE4, _Z10, float("inf")
+        if device.clutch:
+            flags |= _K.F_CLUTCH
+            if feedback is not None:
+                try:
+                    fb = feedback.message.payload
+                    age = float(feedback.age)
+                    T = fb.T_world_ee
+                    if type(T) is not np.ndarray or T.dtype != np.float64:
+                        T = np.asarray(T, dtype=float)
+                    flags |= _K.F_HAS_FEEDBACK
+                except (AttributeError, TypeError, ValueError) as e:
+                    late, T = late or (_K.NO_FEEDBACK, e), _EYE4
+                if T.shape != (4, 4):
+                    flags |= _K.F_POSE_SHAPE
+                    T = _EYE4
+                if self._frame == _K.FRAME_BASE and flags & _K.F_HAS_FEEDBACK:
+                    try:
+                        q = np.asarray(fb.q, dtype=float)
+                    except (AttributeError, TypeError, ValueError) as e:
+                        late, q = late or (_K.BAD_Q, e), _Z10
+                    if q.shape != (10,):
+                        flags |= _K.F_Q_SHAPE
+                        q = _Z10
+        O = np.empty(_K.N_O)
+        code = _K.master_step(
+            float(t), p, R, flags, T, q, self._frame, self._P, self._S, self._I, self._window, O
+        )
+        if code != _K.OK:
+            if late is not None and code == late[0]:
+                raise late[1]
+            if code == _K.JUMP:
+                status = HOLD_JUMP.format(jump=float(O[_K.O_JUMP]), limit=cfg.max_jump)
+                return self._output(status)
+            status, keeps_velocity, keeps_age = _HOLDS[code]
+            return self._output(
+                status,
+                O[_K.O_VEL : _K.O_VEL + 3] if keeps_velocity else None,
+                age if keeps_age else float("inf"),
+            )
         s = self._start
-
-        # G: pen displacement in the joystick frame -> the ee frame (4.15 for "ee").
-        if cfg.frame == "ee":
-            G = R_pen.T
-            rot_change_pen = _rotvec(s.R_pen.T @ R_pen)  # local pen frame, taken as ee's
-            theta_star = rot_change_pen
-        else:
-            M = JOYSTICK_TO_ROBOT if cfg.frame == "world" else _rz(phi) @ JOYSTICK_TO_ROBOT
-            G = R_we.T @ M
-            theta_star = G @ (s.R_pen @ _rotvec(s.R_pen.T @ R_pen))
-        d_joy = p_pen - s.p_pen
-        p_star = G @ d_joy  # p~*_e (3,) [m of pen], ee frame
-        p_meas = R_we.T @ (p_ee - s.p_ee)  # p~_e (3,) [m], ee frame, delayed (4.13)
-        theta_meas = _rotvec(s.R_ee.T @ R_we)  # theta~_e (3,) [rad], local (4.14)
-
-        error = p_meas - cfg.k1 * p_star
-        rotation_error = theta_meas - cfg.k2 * theta_star
-        twist = np.concatenate([-cfg.k3 * error, -cfg.k4 * rotation_error])  # (4.13)-(4.14)
-        epsilon_m = G.T @ (p_star - p_meas / cfg.k1)  # (4.18), joystick frame
-        force, saturated = feedback_force(epsilon_m, velocity, cfg.Km, cfg.Bm, cfg.max_force)
-        if not (np.isfinite(twist).all() and np.isfinite(force).all()):
-            # Defence in depth: the checks above should make this unreachable.
-            return self._output(HOLD_RESULT, velocity, age)
+        if s is None:
+            S = self._S
+            s = self._start = _Start(
+                t,
+                S[_K.S_PPEN : _K.S_PPEN + 3].copy(),
+                S[_K.S_RPEN : _K.S_RPEN + 9].reshape(3, 3).copy(),
+                S[_K.S_PEE : _K.S_PEE + 3].copy(),
+                S[_K.S_REE : _K.S_REE + 9].reshape(3, 3).copy(),
+            )
         return MasterOutput(
-            command=MasterCommand(twist_ee=twist, clutch=True, session=cfg.session),
-            force=force,
-            desired_change=cfg.k1 * p_star,
-            measured_change=p_meas,
-            error=error,
-            rotation_error=rotation_error,
-            epsilon_m=epsilon_m,
-            velocity=velocity,
-            saturated=saturated,
+            command=MasterCommand(twist_ee=O[0:6], clutch=True, session=cfg.session),
+            force=O[6:9],
+            desired_change=O[9:12],
+            measured_change=O[12:15],
+            error=O[15:18],
+            rotation_error=O[18:21],
+            epsilon_m=O[21:24],
+            velocity=O[24:27],
+            saturated=bool(O[_K.O_SAT]),
             feedback_age=age,
             t0=s.t0,
             status=STATUS_OK,
         )
+
+
+_Z3 = np.zeros(3)
+_Z10 = np.zeros(10)
+_EYE4 = np.eye(4)
+
+#: Result code -> (status, output keeps the velocity, output keeps the feedback age).
+_HOLDS = {
+    _K.RELEASED: (STATUS_RELEASED, True, False),
+    _K.BAD_POSITION: (HOLD_POSITION, False, False),
+    _K.BAD_ROTATION: (HOLD_ROTATION, False, False),
+    _K.NO_FEEDBACK: (HOLD_NO_FEEDBACK, True, False),
+    _K.BAD_POSE: (HOLD_FEEDBACK_POSE, True, True),
+    _K.BAD_Q: (HOLD_FEEDBACK_Q, True, True),
+    _K.BAD_RESULT: (HOLD_RESULT, True, True),
+}
