@@ -38,24 +38,42 @@ COLUMNS: dict[str, int] = {
 }
 
 
+#: Column name -> first index in a row of :attr:`Recorder.buffer`.
+OFFSETS: dict[str, int] = {}
+_o = 0
+for _k, _w in COLUMNS.items():
+    OFFSETS[_k] = _o
+    _o += _w
+#: Width of one row (all columns side by side).
+ROW_WIDTH = _o
+del _o, _k, _w
+
+
 class Recorder:
     """Fixed-size column store for one run.
+
+    All columns live side by side in one preallocated ``(n_rows, ROW_WIDTH)`` array
+    (:attr:`buffer`), so the loop can write a whole row in one compiled call;
+    :attr:`data` holds the named column views of it.
 
     Args:
         n_rows: Number of rows to preallocate (log samples).
     """
 
     def __init__(self, n_rows: int) -> None:
-        self.data = {k: np.full((n_rows, w), np.nan) for k, w in COLUMNS.items()}
         self.n = 0
         self.capacity = n_rows
+        self._set_buffer(np.full((n_rows, ROW_WIDTH), np.nan))
+
+    def _set_buffer(self, buf: np.ndarray) -> None:
+        self.buffer = buf
+        self.data = {k: buf[:, OFFSETS[k] : OFFSETS[k] + w] for k, w in COLUMNS.items()}
 
     def row(self) -> int:
         """Index of the next row (grows the store if full); call :meth:`commit` after."""
         if self.n >= self.capacity:
-            for k, v in self.data.items():
-                self.data[k] = np.concatenate([v, np.full_like(v, np.nan)])
-            self.capacity *= 2
+            self._set_buffer(np.concatenate([self.buffer, np.full((max(self.capacity, 1), ROW_WIDTH), np.nan)]))
+            self.capacity = self.buffer.shape[0]
         return self.n
 
     def commit(self) -> None:
@@ -64,7 +82,10 @@ class Recorder:
 
     def arrays(self) -> dict[str, np.ndarray]:
         """The recorded columns, trimmed to the rows written (1-wide columns flattened)."""
-        return {k: (v[: self.n, 0] if v.shape[1] == 1 else v[: self.n]) for k, v in self.data.items()}
+        # copies: the columns stay valid (and contiguous) whatever the run does next
+        return {
+            k: (v[: self.n, 0] if v.shape[1] == 1 else v[: self.n]).copy() for k, v in self.data.items()
+        }
 
     def save(self, path: str | Path) -> Path:
         """Write ``timeseries.npz`` (compressed) to ``path`` (a file or a folder)."""

@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from mmteleop._frozen import maker
 from mmteleop.channel import DelayLine
 from mmteleop.control.master import MasterController
 from mmteleop.control.messages import MasterCommand, SlaveFeedback
@@ -31,7 +32,8 @@ from mmteleop.kinematics import MobileManipulator
 from mmteleop.model import load_robot
 from mmteleop.model.layout import quat_wxyz
 from mmteleop.runtime.config import RunConfig
-from mmteleop.runtime.recorder import Recorder
+from mmteleop.runtime._loop_kernels import LOG_ORDER, ee_pose, log_row
+from mmteleop.runtime.recorder import OFFSETS, Recorder
 from mmteleop.sim import Plant, make_plant
 
 ZERO_TWIST = np.zeros(6)
@@ -141,34 +143,59 @@ class Session:
         self.tick = 0
         # devices that watch the robot (a simulated operator) get the delivered feedback
         self._observe = getattr(self.device, "observe", None)
+        # Hot-loop shortcuts: bound methods, constants, the ee pose kernel's arguments.
+        self._dt = rates.physics_dt
+        self._slave_period = rates.slave_period
+        self._state = self.plant.state
+        self._plant_step = self.plant.step
+        self._read = self.device.read
+        self._write_force = self.device.write_force
+        self._master_step = self.master.step
+        self._slave_step = self.slave.step
+        self._fwd_send, self._fwd_receive = self.forward.send, self.forward.receive
+        self._bwd_send, self._bwd_receive = self.backward.send, self.backward.receive
+        rb = self.robot
+        ee = config.slave.ee_frame
+        self._fk_args = (
+            rb._a, rb._alpha, rb._d, rb._theta, rb._jtype, rb._qidx, rb.frame_row(ee),
+            np.ascontiguousarray(rb.R_parent_ee, dtype=float), ee == rb.EE,
+        )  # fmt: skip
+        self._log_off = np.array([OFFSETS[k] for k in LOG_ORDER], dtype=np.int64)
 
     @property
     def n_ticks(self) -> int:
         """Physics steps in the whole run."""
         return self._n_ticks
 
+    def ee_pose(self, q: np.ndarray) -> np.ndarray:
+        """World pose (4, 4) of the slave's ee frame at the finite ``q`` (10,) (a new array).
+
+        The same as ``self.robot.fk(q, config.slave.ee_frame)``, in one compiled call.
+        """
+        return ee_pose(q, *self._fk_args)
+
     def step(self) -> None:
         """Advance the loop by one physics step."""
         k = self.tick
-        dt = self.config.rates.physics_dt
-        t = k * dt
+        t = k * self._dt
         clock = time.perf_counter
         tm = self.timings
-        state = self.plant.state()
+        state = self._state()
+        T_ee = None
 
         if k % self._k_master == 0:
             t0 = clock()
-            pen = self.device.read(t)
+            pen = self._read(t)
             t1 = clock()
-            fb = self.backward.receive(t)
+            fb = self._bwd_receive(t)
             if self._observe is not None:
                 self._observe(t, fb)
             t2 = clock()
-            out = self.master.step(t, pen, fb)
+            out = self._master_step(t, pen, fb)
             t3 = clock()
-            self.forward.send(t, out.command)
+            self._fwd_send(t, out.command)
             t4 = clock()
-            self.device.write_force(t, out.force)
+            self._write_force(t, out.force)
             t5 = clock()
             tm.device += (t1 - t0) + (t5 - t4)
             tm.channel += (t2 - t1) + (t4 - t3)
@@ -179,47 +206,48 @@ class Session:
 
         if k % self._k_slave == 0:
             t0 = clock()
-            d = self.forward.receive(t)
+            d = self._fwd_receive(t)
             t1 = clock()
+            wd = self.watchdog
             if d is not None:
-                ok = self.watchdog.check(t, d.message.seq, d.age)
+                ok = wd.check(t, d.message.seq, d.age)
                 self._fwd_age = d.age
             else:
-                ok = self.watchdog.check(t, None, np.inf)
-            cmd_msg: MasterCommand | None = d.message.payload if (d is not None and ok) else None
-            twist = cmd_msg.twist_ee if cmd_msg is not None and cmd_msg.clutch else ZERO_TWIST
+                ok = wd.check(t, None, np.inf)
+            twist = ZERO_TWIST
+            if ok:  # ok implies a delivery
+                cmd_msg: MasterCommand = d.message.payload  # type: ignore[union-attr]
+                if cmd_msg.clutch:
+                    twist = cmd_msg.twist_ee
             self._watchdog_hold = not ok
             self._twist_applied = twist
-            cmd = self.slave.step(state.q, twist, self.config.rates.slave_period)
+            q = state.q
+            cmd = self._slave_step(q, twist, self._slave_period)
             self._u_cmd = cmd.u
             self._slave_cmd = cmd
-            T = self.robot.fk(state.q, self.config.slave.ee_frame)
+            T_ee = ee_pose(q, *self._fk_args)
             t2 = clock()
-            self.backward.send(
+            self._bwd_send(
                 t,
-                SlaveFeedback(
-                    q=state.q,
-                    T_world_ee=T,
-                    base_moving=cmd.base_moving,
-                    manipulability=cmd.manipulability,
-                    command_age=self._fwd_age,
-                    status="ok" if ok else self.watchdog.reason,
+                _feedback(
+                    q, T_ee, cmd.base_moving, cmd.manipulability, self._fwd_age,
+                    "ok" if ok else wd.reason,
                 ),
-            )
+            )  # fmt: skip
             t3 = clock()
             tm.channel += (t1 - t0) + (t3 - t2)
             tm.slave += t2 - t1
 
         if k % self._k_log == 0:
             t0 = clock()
-            self._log(t, state)
+            self._log(t, state, T_ee)
             tm.logging += clock() - t0
 
         t0 = clock()
-        self.plant.step(self._u_cmd)
+        self._plant_step(self._u_cmd)
         tm.physics += clock() - t0
         tm.ticks += 1
-        self.tick += 1
+        self.tick = k + 1
 
     def run(self, progress: Callable[[int, int], None] | None = None, should_stop: Callable[[], bool] | None = None) -> Recorder:
         """Run to the configured duration (or until ``should_stop()``); returns the data.
@@ -239,9 +267,42 @@ class Session:
         self.timings.total += time.perf_counter() - t_start
         return self.recorder
 
-    def _log(self, t: float, state) -> None:  # type: ignore[no-untyped-def]
+    def _log(self, t: float, state, T_ee: np.ndarray | None = None) -> None:  # type: ignore[no-untyped-def]
         r = self.recorder
         i = r.row()
+        if T_ee is None:  # no slave tick now: the pose of this tick's state
+            T_ee = ee_pose(state.q, *self._fk_args)
+        out, pen, cmd = self._master_out, self._pen, self._slave_cmd
+        if not (
+            _is_f64(state.q, (10,))
+            and _is_f64(state.u, (9,))
+            and (pen is None or (_is_f64(pen.position, (3,)) and _is_f64(pen.rotation, (3, 3))))
+        ):
+            # unusual inputs (a custom plant or device): numpy assignment, its own errors
+            self._log_numpy(i, t, state, T_ee)
+            return
+        if out is not None:
+            c = out.command
+            m = (True, c.twist_ee, out.force, out.desired_change, out.measured_change, out.error,
+                 bool(c.clutch), out.status.startswith("hold"))  # fmt: skip
+        else:
+            m = (False, ZERO_TWIST, _Z3, _Z3, _Z3, _Z3, False, False)
+        pp = (True, pen.position, pen.rotation) if pen is not None else (False, _Z3, _EYE3)
+        if cmd is not None:
+            sc = (True, bool(cmd.base_moving), float(cmd.manipulability), len(cmd.active_limits))
+        else:
+            sc = (False, False, 0.0, 0)
+        log_row(
+            r.buffer, i, self._log_off, float(t), state.q, self._u_cmd, state.u,
+            self._twist_applied, T_ee, *m, *pp, *sc,
+            float(self._fwd_age), float(self._bwd_age), bool(self._watchdog_hold),
+        )  # fmt: skip
+        r.commit()
+
+
+    def _log_numpy(self, i: int, t: float, state, T: np.ndarray) -> None:  # type: ignore[no-untyped-def]
+        """The row of :meth:`_log` written column by column (any array-likes numpy takes)."""
+        r = self.recorder
         d = r.data
         d["t"][i, 0] = t
         d["q"][i] = state.q
@@ -261,7 +322,6 @@ class Session:
         if pen is not None:
             d["pen_pos"][i] = pen.position
             d["pen_quat"][i] = quat_wxyz(pen.rotation)
-        T = self.robot.fk(state.q, self.config.slave.ee_frame)
         d["ee_pos"][i] = T[:3, 3]
         d["ee_quat"][i] = quat_wxyz(T)
         cmd = self._slave_cmd
@@ -273,6 +333,16 @@ class Session:
         d["bwd_age"][i, 0] = self._bwd_age
         d["watchdog"][i, 0] = float(self._watchdog_hold)
         r.commit()
+
+
+def _is_f64(x: object, shape: tuple[int, ...]) -> bool:
+    """A float64 ndarray of ``shape`` (what the compiled log row reads)."""
+    return type(x) is np.ndarray and x.dtype == np.float64 and x.shape == shape
+
+
+_Z3 = np.zeros(3)
+_EYE3 = np.eye(3)
+_feedback = maker(SlaveFeedback)
 
 
 def run_session(config: RunConfig, **kwargs) -> tuple[Session, dict[str, np.ndarray]]:  # type: ignore[no-untyped-def]
