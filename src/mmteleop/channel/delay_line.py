@@ -40,6 +40,7 @@ from typing import Generic, TypeVar
 
 import numpy as np
 
+from mmteleop._frozen import maker
 from mmteleop.channel.config import ChannelConfig
 from mmteleop.channel.message import Delivery, Message
 from mmteleop.errors import InvalidInputError
@@ -52,6 +53,9 @@ P = TypeVar("P")
 TIME_EPS = 1e-9
 
 MSG_TIME_BACKWARDS = "a finite time [s] not earlier than the previous {what} at {last!r} s"
+
+#: Uniforms drawn from the generator at a time.
+_BLOCK = 1024
 
 
 @dataclass(frozen=True)
@@ -77,6 +81,10 @@ class ChannelStats:
     reordered: int = 0
 
 
+_message = maker(Message)
+_delivery = maker(Delivery)
+
+
 class DelayLine(Generic[P]):
     """One direction of the link (see the module docstring for the two policies).
 
@@ -90,7 +98,17 @@ class DelayLine(Generic[P]):
     def __init__(self, config: ChannelConfig | None = None) -> None:
         self.config = config or ChannelConfig()
         self.config.validate()
-        self._rng = np.random.default_rng(self.config.seed)
+        c = self.config
+        self._rng = np.random.default_rng(c.seed)
+        # Uniforms are drawn from the generator in blocks and used in order: the stream
+        # is the one single draws would give (numpy fills a block draw by draw), at a
+        # fraction of the cost per number.
+        self._uniforms: list[float] = []
+        self._u_next = 0
+        self._thesis = c.policy == "thesis"
+        self._delay0, self._jitter = c.delay, c.jitter
+        self._loss, self._dup = c.loss, c.duplicate
+        self._max_delay = c.max_delay
         self._seq = 0
         self._last_send = -math.inf
         self._last_receive = -math.inf
@@ -102,15 +120,28 @@ class DelayLine(Generic[P]):
         self._start = 0
         # "ordered": (arrival, seq, copy, message) in flight.
         self._flight: list[tuple[float, int, int, Message[P]]] = []
-        self._counts = {k: 0 for k in ("sent", "lost", "duplicated", "dropped_old", "reordered")}
+        self._sent = self._lost = self._duplicated = self._dropped_old = self._reordered = 0
 
     @property
     def stats(self) -> ChannelStats:
         """What the line has done so far."""
-        return ChannelStats(delivered=len(self._used), **self._counts)
+        return ChannelStats(
+            sent=self._sent,
+            lost=self._lost,
+            duplicated=self._duplicated,
+            delivered=len(self._used),
+            dropped_old=self._dropped_old,
+            reordered=self._reordered,
+        )
 
     def _delay(self, u: float) -> float:
-        return self.config.delay + self.config.jitter * u
+        return self._delay0 + self._jitter * u
+
+    def _refill(self, n: int) -> None:
+        """Make at least ``n`` unused uniforms available."""
+        rest = self._uniforms[self._u_next :]
+        self._uniforms = rest + self._rng.random(max(_BLOCK, n)).tolist()
+        self._u_next = 0
 
     def send(self, t: float, payload: P) -> Message[P]:
         """Send ``payload`` at time ``t`` [s]; return the message with its sequence number.
@@ -118,26 +149,34 @@ class DelayLine(Generic[P]):
         Raises:
             InvalidInputError: ``t`` is not finite or earlier than the previous send.
         """
-        t = self._check_time(t, self._last_send, "send", "t")
+        if not (type(t) is float and math.isfinite(t) and t >= self._last_send):
+            t = self._check_time(t, self._last_send, "send", "t")
         self._last_send = t
-        msg = Message(seq=self._seq, t_send=t, payload=payload)
-        self._seq += 1
-        self._counts["sent"] += 1
-        u_loss, u_delay, u_dup, u_dup_delay = self._rng.random(4)
-        if u_loss < self.config.loss:
-            self._counts["lost"] += 1
+        seq = self._seq
+        msg = _message(seq, t, payload)
+        self._seq = seq + 1
+        self._sent += 1
+        i = self._u_next
+        if i + 4 > len(self._uniforms):
+            self._refill(4)
+            i = 0
+        u = self._uniforms
+        u_loss, u_delay, u_dup, u_dup_delay = u[i], u[i + 1], u[i + 2], u[i + 3]
+        self._u_next = i + 4
+        if u_loss < self._loss:
+            self._lost += 1
             return msg
-        duplicate = u_dup < self.config.duplicate
+        duplicate = u_dup < self._dup
         if duplicate:
-            self._counts["duplicated"] += 1
-        if self.config.policy == "thesis":
+            self._duplicated += 1
+        if self._thesis:
             # t_send is non-decreasing, so appending keeps the history sorted.
             self._times.append(t)
             self._history.append(msg)
         else:
-            heapq.heappush(self._flight, (t + self._delay(u_delay), msg.seq, 0, msg))
+            heapq.heappush(self._flight, (t + self._delay(u_delay), seq, 0, msg))
             if duplicate:
-                heapq.heappush(self._flight, (t + self._delay(u_dup_delay), msg.seq, 1, msg))
+                heapq.heappush(self._flight, (t + self._delay(u_dup_delay), seq, 1, msg))
         return msg
 
     def receive(self, t: float) -> Delivery[P] | None:
@@ -146,44 +185,54 @@ class DelayLine(Generic[P]):
         Raises:
             InvalidInputError: ``t`` is not finite or earlier than the previous receive.
         """
-        t = self._check_time(t, self._last_receive, "receive", "t")
+        if not (type(t) is float and math.isfinite(t) and t >= self._last_receive):
+            t = self._check_time(t, self._last_receive, "receive", "t")
         self._last_receive = t
-        msg = self._lookup(t) if self.config.policy == "thesis" else self._arrivals(t)
+        msg = self._lookup(t) if self._thesis else self._arrivals(t)
         if msg is None:
             return None
-        if self._current is not None and msg.seq < self._current.seq:
-            self._counts["reordered"] += 1
+        cur = self._current
+        if cur is not None and msg.seq < cur.seq:
+            self._reordered += 1
         self._current = msg
         self._used.add(msg.seq)
-        return Delivery(message=msg, age=t - msg.t_send)
+        return _delivery(msg, t - msg.t_send)
 
     def _lookup(self, t: float) -> Message[P] | None:
-        horizon = t - self.config.max_delay + TIME_EPS
+        times = self._times
+        horizon = t - self._max_delay + TIME_EPS
         # Keep the newest message at or before the horizon: every later look-up reaches
         # at least that far back, so anything older can never be used again.
         start = self._start
-        while start + 1 < len(self._times) and self._times[start + 1] <= horizon:
+        n = len(times)
+        while start + 1 < n and times[start + 1] <= horizon:
             start += 1
         self._start = start
-        if start > 1024 and start > len(self._times) // 2:  # amortised compaction
-            del self._times[:start], self._history[:start]
-            self._start = 0
-        T = self._delay(float(self._rng.random()))
-        i = bisect.bisect_right(self._times, t - T + TIME_EPS, lo=self._start) - 1
-        if i < self._start:
+        if start > 1024 and start > n // 2:  # amortised compaction
+            del times[:start], self._history[:start]
+            self._start = start = 0
+        i = self._u_next
+        if i >= len(self._uniforms):
+            self._refill(1)
+            i = 0
+        self._u_next = i + 1
+        T = self._delay0 + self._jitter * self._uniforms[i]
+        j = bisect.bisect_right(times, t - T + TIME_EPS, lo=start) - 1
+        if j < start:
             return self._current
-        return self._history[i]
+        return self._history[j]
 
     def _arrivals(self, t: float) -> Message[P] | None:
         newest = self._current
-        while self._flight and self._flight[0][0] <= t + TIME_EPS:
-            _, seq, _, msg = heapq.heappop(self._flight)
+        flight = self._flight
+        while flight and flight[0][0] <= t + TIME_EPS:
+            _, seq, _, msg = heapq.heappop(flight)
             if newest is not None and seq <= newest.seq:
-                self._counts["dropped_old"] += 1
+                self._dropped_old += 1
             else:
                 if newest is not None and newest is not self._current:
                     # Arrived in the same step as a newer one: never used, dropped.
-                    self._counts["dropped_old"] += 1
+                    self._dropped_old += 1
                 newest = msg
         return newest
 

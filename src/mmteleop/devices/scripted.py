@@ -7,17 +7,22 @@ the last one, clipped, for inspection).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 
 import numpy as np
+from numba import njit
 from scipy.spatial.transform import Rotation
 
+from mmteleop._frozen import maker
 from mmteleop.devices.state import CLUTCH_BIT, DeviceState, clip_force
 from mmteleop.errors import InvalidInputError
 from mmteleop.kinematics import omni_pose
 from mmteleop.model import OmniParams, load_robot
 
 Displacement = Callable[[float], np.ndarray]
+
+_state = maker(DeviceState)
 
 #: Step [s] of the central difference that gives the scripted velocity.
 VELOCITY_STEP = 1e-5
@@ -30,6 +35,30 @@ def _piecewise(t: float, a: tuple[float, float, float]) -> np.ndarray:
     c = np.cos(np.pi * t / 6.0) - 1.0
     x = a[0] * np.sin(np.pi * t / 5.0) if t <= 10.0 else 0.0
     return np.array([x, a[1] * c, a[2] * c])
+
+
+@njit(cache=True)
+def _piecewise_sample(t, h, a0, a1, a2, p_home, R_home, position, velocity):  # type: ignore[no-untyped-def]
+    """``p_home + R_home d(t)`` of :func:`_piecewise` into ``position`` and the central
+    difference ``(p(t + h) - p(t - h)) / 2h`` into ``velocity``: :meth:`ScriptedDevice.read`
+    of a thesis input in one compiled call."""
+    pp = np.empty((3, 3))  # rows: p(t), p(t + h), p(t - h)
+    d = np.empty(3)
+    for r in range(3):
+        tau = t if r == 0 else (t + h if r == 1 else t - h)
+        d[:] = 0.0
+        if 0.0 <= tau < 12.0:
+            c = math.cos(math.pi * tau / 6.0) - 1.0
+            d[0] = a0 * math.sin(math.pi * tau / 5.0) if tau <= 10.0 else 0.0
+            d[1] = a1 * c
+            d[2] = a2 * c
+        # np.dot: the same BLAS product as the numpy R_home @ d, so the same rounding
+        Rd = np.dot(R_home, d)
+        for i in range(3):
+            pp[r, i] = p_home[i] + Rd[i]
+    for i in range(3):
+        position[i] = pp[0, i]
+        velocity[i] = (pp[1, i] - pp[2, i]) / (2.0 * h)
 
 
 def thesis_input_fixed_base(t: float) -> np.ndarray:
@@ -51,6 +80,13 @@ def thesis_input_moving_base(t: float) -> np.ndarray:
     pieces as :func:`thesis_input_fixed_base`, here in metres.
     """
     return _piecewise(float(t), (0.075, -0.075, 0.015))
+
+
+# The amplitudes of the two thesis inputs: ScriptedDevice plays these in closed form.
+_PIECEWISE_AMPLITUDES = {
+    thesis_input_fixed_base: (0.040, 0.035, -0.010),
+    thesis_input_moving_base: (0.075, -0.075, 0.015),
+}
 
 
 def _vector(value: object, what: str, t: float) -> np.ndarray:
@@ -110,6 +146,11 @@ class ScriptedDevice:
         self._rotation_change = rotation_change
         self.last_force = np.zeros(3)
         self.closed = False
+        # a thesis input without rotation: the whole sample in one compiled call
+        amps = _PIECEWISE_AMPLITUDES.get(displacement)  # type: ignore[call-overload]
+        self._closed_form = amps if rotation_change is None else None
+        self._p_home_c = np.ascontiguousarray(self.p_home, dtype=float)
+        self._R_home_c = np.ascontiguousarray(self.R_home, dtype=float)
 
     def _position(self, t: float) -> np.ndarray:
         return self.p_home + self.R_home @ _vector(self._displacement(t), "displacement", t)
@@ -117,6 +158,15 @@ class ScriptedDevice:
     def read(self, t: float) -> DeviceState:
         """Return the scripted pen at ``t`` [s] (velocity: central difference of ``d``)."""
         t = float(t)
+        amps = self._closed_form
+        if amps is not None:
+            position, velocity = np.empty(3), np.empty(3)
+            _piecewise_sample(
+                t, VELOCITY_STEP, amps[0], amps[1], amps[2], self._p_home_c, self._R_home_c,
+                position, velocity,
+            )  # fmt: skip
+            held = True if self._clutch is None else bool(self._clutch(t))
+            return _state(t, position, self.R_home, CLUTCH_BIT if held else 0, velocity, None)
         position = self._position(t)
         h = VELOCITY_STEP
         velocity = (self._position(t + h) - self._position(t - h)) / (2.0 * h)
