@@ -17,8 +17,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from mmteleop._frozen import maker
 from mmteleop.control.slave import _diag
-from mmteleop.control.slave._step import METHOD_SMOOTH, METHOD_THESIS, control_step
+from mmteleop.control.slave._fast import OK, checked_step
+from mmteleop.control.slave._step import METHOD_SMOOTH, METHOD_THESIS
 from mmteleop.control.slave.config import SlaveConfig
 from mmteleop.errors import InvalidInputError
 from mmteleop.kinematics import MobileManipulator
@@ -94,6 +96,8 @@ class SlaveController:
         self._R_parent_ee = (
             np.ascontiguousarray(self.robot.R_parent_ee) if self.config.ee_frame == "ee" else None
         )
+        self._rotate = self._R_parent_ee is not None
+        self._R_pe = self._R_parent_ee if self._rotate else np.eye(3)
         self._q_lo = np.ascontiguousarray(m.arm.position_lower, dtype=float)
         self._q_hi = np.ascontiguousarray(m.arm.position_upper, dtype=float)
         self._vmax = np.concatenate(
@@ -146,37 +150,56 @@ class SlaveController:
             InvalidInputError: q or twist_ee not finite of the right shape, or a bad dt;
                 raised before anything is computed or any state changes.
         """
+        if (
+            type(dt) is float
+            and dt > 0.0
+            and math.isfinite(dt)
+            and type(q) is np.ndarray
+            and q.dtype == np.float64
+            and q.shape == (10,)
+            and type(twist_ee) is np.ndarray
+            and twist_ee.dtype == np.float64
+            and twist_ee.shape == (6,)
+        ):
+            qv, tw = q, twist_ee
+        else:
+            qv, tw, dt = self._checked_slow(q, twist_ee, dt)
+        out = np.empty(9)
+        code, moving, pa, mask = checked_step(
+            qv, tw, dt, self._R_pe, self._rotate, self.config.allow_base_motion, self._u_prev,
+            self._moving, self._method, self._p, self._dh, self._jtype, self._qidx,
+            self._target, self._q_lo, self._q_hi, self._vmax, self._amax, self._u,
+            self._active, self._diag, out,
+        )  # fmt: skip
+        if code != OK:
+            self._checked_slow(q, twist_ee, dt)  # raises the message of the bad entry
+            raise RuntimeError("unreachable: a non-finite input passed the checks")
+        self._moving = moving
+        self._u_prev = out
+        return _command(
+            out,
+            moving,
+            pa,
+            _ACTIVE[mask],
+            dict(zip(_diag.DIAG_NAMES, self._diag.tolist())),
+        )
+
+    @staticmethod
+    def _checked_slow(q: object, twist_ee: object, dt: object) -> tuple[np.ndarray, np.ndarray, float]:
+        """The input checks one by one (q, twist_ee, dt), raising on the first bad one."""
         qv = _vector(q, 10, "q", "[x, y, phi, qa1..qa7] in [m, m, rad, rad...]")
         tw = _vector(twist_ee, 6, "twist_ee", "[vx, vy, vz, wx, wy, wz] in [m/s, rad/s]")
         if type(dt) is not float:
             try:
-                dt = float(dt)
+                dt = float(dt)  # type: ignore[arg-type]
             except (TypeError, ValueError):
                 raise InvalidInputError("dt", MSG_DT, repr(dt)) from None
         if not (math.isfinite(dt) and dt > 0.0):
             raise InvalidInputError("dt", MSG_DT, repr(dt))
-        if self._R_parent_ee is not None:
-            R = self._R_parent_ee
-            tw = np.concatenate([R @ tw[:3], R @ tw[3:]])
-        u = self._u
-        moving, pa = control_step(
-            qv, tw, dt, self._u_prev, self._moving, self._method, self._p, self._dh,
-            self._jtype, self._qidx, self._target, self._q_lo, self._q_hi, self._vmax,
-            self._amax, u, self._active, self._diag,
-        )  # fmt: skip
-        self._moving = moving
-        out = u.copy()
-        if not self.config.allow_base_motion:
-            # a base that may never move is exact, not 1e-19 m/s of solver round-off
-            # (with motion allowed, a fixed base may still be braking at its limit)
-            out[0] = 0.0
-            out[1] = 0.0
-        self._u_prev = out
-        act = self._active
-        return SlaveCommand(
-            u=out,
-            base_moving=moving,
-            manipulability=pa,
-            active_limits=tuple(i for i in range(7) if act[i]),
-            diagnostics=dict(zip(_diag.DIAG_NAMES, self._diag.tolist(), strict=True)),
-        )
+        return np.ascontiguousarray(qv), np.ascontiguousarray(tw), dt
+
+
+#: Active-limit bit mask (bit i: arm joint i) -> SlaveCommand.active_limits.
+_ACTIVE = tuple(tuple(i for i in range(7) if m >> i & 1) for m in range(128))
+_command = maker(SlaveCommand)
+

@@ -1,0 +1,60 @@
+"""The slave's per-period wrapper work in the same compiled call as its control step.
+
+:meth:`SlaveController.step` used to check ``q`` and ``twist_ee`` with numpy, rotate the
+twist with numpy and copy the result in Python around :func:`control_step`; that cost
+about as much as the step itself. :func:`checked_step` does those parts around it in one
+call and returns a code instead of raising, so the controller can raise its usual
+messages (through its Python checks) when an input is not finite.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from mmteleop.control.slave._step import control_step
+
+OK, BAD_Q, BAD_TWIST = 0, 1, 2
+
+
+@njit(cache=True)
+def checked_step(  # type: ignore[no-untyped-def]
+    q, tw_in, dt, R_pe, rotate, allow_base, u_prev, moving, method, p, dh, jtype, qidx,
+    target, q_lo, q_hi, vmax, amax, u, active, diag, out,
+):  # fmt: skip
+    """Check, rotate, step, post-process. Returns ``(code, moving, P_a, active mask)``.
+
+    ``code`` is :data:`OK`, or :data:`BAD_Q` / :data:`BAD_TWIST` for a non-finite entry
+    (then nothing is computed and no state changes). On :data:`OK`, ``out`` (9,) is the
+    command: ``u`` with the base entries exactly zero unless ``allow_base``.
+    """
+    for i in range(10):
+        if not math.isfinite(q[i]):
+            return BAD_Q, moving, 0.0, 0
+    for i in range(6):
+        if not math.isfinite(tw_in[i]):
+            return BAD_TWIST, moving, 0.0, 0
+    if rotate:
+        # "ee" is a fixed rotation of its parent DH frame: the twist in the parent frame
+        # (np.dot: the BLAS product the numpy wrapper used)
+        tw = np.empty(6)
+        tw[:3] = np.dot(R_pe, tw_in[:3])
+        tw[3:] = np.dot(R_pe, tw_in[3:])
+    else:
+        tw = tw_in
+    new_moving, pa = control_step(
+        q, tw, dt, u_prev, moving, method, p, dh, jtype, qidx, target, q_lo, q_hi, vmax,
+        amax, u, active, diag,
+    )  # fmt: skip
+    for i in range(9):
+        out[i] = u[i]
+    if not allow_base:
+        out[0] = 0.0
+        out[1] = 0.0
+    mask = 0
+    for i in range(7):
+        if active[i]:
+            mask |= 1 << i
+    return OK, new_moving, pa, mask
