@@ -33,6 +33,15 @@ def all_finite(u: np.ndarray) -> bool:
 
 
 @njit(cache=True)
+def measured_u(q: np.ndarray, q_dot: np.ndarray, u: np.ndarray) -> None:
+    """``u = [v, omega, qa_dot]`` (9,) from ``q_dot`` (10,): ``v`` along the heading ``q[2]``."""
+    c, s = np.cos(q[2]), np.sin(q[2])
+    u[0] = q_dot[0] * c + q_dot[1] * s
+    for i in range(8):
+        u[1 + i] = q_dot[2 + i]
+
+
+@njit(cache=True)
 def shape_reference(u_cmd: np.ndarray, ref: np.ndarray, qa: np.ndarray, P: np.ndarray,
                     S: np.ndarray) -> None:  # fmt: skip
     """Advance the limited reference ``ref`` (9,) one step towards ``u_cmd`` (9,).

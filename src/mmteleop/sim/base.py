@@ -20,6 +20,7 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
+from mmteleop._frozen import maker
 from mmteleop.errors import InvalidInputError, MMTeleopError
 from mmteleop.model import RobotModel
 from mmteleop.sim._kernels import all_finite
@@ -95,6 +96,14 @@ class Plant(Protocol):
         ...
 
 
+def new_state(t: float, q: np.ndarray, u: np.ndarray, q_dot: np.ndarray, tau: np.ndarray) -> PlantState:
+    """Build a :class:`PlantState` (same object as ``PlantState(...)``, built faster)."""
+    return _new_state(t, q, u, q_dot, tau)
+
+
+_new_state = maker(PlantState)
+
+
 def check_u_cmd(u_cmd: object) -> np.ndarray:
     """``u_cmd`` as a finite float64 array (9,), or raise.
 
@@ -135,6 +144,8 @@ def _check_finite(value: object, n: int, argument: str, form: str) -> np.ndarray
 
 def check_n(n: object) -> int:
     """``n`` as a positive int, or raise :class:`InvalidInputError`."""
+    if type(n) is int and n >= 1:  # the loop's case, without the isinstance chain
+        return n
     if isinstance(n, bool) or not isinstance(n, int | np.integer) or n < 1:
         raise InvalidInputError("n", MSG_N, repr(n))
     return int(n)

@@ -13,7 +13,7 @@ import numpy as np
 
 from mmteleop.model import RobotModel, load_robot
 from mmteleop.sim import _kernels
-from mmteleop.sim.base import PlantState, check_n, check_q0, check_u_cmd
+from mmteleop.sim.base import PlantState, check_n, check_q0, check_u_cmd, new_state
 from mmteleop.sim.config import PlantConfig
 
 
@@ -85,10 +85,4 @@ class KinematicPlant:
 
     def state(self) -> PlantState:
         """Return the current state (copies); ``tau`` is zero (no dynamics)."""
-        return PlantState(
-            t=self.time,
-            q=self._q.copy(),
-            u=self._um.copy(),
-            q_dot=self._q_dot.copy(),
-            tau=np.zeros(7),
-        )
+        return new_state(self._steps * self.dt, self._q.copy(), self._um.copy(), self._q_dot.copy(), np.zeros(7))

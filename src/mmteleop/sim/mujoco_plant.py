@@ -28,7 +28,14 @@ import numpy as np
 from mmteleop.model import RobotModel, load_robot
 from mmteleop.model.mjcf import mjcf_string
 from mmteleop.sim import _kernels
-from mmteleop.sim.base import PlantDivergedError, PlantState, check_n, check_q0, check_u_cmd
+from mmteleop.sim.base import (
+    PlantDivergedError,
+    PlantState,
+    check_n,
+    check_q0,
+    check_u_cmd,
+    new_state,
+)
 from mmteleop.sim.config import PlantConfig
 
 #: Joint (and actuator) names of the base in the generated MJCF.
@@ -161,11 +168,9 @@ class MujocoPlant:
         d = self.mj_data
         q = d.qpos.copy()
         q_dot = d.qvel.copy()
-        c, s = np.cos(q[2]), np.sin(q[2])
         u = np.empty(9)
-        u[0] = q_dot[0] * c + q_dot[1] * s
-        u[1:] = q_dot[2:]
-        return PlantState(t=self.time, q=q, u=u, q_dot=q_dot, tau=self._tau.copy())
+        _kernels.measured_u(q, q_dot, u)
+        return new_state(self._steps * self.dt, q, u, q_dot, self._tau.copy())
 
     # ------------------------------------------------------------------ extras
 
