@@ -55,6 +55,7 @@ from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 
+from mmteleop._frozen import maker
 from mmteleop.configtools import require
 from mmteleop.control import _master_kernel as _K
 from mmteleop.control.messages import MasterCommand, SlaveFeedback
@@ -396,22 +397,24 @@ class MasterController:
                 S[_K.S_PEE : _K.S_PEE + 3].copy(),
                 S[_K.S_REE : _K.S_REE + 9].reshape(3, 3).copy(),
             )
-        return MasterOutput(
-            command=MasterCommand(twist_ee=O[0:6], clutch=True, session=cfg.session),
-            force=O[6:9],
-            desired_change=O[9:12],
-            measured_change=O[12:15],
-            error=O[15:18],
-            rotation_error=O[18:21],
-            epsilon_m=O[21:24],
-            velocity=O[24:27],
-            saturated=bool(O[_K.O_SAT]),
-            feedback_age=age,
-            t0=s.t0,
-            status=STATUS_OK,
+        return _output(
+            _command(O[0:6], True, cfg.session),
+            O[6:9],
+            O[9:12],
+            O[12:15],
+            O[15:18],
+            O[18:21],
+            O[21:24],
+            O[24:27],
+            bool(O[_K.O_SAT]),
+            age,
+            s.t0,
+            STATUS_OK,
         )
 
 
+_output = maker(MasterOutput)
+_command = maker(MasterCommand)
 _Z3 = np.zeros(3)
 _Z10 = np.zeros(10)
 _EYE4 = np.eye(4)

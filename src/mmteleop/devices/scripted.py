@@ -61,6 +61,18 @@ def _piecewise_sample(t, h, a0, a1, a2, p_home, R_home, position, velocity):  # 
         velocity[i] = (pp[1, i] - pp[2, i]) / (2.0 * h)
 
 
+@njit(cache=True)
+def _clip_into(force, max_force, out):  # type: ignore[no-untyped-def]
+    """:func:`~mmteleop.devices.state.clip_force` of a float (3,) array, into ``out``."""
+    for i in range(3):
+        if not math.isfinite(force[i]):
+            out[:] = 0.0
+            return
+    n = math.sqrt(np.dot(force, force))  # np.dot: the BLAS ddot of np.linalg.norm
+    for i in range(3):
+        out[i] = force[i] * (max_force / n) if n > max_force else force[i]
+
+
 def thesis_input_fixed_base(t: float) -> np.ndarray:
     """Desired change ``p~*_e`` (3,) [m] of cases 1-3 (section 7.3.1).
 
@@ -186,7 +198,12 @@ class ScriptedDevice:
 
     def write_force(self, t: float, force: np.ndarray) -> None:
         """Record ``force`` [N], clipped to :attr:`max_force` (it does not move the pen)."""
-        self.last_force = clip_force(force, self.max_force)
+        if type(force) is np.ndarray and force.dtype == np.float64 and force.shape == (3,):
+            f = np.empty(3)
+            _clip_into(force, self.max_force, f)
+            self.last_force = f
+        else:
+            self.last_force = clip_force(force, self.max_force)
 
     def close(self) -> None:
         """Zero the force; the script can still be read."""
