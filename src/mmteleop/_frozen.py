@@ -4,9 +4,9 @@ A frozen dataclass' ``__init__`` sets each field through ``object.__setattr__`` 
 round its own ``__setattr__``), about 0.1 us a field: the ten messages and results a loop
 tick builds cost several microseconds that way. :func:`maker` returns a function that
 builds the same object (same class, same fields, defaults and default factories applied,
-equal and hashing as one built by ``cls(...)``) by filling the instance ``__dict__`` in
-one go. Only for plain dataclasses without ``__post_init__``, ``__slots__`` or
-``InitVar``; :func:`maker` refuses others.
+equal and hashing as one built by ``cls(...)``) by writing the instance ``__dict__``
+directly, in field order. Only for plain dataclasses without ``__post_init__``,
+``__slots__`` or keyword-only fields; :func:`maker` refuses others.
 """
 
 from __future__ import annotations
@@ -43,8 +43,8 @@ def maker(cls: type[C]) -> Callable[..., C]:
         else:
             params.append(f.name)
     body = "".join(items)
-    fill = ", ".join(f"{f.name!r}: {f.name}" for f in fields)
-    src = f"def make({', '.join(params)}):\n{body}    o = _new(_cls)\n    o.__dict__.update({{{fill}}})\n    return o\n"
+    fill = "".join(f"    d[{f.name!r}] = {f.name}\n" for f in fields)
+    src = f"def make({', '.join(params)}):\n{body}    o = _new(_cls)\n    d = o.__dict__\n{fill}    return o\n"
     exec(src, env)  # noqa: S102 - the same technique dataclasses uses for __init__
     fn = env["make"]
     fn.__doc__ = f"Build a {cls.__name__} (same result as {cls.__name__}(...))."

@@ -343,7 +343,7 @@ class MasterController:
             if type(R) is not np.ndarray or R.dtype != np.float64:
                 R = np.asarray(R, dtype=float)
         except (TypeError, ValueError) as e:
-            late, R = (_K.BAD_ROTATION, e), _EYE3
+            late, R = (_K.BAD_ROTATION, e), _NOT_A_SHAPE
         if R.shape != (3, 3):
             flags |= _K.F_ROTATION_SHAPE
             R = _EYE3
@@ -367,7 +367,7 @@ class MasterController:
                     try:
                         q = np.asarray(fb.q, dtype=float)
                     except (AttributeError, TypeError, ValueError) as e:
-                        late, q = late or (_K.BAD_Q, e), _Z10
+                        late, q = late or (_K.BAD_Q, e), _NOT_A_SHAPE
                     if q.shape != (10,):
                         flags |= _K.F_Q_SHAPE
                         q = _Z10
@@ -417,6 +417,7 @@ _output = maker(MasterOutput)
 _command = maker(MasterCommand)
 _Z3 = np.zeros(3)
 _Z10 = np.zeros(10)
+_NOT_A_SHAPE = np.zeros(0)  # stands in for an input that did not convert
 _EYE4 = np.eye(4)
 
 #: Result code -> (status, output keeps the velocity, output keeps the feedback age).
