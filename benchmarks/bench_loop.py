@@ -3,7 +3,10 @@
 Runs an 18 s thesis case (case 2: 1 s delay, fixed base) at 1 kHz master, slave and
 physics rates, on the kinematic and on the MuJoCo plant, and prints the real-time factor
 and the cost split per part (device, master, channel, slave, physics, logging) in
-microseconds per 1 ms tick.
+microseconds per 1 ms tick. ``other`` is what no part's timer covers: the plant's state
+snapshot, the loop's bookkeeping and the timers themselves; ``total`` is the wall time
+per tick (the parts and ``other`` add up to it). The target is ``RTF >= 30`` with MuJoCo,
+about 33 us per tick for everything. On a shared machine take the best of a few repeats.
 
 Run: ``.venv/bin/python benchmarks/bench_loop.py [--case case2] [--repeat 2]``
 """
@@ -29,7 +32,7 @@ def main() -> None:
     Session(run_config_from_dict(case_tables(args.case), ["duration=0.05"])).run()
     print(f"loop benchmark: {args.case}, 1 kHz master/slave/physics")
     head = f"{'plant':<10s} {'sim [s]':>8s} {'wall [s]':>9s} {'RTF':>7s}  " + " ".join(
-        f"{p:>8s}" for p in PARTS
+        f"{p:>8s}" for p in (*PARTS, "other", "total")
     )
     print(head + "   [us per tick]")
     for plant in ("kinematic", "mujoco"):
@@ -44,7 +47,9 @@ def main() -> None:
                 best = (wall, s.timings, config.duration)
         assert best is not None
         wall, tm, dur = best
-        split = " ".join(f"{getattr(tm, p) / tm.ticks * 1e6:8.2f}" for p in PARTS)
+        per_tick = [getattr(tm, p) / tm.ticks * 1e6 for p in PARTS]
+        total = wall / tm.ticks * 1e6
+        split = " ".join(f"{v:8.2f}" for v in (*per_tick, total - sum(per_tick), total))
         print(f"{plant:<10s} {dur:8.1f} {wall:9.2f} {dur / wall:7.1f}  {split}")
 
 

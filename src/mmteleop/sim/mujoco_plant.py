@@ -130,6 +130,9 @@ class MujocoPlant:
         # itself when that happens; we turn it into an error).
         self._badqacc = d.warning[mujoco.mjtWarning.mjWARN_BADQACC]
         self._bad0 = self._badqacc.number
+        # Views of MjData's own buffers (they stay put; each attribute access would build
+        # a new numpy view, ~0.1 us apiece, four times a step).
+        self._views = (d.qpos, d.qvel, d.qfrc_bias, d.ctrl)
 
     def step(self, u_cmd: np.ndarray, n: int = 1) -> None:
         """Hold ``u_cmd = [v, omega, qa_dot]`` (9,) for ``n`` physics steps.
@@ -146,7 +149,7 @@ class MujocoPlant:
         n = check_n(n)
         m, d = self.mj_model, self.mj_data
         ref, integ, tau, P, S = self._ref, self._integ, self._tau, self._P, self._S
-        qpos, qvel, bias, ctrl = d.qpos, d.qvel, d.qfrc_bias, d.ctrl
+        qpos, qvel, bias, ctrl = self._views
         control, step1, step2 = _kernels.mujoco_control, mujoco.mj_step1, mujoco.mj_step2
         bad, bad0 = self._badqacc, self._bad0
         for k in range(n):
@@ -165,9 +168,9 @@ class MujocoPlant:
 
     def state(self) -> PlantState:
         """Return the current state (copies); ``u[0]`` is the base velocity on the heading."""
-        d = self.mj_data
-        q = d.qpos.copy()
-        q_dot = d.qvel.copy()
+        qpos, qvel = self._views[0], self._views[1]
+        q = qpos.copy()
+        q_dot = qvel.copy()
         u = np.empty(9)
         _kernels.measured_u(q, q_dot, u)
         return new_state(self._steps * self.dt, q, u, q_dot, self._tau.copy())
