@@ -139,3 +139,35 @@ def test_master_feedback_q_that_does_not_convert_raises_where_it_is_reached() ->
     good_T = Delivery(Message(1, 0.0, SlaveFeedback(q="x", T_world_ee=np.eye(4), base_moving=False, manipulability=0.1)), 0.0)  # type: ignore[arg-type]
     with pytest.raises(ValueError):
         ctrl.step(0.001, dev, good_T)
+
+
+@pytest.mark.parametrize("window", [1, 3, 10])
+def test_master_velocity_and_force_match_the_reference_routes(window: int) -> None:
+    """The compiled ring buffer and force law equal RunningVelocity and feedback_force,
+    with repeated time stamps and clutch releases in the sequence."""
+    from mmteleop.channel import Delivery, Message
+    from mmteleop.control.force import RunningVelocity, feedback_force
+    from mmteleop.control.master import MasterConfig
+
+    cfg = MasterConfig(velocity_window=window, Km=80.0, Bm=3.0, max_force=1.0)
+    ctrl, ref = MasterController(cfg), RunningVelocity(window)
+    rng = np.random.default_rng(window)
+    T = np.eye(4)
+    T[:3, 3] = [1.0, 0.2, 0.5]
+    fb = Delivery(Message(0, 0.0, SlaveFeedback(np.zeros(10), T, False, 0.1)), 0.3)
+    t, p = 0.0, np.zeros(3)
+    saturated = 0
+    for k in range(400):
+        t += 0.0 if k % 13 == 5 else 0.001  # now and then a repeated time stamp
+        p = p + rng.normal(scale=0.002, size=3)
+        held = k % 50 < 40
+        out = ctrl.step(t, DeviceState(t=t, position=p, rotation=np.eye(3), buttons=int(held)), fb)
+        np.testing.assert_allclose(out.velocity, ref.update(t, p), rtol=0, atol=1e-12)
+        if held:
+            F, sat = feedback_force(out.epsilon_m, out.velocity, cfg.Km, cfg.Bm, cfg.max_force)
+            np.testing.assert_allclose(out.force, F, rtol=0, atol=1e-12)
+            assert out.saturated == sat
+            saturated += sat
+        else:
+            assert out.status == "clutch released" and not out.force.any()
+    assert saturated > 0

@@ -1,4 +1,10 @@
-"""Force feedback of the master (thesis 4.17-4.18) and the velocity estimate it damps."""
+"""Force feedback of the master (thesis 4.17-4.18) and the velocity estimate it damps.
+
+These are the reference routes: :class:`~mmteleop.control.master.MasterController` runs
+the same rules compiled, inside its one-call step
+(:mod:`mmteleop.control._master_kernel`); ``tests/test_fast_paths.py`` holds the two
+equal.
+"""
 
 from __future__ import annotations
 
