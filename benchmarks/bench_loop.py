@@ -5,7 +5,9 @@ physics rates, on the kinematic and on the MuJoCo plant, and prints the real-tim
 and the cost split per part (device, master, channel, slave, physics, logging) in
 microseconds per 1 ms tick. ``other`` is what no part's timer covers: the plant's state
 snapshot, the loop's bookkeeping and the timers themselves; ``total`` is the wall time
-per tick (the parts and ``other`` add up to it). The target is ``RTF >= 30`` with MuJoCo,
+per tick (the parts and ``other`` add up to it). ``RTF cpu`` divides by the process'
+CPU time instead of the wall time: on a machine other jobs share, it shows what the
+loop itself costs when the scheduler lends its core away. The target is ``RTF >= 30`` with MuJoCo,
 about 33 us per tick for everything. On a shared machine take the best of a few repeats.
 
 Run: ``.venv/bin/python benchmarks/bench_loop.py [--case case2] [--repeat 2]``
@@ -28,10 +30,11 @@ def main() -> None:
     ap.add_argument("--case", default="case2", choices=case_names())
     ap.add_argument("--repeat", type=int, default=2, help="runs per plant; the best is shown")
     args = ap.parse_args()
-    # compile every numba kernel before timing
-    Session(run_config_from_dict(case_tables(args.case), ["duration=0.05"])).run()
+    # compile (or load) every numba kernel before timing, on both plants
+    for plant in ("kinematic", "mujoco"):
+        Session(run_config_from_dict(case_tables(args.case), ["duration=0.05", f"plant.kind={plant}"])).run()
     print(f"loop benchmark: {args.case}, 1 kHz master/slave/physics")
-    head = f"{'plant':<10s} {'sim [s]':>8s} {'wall [s]':>9s} {'RTF':>7s}  " + " ".join(
+    head = f"{'plant':<10s} {'sim [s]':>8s} {'wall [s]':>9s} {'RTF':>7s} {'RTF cpu':>8s}  " + " ".join(
         f"{p:>8s}" for p in (*PARTS, "other", "total")
     )
     print(head + "   [us per tick]")
@@ -40,17 +43,17 @@ def main() -> None:
         for _ in range(args.repeat):
             config = run_config_from_dict(case_tables(args.case), [f"plant.kind={plant}"])
             s = Session(config)
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             s.run()
-            wall = time.perf_counter() - t0
+            wall, cpu = time.perf_counter() - t0, time.process_time() - c0
             if best is None or wall < best[0]:
-                best = (wall, s.timings, config.duration)
+                best = (wall, cpu, s.timings, config.duration)
         assert best is not None
-        wall, tm, dur = best
+        wall, cpu, tm, dur = best
         per_tick = [getattr(tm, p) / tm.ticks * 1e6 for p in PARTS]
         total = wall / tm.ticks * 1e6
         split = " ".join(f"{v:8.2f}" for v in (*per_tick, total - sum(per_tick), total))
-        print(f"{plant:<10s} {dur:8.1f} {wall:9.2f} {dur / wall:7.1f}  {split}")
+        print(f"{plant:<10s} {dur:8.1f} {wall:9.2f} {dur / wall:7.1f} {dur / cpu:8.1f}  {split}")
 
 
 if __name__ == "__main__":
