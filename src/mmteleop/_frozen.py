@@ -19,12 +19,16 @@ C = TypeVar("C")
 
 
 def maker(cls: type[C]) -> Callable[..., C]:
-    """A constructor of ``cls`` with the signature of its ``__init__`` (fields in order).
+    """Return a constructor of ``cls`` with the signature of its ``__init__``.
 
     Raises:
         TypeError: ``cls`` is not a dataclass this shortcut is exact for.
     """
-    if not dataclasses.is_dataclass(cls) or hasattr(cls, "__post_init__") or "__slots__" in vars(cls):
+    if (
+        not dataclasses.is_dataclass(cls)
+        or hasattr(cls, "__post_init__")
+        or "__slots__" in vars(cls)
+    ):
         raise TypeError(f"{cls!r}: expected a plain dataclass (no __post_init__, no __slots__)")
     fields = [f for f in dataclasses.fields(cls) if f.init]
     if len(fields) != len(dataclasses.fields(cls)) or any(f.kw_only for f in fields):
@@ -44,7 +48,8 @@ def maker(cls: type[C]) -> Callable[..., C]:
             params.append(f.name)
     body = "".join(items)
     fill = "".join(f"    d[{f.name!r}] = {f.name}\n" for f in fields)
-    src = f"def make({', '.join(params)}):\n{body}    o = _new(_cls)\n    d = o.__dict__\n{fill}    return o\n"
+    head = f"def make({', '.join(params)}):\n"
+    src = f"{head}{body}    o = _new(_cls)\n    d = o.__dict__\n{fill}    return o\n"
     exec(src, env)  # noqa: S102 - the same technique dataclasses uses for __init__
     fn = env["make"]
     fn.__doc__ = f"Build a {cls.__name__} (same result as {cls.__name__}(...))."

@@ -8,10 +8,10 @@ to the rounding of 3x3 products (summed here in index order).
 
 State it keeps between calls (owned by the controller, reset by it):
 
-- ``S`` (float): ``[t0, p_pen(3), R_pen(9), p_ee(3), R_ee(9)]`` of the clutch start
+- ``st_f`` (float): ``[t0, p_pen(3), R_pen(9), p_ee(3), R_ee(9)]`` of the clutch start
   (thesis 4.2.1), then the last position (3), then the velocity history: times
   ``(W + 1)`` and positions ``(W + 1, 3)`` in a ring.
-- ``I`` (int): ``[start valid, last position valid, history length, ring head]``.
+- ``st_i`` (int): ``[start valid, last position valid, history length, ring head]``.
 """
 
 from __future__ import annotations
@@ -40,11 +40,11 @@ FRAME_EE, FRAME_WORLD, FRAME_BASE = 0, 1, 2
 # Parameter vector P.
 P_K1, P_K2, P_K3, P_K4, P_KM, P_BM, P_MAX_FORCE, P_MAX_JUMP, P_ROT_TOL, N_P = range(10)
 
-# Layout of S.
+# Layout of st_f.
 S_T0, S_PPEN, S_RPEN, S_PEE, S_REE, S_LAST = 0, 1, 4, 13, 16, 25
 S_HIST = 28
 
-# Layout of the output O: twist (6), force, desired, measured, error, rotation error,
+# Layout of the output res: twist (6), force, desired, measured, error, rotation error,
 # epsilon_m, velocity (3 each), saturated, jump.
 O_TWIST, O_FORCE, O_DESIRED, O_MEASURED, O_ERROR, O_ROTERR, O_EPS, O_VEL = (
     0,
@@ -60,7 +60,7 @@ O_SAT, O_JUMP, N_O = 27, 28, 29
 
 
 def state_size(window: int) -> int:
-    """Length of ``S`` for a velocity window of ``window`` differences."""
+    """Length of ``st_f`` for a velocity window of ``window`` differences."""
     return S_HIST + 4 * (window + 1)
 
 
@@ -99,7 +99,7 @@ def rotvec_into(R, out, o):  # type: ignore[no-untyped-def]
 
 @njit(cache=True)
 def _is_rotation(R, tol):  # type: ignore[no-untyped-def]
-    """Finite, ``max |R^T R - I| < tol`` and ``det R > 0`` (as the Python check)."""
+    """Finite, ``max |R^T R - Id| < tol`` and ``det R > 0`` (as the Python check)."""
     for i in range(3):
         for j in range(3):
             if not math.isfinite(R[i, j]):
@@ -122,31 +122,31 @@ def _is_rotation(R, tol):  # type: ignore[no-untyped-def]
 
 
 @njit(cache=True)
-def _velocity_reset(I):  # type: ignore[no-untyped-def]
-    I[2] = 0
-    I[3] = 0
+def _velocity_reset(st_i):  # type: ignore[no-untyped-def]
+    st_i[2] = 0
+    st_i[3] = 0
 
 
 @njit(cache=True)
-def _velocity_update(t, p, S, I, window, out, o):  # type: ignore[no-untyped-def]
-    """Running average of :class:`~mmteleop.control.force.RunningVelocity`, same rules."""
+def _velocity_update(t, p, st_f, st_i, window, out, o):  # type: ignore[no-untyped-def]
+    """Add a sample to the running average (the rules of ``RunningVelocity``)."""
     cap = window + 1
     tb = S_HIST  # times
     pb = S_HIST + cap  # positions, 3 per slot
-    n, head = I[2], I[3]  # head: slot of the oldest sample
-    if n > 0 and t <= S[tb + (head + n - 1) % cap]:
+    n, head = st_i[2], st_i[3]  # head: slot of the oldest sample
+    if n > 0 and t <= st_f[tb + (head + n - 1) % cap]:
         n -= 1  # a repeated time stamp replaces the sample
     if n == cap:
         head = (head + 1) % cap
         n -= 1
     k = (head + n) % cap
-    S[tb + k] = t
-    S[pb + 3 * k] = p[0]
-    S[pb + 3 * k + 1] = p[1]
-    S[pb + 3 * k + 2] = p[2]
+    st_f[tb + k] = t
+    st_f[pb + 3 * k] = p[0]
+    st_f[pb + 3 * k + 1] = p[1]
+    st_f[pb + 3 * k + 2] = p[2]
     n += 1
-    I[2], I[3] = n, head
-    t0 = S[tb + head]
+    st_i[2], st_i[3] = n, head
+    t0 = st_f[tb + head]
     if n < 2 or t <= t0:
         out[o] = 0.0
         out[o + 1] = 0.0
@@ -154,55 +154,59 @@ def _velocity_update(t, p, S, I, window, out, o):  # type: ignore[no-untyped-def
         return
     dt = t - t0
     for i in range(3):
-        out[o + i] = (S[pb + 3 * k + i] - S[pb + 3 * head + i]) / dt
+        out[o + i] = (st_f[pb + 3 * k + i] - st_f[pb + 3 * head + i]) / dt
 
 
 @njit(cache=True)
-def master_step(t, p, R, flags, T, phi_q, frame, P, S, I, window, O):  # type: ignore[no-untyped-def]
+def master_step(t, p, R, flags, T, phi_q, frame, P, st_f, st_i, window, res):  # type: ignore[no-untyped-def]
     """One master step (see :meth:`MasterController.step`); returns a result code.
 
     Args:
         t: Time [s], finite (the caller checks).
-        p: Pen position (3,), R: pen rotation (3, 3) (garbage if flagged bad shape).
+        p: Pen position (3,) [m], joystick frame (unused if flagged a bad shape).
+        R: Pen rotation (3, 3) (unused if flagged a bad shape).
         flags: ``F_*`` bits.
-        T: Delivered ``T_world_ee`` (4, 4) (garbage without feedback or if flagged).
-        phi_q: Delivered ``q`` (10,) for ``frame == FRAME_BASE`` (garbage otherwise).
+        T: Delivered ``T_world_ee`` (4, 4) (unused without feedback or if flagged).
+        phi_q: Delivered ``q`` (10,) for ``frame == FRAME_BASE`` (unused otherwise).
         frame: ``FRAME_*``.
-        P: Parameters (``P_*``). S, I: State (module doc). window: Velocity window.
-        O: Output (``O_*``), all written.
+        P: Parameters (``P_*``).
+        st_f: Float state (module docstring).
+        st_i: Int state (module docstring).
+        window: Velocity window [samples].
+        res: Output (``O_*``), all written.
     """
     for i in range(N_O):
-        O[i] = 0.0
+        res[i] = 0.0
     # --- device sample (positions first, as the Python checks)
     if flags & F_POSITION_SHAPE or not (
         math.isfinite(p[0]) and math.isfinite(p[1]) and math.isfinite(p[2])
     ):
-        _velocity_reset(I)
-        I[0] = 0
+        _velocity_reset(st_i)
+        st_i[0] = 0
         return BAD_POSITION
     if flags & F_ROTATION_SHAPE or not _is_rotation(R, P[P_ROT_TOL]):
-        _velocity_reset(I)
-        I[0] = 0
+        _velocity_reset(st_i)
+        st_i[0] = 0
         return BAD_ROTATION
-    if I[1]:
-        d0 = p[0] - S[S_LAST]
-        d1 = p[1] - S[S_LAST + 1]
-        d2 = p[2] - S[S_LAST + 2]
+    if st_i[1]:
+        d0 = p[0] - st_f[S_LAST]
+        d1 = p[1] - st_f[S_LAST + 1]
+        d2 = p[2] - st_f[S_LAST + 2]
         jump = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
         if jump > P[P_MAX_JUMP]:
-            S[S_LAST], S[S_LAST + 1], S[S_LAST + 2] = p[0], p[1], p[2]
-            _velocity_reset(I)
-            I[0] = 0
-            O[O_JUMP] = jump
+            st_f[S_LAST], st_f[S_LAST + 1], st_f[S_LAST + 2] = p[0], p[1], p[2]
+            _velocity_reset(st_i)
+            st_i[0] = 0
+            res[O_JUMP] = jump
             return JUMP
-    S[S_LAST], S[S_LAST + 1], S[S_LAST + 2] = p[0], p[1], p[2]
-    I[1] = 1
-    _velocity_update(t, p, S, I, window, O, O_VEL)
+    st_f[S_LAST], st_f[S_LAST + 1], st_f[S_LAST + 2] = p[0], p[1], p[2]
+    st_i[1] = 1
+    _velocity_update(t, p, st_f, st_i, window, res, O_VEL)
     if not flags & F_CLUTCH:
-        I[0] = 0
+        st_i[0] = 0
         return RELEASED
     if not flags & F_HAS_FEEDBACK:
-        I[0] = 0
+        st_i[0] = 0
         return NO_FEEDBACK
     # --- delivered pose (4.13): finite rigid transform
     ok = not (flags & F_POSE_SHAPE)
@@ -213,30 +217,30 @@ def master_step(t, p, R, flags, T, phi_q, frame, P, S, I, window, O):  # type: i
                     ok = False
         ok = ok and _is_rotation(T[:3, :3], P[P_ROT_TOL])
     if not ok:
-        I[0] = 0
+        st_i[0] = 0
         return BAD_POSE
     phi = 0.0
     if frame == FRAME_BASE:
         if flags & F_Q_SHAPE:
-            I[0] = 0
+            st_i[0] = 0
             return BAD_Q
         for i in range(10):
             if not math.isfinite(phi_q[i]):
-                I[0] = 0
+                st_i[0] = 0
                 return BAD_Q
         phi = phi_q[2]
     # --- clutch start (4.2.1)
-    if not I[0]:
-        S[S_T0] = t
+    if not st_i[0]:
+        st_f[S_T0] = t
         for i in range(3):
-            S[S_PPEN + i] = p[i]
-            S[S_PEE + i] = T[i, 3]
+            st_f[S_PPEN + i] = p[i]
+            st_f[S_PEE + i] = T[i, 3]
             for j in range(3):
-                S[S_RPEN + 3 * i + j] = R[i, j]
-                S[S_REE + 3 * i + j] = T[i, j]
-        I[0] = 1
-    Rp0 = S[S_RPEN : S_RPEN + 9].reshape((3, 3))
-    Re0 = S[S_REE : S_REE + 9].reshape((3, 3))
+                st_f[S_RPEN + 3 * i + j] = R[i, j]
+                st_f[S_REE + 3 * i + j] = T[i, j]
+        st_i[0] = 1
+    Rp0 = st_f[S_RPEN : S_RPEN + 9].reshape((3, 3))
+    Re0 = st_f[S_REE : S_REE + 9].reshape((3, 3))
     # rotation changes: pen R_pen(t0)^T R_pen, ee R_we(t0)^T R_we (local frames, 4.14)
     Mr = np.empty((3, 3))
     for i in range(3):
@@ -280,8 +284,8 @@ def master_step(t, p, R, flags, T, phi_q, frame, P, S, I, window, O):  # type: i
     d_joy = np.empty(3)
     d_ee = np.empty(3)
     for i in range(3):
-        d_joy[i] = p[i] - S[S_PPEN + i]
-        d_ee[i] = T[i, 3] - S[S_PEE + i]
+        d_joy[i] = p[i] - st_f[S_PPEN + i]
+        d_ee[i] = T[i, 3] - st_f[S_PEE + i]
     k1, k2, k3, k4 = P[P_K1], P[P_K2], P[P_K3], P[P_K4]
     p_star = np.empty(3)
     p_meas = np.empty(3)
@@ -292,29 +296,29 @@ def master_step(t, p, R, flags, T, phi_q, frame, P, S, I, window, O):  # type: i
     for i in range(3):
         err = p_meas[i] - k1 * p_star[i]
         rerr = theta_meas[i] - k2 * theta_star[i]
-        O[O_ERROR + i] = err
-        O[O_ROTERR + i] = rerr
-        O[O_TWIST + i] = -k3 * err  # (4.13)
-        O[O_TWIST + 3 + i] = -k4 * rerr  # (4.14)
-        O[O_DESIRED + i] = k1 * p_star[i]
-        O[O_MEASURED + i] = p_meas[i]
+        res[O_ERROR + i] = err
+        res[O_ROTERR + i] = rerr
+        res[O_TWIST + i] = -k3 * err  # (4.13)
+        res[O_TWIST + 3 + i] = -k4 * rerr  # (4.14)
+        res[O_DESIRED + i] = k1 * p_star[i]
+        res[O_MEASURED + i] = p_meas[i]
         diff[i] = p_star[i] - p_meas[i] / k1
     # (4.18) epsilon_m = G^T (p~* - p~/k1), joystick frame; (4.17) force, norm saturated
     Km, Bm, fmax = P[P_KM], P[P_BM], P[P_MAX_FORCE]
     nn = 0.0
     for i in range(3):
         e = G[0, i] * diff[0] + G[1, i] * diff[1] + G[2, i] * diff[2]
-        O[O_EPS + i] = e
-        F = -Km * e - Bm * O[O_VEL + i]
-        O[O_FORCE + i] = F
+        res[O_EPS + i] = e
+        F = -Km * e - Bm * res[O_VEL + i]
+        res[O_FORCE + i] = F
         nn += F * F
     n = math.sqrt(nn)
     if n > fmax:
         for i in range(3):
-            O[O_FORCE + i] = O[O_FORCE + i] * (fmax / n)
-        O[O_SAT] = 1.0
+            res[O_FORCE + i] = res[O_FORCE + i] * (fmax / n)
+        res[O_SAT] = 1.0
     for i in range(9):
-        if not math.isfinite(O[i]):
-            I[0] = 0  # a hold ends the clutch session
+        if not math.isfinite(res[i]):
+            st_i[0] = 0  # a hold ends the clutch session
             return BAD_RESULT
     return OK

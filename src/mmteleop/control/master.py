@@ -2,7 +2,7 @@
 
 One :meth:`MasterController.step` per device sample turns the pen state and the latest
 slave feedback the backward channel has delivered into a forward
-:class:`~mmteleop.control.messages.MasterCommand` and a force for the device. No I/O and
+:class:`~mmteleop.control.messages.MasterCommand` and a force for the device. No I/res and
 no clock: time comes in as an argument.
 
 Clutch (4.2.1): pressing the button stores ``t0`` and the start poses of the pen and of
@@ -268,7 +268,11 @@ class MasterController:
         P = np.zeros(_K.N_P)
         P[_K.P_K1], P[_K.P_K2], P[_K.P_K3], P[_K.P_K4] = cfg.k1, cfg.k2, cfg.k3, cfg.k4
         P[_K.P_KM], P[_K.P_BM] = cfg.Km, cfg.Bm
-        P[_K.P_MAX_FORCE], P[_K.P_MAX_JUMP], P[_K.P_ROT_TOL] = cfg.max_force, cfg.max_jump, ROTATION_TOL
+        P[_K.P_MAX_FORCE], P[_K.P_MAX_JUMP], P[_K.P_ROT_TOL] = (
+            cfg.max_force,
+            cfg.max_jump,
+            ROTATION_TOL,
+        )
         self._P = P
         self._S = np.zeros(_K.state_size(self._window))
         self._I = np.zeros(4, dtype=np.int64)
@@ -371,20 +375,20 @@ class MasterController:
                     if q.shape != (10,):
                         flags |= _K.F_Q_SHAPE
                         q = _Z10
-        O = np.empty(_K.N_O)
+        res = np.empty(_K.N_O)
         code = _K.master_step(
-            float(t), p, R, flags, T, q, self._frame, self._P, self._S, self._I, self._window, O
+            float(t), p, R, flags, T, q, self._frame, self._P, self._S, self._I, self._window, res
         )
         if code != _K.OK:
             if late is not None and code == late[0]:
                 raise late[1]
             if code == _K.JUMP:
-                status = HOLD_JUMP.format(jump=float(O[_K.O_JUMP]), limit=cfg.max_jump)
+                status = HOLD_JUMP.format(jump=float(res[_K.O_JUMP]), limit=cfg.max_jump)
                 return self._output(status)
             status, keeps_velocity, keeps_age = _HOLDS[code]
             return self._output(
                 status,
-                O[_K.O_VEL : _K.O_VEL + 3] if keeps_velocity else None,
+                res[_K.O_VEL : _K.O_VEL + 3] if keeps_velocity else None,
                 age if keeps_age else float("inf"),
             )
         s = self._start
@@ -398,15 +402,15 @@ class MasterController:
                 S[_K.S_REE : _K.S_REE + 9].reshape(3, 3).copy(),
             )
         return _output(
-            _command(O[0:6], True, cfg.session),
-            O[6:9],
-            O[9:12],
-            O[12:15],
-            O[15:18],
-            O[18:21],
-            O[21:24],
-            O[24:27],
-            bool(O[_K.O_SAT]),
+            _command(res[0:6], True, cfg.session),
+            res[6:9],
+            res[9:12],
+            res[12:15],
+            res[15:18],
+            res[18:21],
+            res[21:24],
+            res[24:27],
+            bool(res[_K.O_SAT]),
             age,
             s.t0,
             STATUS_OK,

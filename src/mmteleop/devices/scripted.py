@@ -39,9 +39,11 @@ def _piecewise(t: float, a: tuple[float, float, float]) -> np.ndarray:
 
 @njit(cache=True)
 def _piecewise_sample(t, h, a0, a1, a2, p_home, R_home, position, velocity):  # type: ignore[no-untyped-def]
-    """``p_home + R_home d(t)`` of :func:`_piecewise` into ``position`` and the central
-    difference ``(p(t + h) - p(t - h)) / 2h`` into ``velocity``: :meth:`ScriptedDevice.read`
-    of a thesis input in one compiled call."""
+    """Write :meth:`ScriptedDevice.read`'s position and velocity of a thesis input.
+
+    ``position = p_home + R_home d(t)`` with ``d`` of :func:`_piecewise`, and ``velocity``
+    the central difference ``(p(t + h) - p(t - h)) / 2h``, in one compiled call.
+    """
     pp = np.empty((3, 3))  # rows: p(t), p(t + h), p(t - h)
     d = np.empty(3)
     for r in range(3):

@@ -34,20 +34,40 @@ def ee_pose(q, a, alpha, d, theta, jtype, qidx, row, R_pe, rotate):  # type: ign
 # error_model="numpy": like the numpy original, a garbage rotation gives nan, not an error
 @njit(cache=True, error_model="numpy")
 def quat_into(m, out, o):  # type: ignore[no-untyped-def]
-    """Unit quaternion (w, x, y, z) of the rotation ``m[:3, :3]`` into ``out[o:o+4]``."""
+    """Write the unit quaternion (w, x, y, z) of the rotation ``m[:3, :3]`` to ``out[o:o+4]``."""
     tr = m[0, 0] + m[1, 1] + m[2, 2]
     if tr > 0:
         s = math.sqrt(tr + 1.0) * 2
-        w, x, y, z = 0.25 * s, (m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s
+        w, x, y, z = (
+            0.25 * s,
+            (m[2, 1] - m[1, 2]) / s,
+            (m[0, 2] - m[2, 0]) / s,
+            (m[1, 0] - m[0, 1]) / s,
+        )
     elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
         s = math.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2]) * 2
-        w, x, y, z = (m[2, 1] - m[1, 2]) / s, 0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s
+        w, x, y, z = (
+            (m[2, 1] - m[1, 2]) / s,
+            0.25 * s,
+            (m[0, 1] + m[1, 0]) / s,
+            (m[0, 2] + m[2, 0]) / s,
+        )
     elif m[1, 1] > m[2, 2]:
         s = math.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2]) * 2
-        w, x, y, z = (m[0, 2] - m[2, 0]) / s, (m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s
+        w, x, y, z = (
+            (m[0, 2] - m[2, 0]) / s,
+            (m[0, 1] + m[1, 0]) / s,
+            0.25 * s,
+            (m[1, 2] + m[2, 1]) / s,
+        )
     else:
         s = math.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1]) * 2
-        w, x, y, z = (m[1, 0] - m[0, 1]) / s, (m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s
+        w, x, y, z = (
+            (m[1, 0] - m[0, 1]) / s,
+            (m[0, 2] + m[2, 0]) / s,
+            (m[1, 2] + m[2, 1]) / s,
+            0.25 * s,
+        )
     n = math.sqrt(w * w + x * x + y * y + z * z)
     out[o] = w / n
     out[o + 1] = x / n
@@ -78,8 +98,10 @@ def log_row(  # type: ignore[no-untyped-def]
     has_cmd, base_moving, manipulability, active_limits,
     fwd_age, bwd_age, watchdog,
 ):  # fmt: skip
-    """Fill row ``i`` of the recorder's ``buf`` (``off[k]``: first index of column
-    ``LOG_ORDER[k]``). The columns of a part that has not run yet keep their NaN.
+    """Fill row ``i`` of the recorder's ``buf``.
+
+    ``off[k]`` is the first index of column ``LOG_ORDER[k]``. The columns of a part that
+    has not run yet keep their NaN.
     """
     r = buf[i]
     r[off[0]] = t

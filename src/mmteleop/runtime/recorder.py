@@ -72,7 +72,8 @@ class Recorder:
     def row(self) -> int:
         """Index of the next row (grows the store if full); call :meth:`commit` after."""
         if self.n >= self.capacity:
-            self._set_buffer(np.concatenate([self.buffer, np.full((max(self.capacity, 1), ROW_WIDTH), np.nan)]))
+            more = np.full((max(self.capacity, 1), ROW_WIDTH), np.nan)
+            self._set_buffer(np.concatenate([self.buffer, more]))
             self.capacity = self.buffer.shape[0]
         return self.n
 
@@ -83,9 +84,8 @@ class Recorder:
     def arrays(self) -> dict[str, np.ndarray]:
         """The recorded columns, trimmed to the rows written (1-wide columns flattened)."""
         # copies: the columns stay valid (and contiguous) whatever the run does next
-        return {
-            k: (v[: self.n, 0] if v.shape[1] == 1 else v[: self.n]).copy() for k, v in self.data.items()
-        }
+        n = self.n
+        return {k: (v[:n, 0] if v.shape[1] == 1 else v[:n]).copy() for k, v in self.data.items()}
 
     def save(self, path: str | Path) -> Path:
         """Write ``timeseries.npz`` (compressed) to ``path`` (a file or a folder)."""

@@ -27,12 +27,17 @@ from mmteleop.channel import DelayLine
 from mmteleop.control.master import MasterController
 from mmteleop.control.messages import MasterCommand, SlaveFeedback
 from mmteleop.control.slave import SlaveController
-from mmteleop.devices import Device, ScriptedDevice, thesis_input_fixed_base, thesis_input_moving_base
+from mmteleop.devices import (
+    Device,
+    ScriptedDevice,
+    thesis_input_fixed_base,
+    thesis_input_moving_base,
+)
 from mmteleop.kinematics import MobileManipulator
 from mmteleop.model import load_robot
 from mmteleop.model.layout import quat_wxyz
-from mmteleop.runtime.config import RunConfig
 from mmteleop.runtime._loop_kernels import LOG_ORDER, ee_pose, log_row
+from mmteleop.runtime.config import RunConfig
 from mmteleop.runtime.recorder import OFFSETS, Recorder
 from mmteleop.sim import Plant, make_plant
 
@@ -301,7 +306,7 @@ class Session:
 
 
     def _log_numpy(self, i: int, t: float, state, T: np.ndarray) -> None:  # type: ignore[no-untyped-def]
-        """The row of :meth:`_log` written column by column (any array-likes numpy takes)."""
+        """Write the row of :meth:`_log` column by column (any array-likes numpy takes)."""
         r = self.recorder
         d = r.data
         d["t"][i, 0] = t
@@ -336,7 +341,7 @@ class Session:
 
 
 def _is_f64(x: object, shape: tuple[int, ...]) -> bool:
-    """A float64 ndarray of ``shape`` (what the compiled log row reads)."""
+    """Tell whether ``x`` is a float64 ndarray of ``shape`` (what the log kernel reads)."""
     return type(x) is np.ndarray and x.dtype == np.float64 and x.shape == shape
 
 

@@ -96,7 +96,9 @@ class Plant(Protocol):
         ...
 
 
-def new_state(t: float, q: np.ndarray, u: np.ndarray, q_dot: np.ndarray, tau: np.ndarray) -> PlantState:
+def new_state(
+    t: float, q: np.ndarray, u: np.ndarray, q_dot: np.ndarray, tau: np.ndarray
+) -> PlantState:
     """Build a :class:`PlantState` (same object as ``PlantState(...)``, built faster)."""
     return _new_state(t, q, u, q_dot, tau)
 

@@ -85,4 +85,6 @@ class KinematicPlant:
 
     def state(self) -> PlantState:
         """Return the current state (copies); ``tau`` is zero (no dynamics)."""
-        return new_state(self._steps * self.dt, self._q.copy(), self._um.copy(), self._q_dot.copy(), np.zeros(7))
+        return new_state(
+            self._steps * self.dt, self._q.copy(), self._um.copy(), self._q_dot.copy(), np.zeros(7)
+        )

@@ -181,12 +181,14 @@ class SlaveController:
             moving,
             pa,
             _ACTIVE[mask],
-            dict(zip(_diag.DIAG_NAMES, self._diag.tolist())),
+            dict(zip(_diag.DIAG_NAMES, self._diag.tolist(), strict=True)),
         )
 
     @staticmethod
-    def _checked_slow(q: object, twist_ee: object, dt: object) -> tuple[np.ndarray, np.ndarray, float]:
-        """The input checks one by one (q, twist_ee, dt), raising on the first bad one."""
+    def _checked_slow(
+        q: object, twist_ee: object, dt: object
+    ) -> tuple[np.ndarray, np.ndarray, float]:
+        """Check the inputs one by one (q, twist_ee, dt); raise on the first bad one."""
         qv = _vector(q, 10, "q", "[x, y, phi, qa1..qa7] in [m, m, rad, rad...]")
         tw = _vector(twist_ee, 6, "twist_ee", "[vx, vy, vz, wx, wy, wz] in [m/s, rad/s]")
         if type(dt) is not float:
@@ -202,4 +204,3 @@ class SlaveController:
 #: Active-limit bit mask (bit i: arm joint i) -> SlaveCommand.active_limits.
 _ACTIVE = tuple(tuple(i for i in range(7) if m >> i & 1) for m in range(128))
 _command = maker(SlaveCommand)
-
