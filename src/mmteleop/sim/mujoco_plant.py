@@ -28,7 +28,14 @@ import numpy as np
 from mmteleop.model import RobotModel, load_robot
 from mmteleop.model.mjcf import mjcf_string
 from mmteleop.sim import _kernels
-from mmteleop.sim.base import PlantDivergedError, PlantState, check_n, check_q0, check_u_cmd
+from mmteleop.sim.base import (
+    PlantDivergedError,
+    PlantState,
+    check_n,
+    check_q0,
+    check_u_cmd,
+    new_state,
+)
 from mmteleop.sim.config import PlantConfig
 
 #: Joint (and actuator) names of the base in the generated MJCF.
@@ -123,6 +130,9 @@ class MujocoPlant:
         # itself when that happens; we turn it into an error).
         self._badqacc = d.warning[mujoco.mjtWarning.mjWARN_BADQACC]
         self._bad0 = self._badqacc.number
+        # Views of MjData's own buffers (they stay put; each attribute access would build
+        # a new numpy view, ~0.1 us apiece, four times a step).
+        self._views = (d.qpos, d.qvel, d.qfrc_bias, d.ctrl)
 
     def step(self, u_cmd: np.ndarray, n: int = 1) -> None:
         """Hold ``u_cmd = [v, omega, qa_dot]`` (9,) for ``n`` physics steps.
@@ -139,7 +149,7 @@ class MujocoPlant:
         n = check_n(n)
         m, d = self.mj_model, self.mj_data
         ref, integ, tau, P, S = self._ref, self._integ, self._tau, self._P, self._S
-        qpos, qvel, bias, ctrl = d.qpos, d.qvel, d.qfrc_bias, d.ctrl
+        qpos, qvel, bias, ctrl = self._views
         control, step1, step2 = _kernels.mujoco_control, mujoco.mj_step1, mujoco.mj_step2
         bad, bad0 = self._badqacc, self._bad0
         for k in range(n):
@@ -158,14 +168,12 @@ class MujocoPlant:
 
     def state(self) -> PlantState:
         """Return the current state (copies); ``u[0]`` is the base velocity on the heading."""
-        d = self.mj_data
-        q = d.qpos.copy()
-        q_dot = d.qvel.copy()
-        c, s = np.cos(q[2]), np.sin(q[2])
+        qpos, qvel = self._views[0], self._views[1]
+        q = qpos.copy()
+        q_dot = qvel.copy()
         u = np.empty(9)
-        u[0] = q_dot[0] * c + q_dot[1] * s
-        u[1:] = q_dot[2:]
-        return PlantState(t=self.time, q=q, u=u, q_dot=q_dot, tau=self._tau.copy())
+        _kernels.measured_u(q, q_dot, u)
+        return new_state(self._steps * self.dt, q, u, q_dot, self._tau.copy())
 
     # ------------------------------------------------------------------ extras
 
