@@ -1,7 +1,7 @@
 """The optimised loop reproduces the recorded time series of the original implementation.
 
 ``tests/data/ref_case{2,3}_kinematic_3s.npz`` were written by the loop as it stood before
-the performance work (commit 90e6a6c), with
+the performance work (commit 95aafc0: the unoptimised loop with pre-rolled feedback), with
 ``mmteleop run caseN --set duration=3 --set plant.kind=kinematic --set rates.log_period=0.01``.
 Case 2 has a constant 1 s feedback delay; case 3 adds 0.5 s of jitter, so it also pins the
 seeded random stream of the delay line. The compiled kernels may round differently from
