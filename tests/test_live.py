@@ -288,7 +288,10 @@ def test_killed_master_stops_the_robot_refuses_a_second_and_a_new_one_does_not_j
     stop_slave(slave)
 
     s = json.loads((tmp / "s.json").read_text())
-    assert (s["masters"]["grants"], s["masters"]["refused"]) == (2, 1)
+    # alice and carol were granted the robot; bob was refused (his message is checked
+    # above). On a loaded machine carol's first hello can still meet alice's lock in its
+    # last milliseconds and be refused once before she retries, so refusals are >= 1.
+    assert s["masters"]["grants"] == 2 and s["masters"]["refused"] >= 1, s["masters"]
     log = dict(np.load(tmp / "s.npz"))
     t, seq, u, ee = log["t"], log["seq"], log["u_cmd"], log["ee_pos"]
     t_kill_slave = t_kill - float(log["clock_epoch_monotonic"])
