@@ -1,0 +1,470 @@
+"""A master device in the browser: a draggable 6-DOF handle in a viser scene.
+
+:class:`WebDevice` serves a page (viser, optional extra ``[live]``) with a transform
+handle, a clutch button and live settings; its :meth:`~WebDevice.read` reports the
+handle's pose as a pen pose, so the master controller treats it exactly like a Phantom
+Omni (:class:`~mmteleop.devices.state.Device`).
+
+Handle to pen (:func:`handle_to_pen`): a handle displacement ``d`` [m] in the scene (world
+axes: x forward, y left, z up) is a pen displacement
+
+    ``d_pen = clip(A^T d / scale, -w/2, w/2)``    (joystick frame)
+
+with ``A`` the joystick-to-robot axes of the master (``JOYSTICK_TO_ROBOT``), ``w`` the
+Omni's workspace box (robot.toml ``omni.workspace``, centred on the rest position) and
+``scale`` [m of handle per m of pen], by default the master's ``k1`` (5): the handle
+then moves exactly as far as the end-effector is asked to (``k1 d_pen = d`` in frame
+``"world"``), i.e. the handle previews where the end-effector should go, and its
+reachable box is the Omni's 160 x 120 x 70 mm scaled up 5 times. The pen position is
+``p_rest + d_pen`` with ``p_rest`` the Omni's rest position (``omni_pose(zeros(6))``).
+
+The pen's rest orientation is ``A^T`` (pen axes = robot axes, expressed in the joystick
+frame), not the Omni's gimbal rest orientation: then in the thesis' frame ``"ee"``
+(``G = R_pen^T``, (4.15)) the handle's axes are the end-effector's axes, and at the home
+pose (ee axes = world axes) the three frames agree. A handle rotation ``R_h`` (world) is
+the pen rotation ``R_pen = A^T R_h A R_rest``: the same turn, seen in the joystick frame.
+
+Clutch (bit 0): held while the page's clutch button is held or the keyboard key (``C``)
+is down. Viser's hold button sends a message every ``1 / HOLD_HZ`` s while pressed and
+nothing on release, so the clutch counts as held until ``hold_timeout`` passes without
+one. The key is wired in the page by a small script that presses and releases the same
+button (pointer events), so both inputs take one path.
+
+Messages arrive from the browser at about 20 Hz (viser throttles drags to 50 ms). Each
+new handle position is reached by linear interpolation over ``smoothing`` seconds of
+wall time, so the 1 kHz master sees a continuous pen and its damping term
+(4.17) no stepwise velocity spikes.
+"""
+
+from __future__ import annotations
+
+import html
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+from typing import Any, Literal
+
+import numpy as np
+
+from mmteleop.configtools import require
+from mmteleop.control.master import JOYSTICK_TO_ROBOT
+from mmteleop.devices.errors import DeviceUnavailableError
+from mmteleop.devices.state import CLUTCH_BIT, DeviceState, clip_force
+from mmteleop.errors import InvalidInputError
+from mmteleop.kinematics import omni_pose
+from mmteleop.model import OmniParams, load_robot
+
+Frame = Literal["ee", "base", "world"]
+FRAMES: tuple[Frame, ...] = ("ee", "base", "world")
+
+#: Rate [Hz] at which the page repeats the clutch button's hold message.
+HOLD_HZ = 20.0
+#: Default time [s] without a hold message after which the clutch counts as released
+#: (5 hold periods: tolerates a late message or two over a real network).
+HOLD_TIMEOUT = 0.25
+#: Default interpolation time [s] towards each new handle pose (one drag message period).
+SMOOTHING = 0.05
+#: Keyboard key (``KeyboardEvent.code``) that holds the clutch.
+CLUTCH_KEY = "KeyC"
+#: Ranges of the live sliders: (min, max, step).
+DELAY_RANGE = (0.0, 2.0, 0.05)
+GAIN_RANGE = (0.1, 6.0, 0.05)
+
+#: Pen rest orientation: pen axes = robot axes (x forward, y left, z up) in the joystick
+#: frame, so that frame "ee" maps handle axes onto ee axes.
+R_REST = JOYSTICK_TO_ROBOT.T.copy()
+
+
+def quat_to_matrix(wxyz: object) -> np.ndarray:
+    """Rotation matrix (3, 3) of a quaternion ``(w, x, y, z)`` (normalised first).
+
+    Raises:
+        InvalidInputError: Not 4 finite numbers with a non-zero norm.
+    """
+    q = np.asarray(wxyz, dtype=float).reshape(-1)
+    n = float(np.linalg.norm(q)) if q.shape == (4,) and np.isfinite(q).all() else 0.0
+    if n < 1e-12:
+        raise InvalidInputError("wxyz", "4 finite numbers (w, x, y, z), not all zero", repr(wxyz))
+    w, x, y, z = q / n
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+def handle_to_pen(
+    displacement: object,
+    rotation: object,
+    scale: float,
+    workspace: tuple[float, float, float] | np.ndarray,
+    p_rest: np.ndarray,
+    R_rest: np.ndarray = R_REST,
+) -> tuple[np.ndarray, np.ndarray, bool]:
+    """Map a handle pose change (world) to a pen pose (joystick frame).
+
+    Args:
+        displacement: Handle position minus its anchor (3,) [m], world axes.
+        rotation: Handle orientation (3, 3) in the world, relative to its start
+            (identity).
+        scale: Metres of handle per metre of pen (> 0).
+        workspace: Extent (3,) [m] of the pen box along the joystick x, y, z axes.
+        p_rest: Pen rest position (3,) [m], the centre of the box.
+        R_rest: Pen rest orientation (3, 3), ``R_joystick_pen``.
+
+    Returns:
+        ``(position, rotation, clipped)``: the pen position (3,) [m] and orientation
+        (3, 3) in the joystick frame, and whether the box clipped the position.
+
+    Raises:
+        InvalidInputError: A non-finite displacement or a non-positive scale.
+    """
+    d = np.asarray(displacement, dtype=float).reshape(-1)
+    if d.shape != (3,) or not np.isfinite(d).all():
+        raise InvalidInputError("displacement", "a finite (3,) vector [m]", repr(displacement))
+    if not (np.isfinite(scale) and scale > 0):
+        raise InvalidInputError("scale", "a finite number > 0 [m/m]", repr(scale))
+    A = JOYSTICK_TO_ROBOT
+    half = 0.5 * np.asarray(workspace, dtype=float)
+    raw = A.T @ d / scale
+    d_pen = np.clip(raw, -half, half)
+    R_h = np.asarray(rotation, dtype=float)
+    return p_rest + d_pen, A.T @ R_h @ A @ R_rest, bool(np.any(d_pen != raw))
+
+
+def pen_box_in_scene(workspace: object, scale: float) -> np.ndarray:
+    """Extent (3,) [m] along world x, y, z of the handle's box (the pen box, scaled)."""
+    return np.abs(JOYSTICK_TO_ROBOT) @ np.asarray(workspace, dtype=float) * scale
+
+
+@dataclass(frozen=True)
+class LiveSettings:
+    """What the operator can change on the page while the loop runs.
+
+    Attributes:
+        frame: How pen motion maps to end-effector motion (``MasterConfig.frame``).
+        delay: Constant delay [s] of the impaired path(s) of the link.
+        k3: Position gain of (4.13) [1/s].
+        k4: Orientation gain of (4.14) [1/s].
+    """
+
+    frame: Frame = "ee"
+    delay: float = 0.0
+    k3: float = 2.0
+    k4: float = 3.0
+
+    def validate(self) -> None:
+        """Refuse an unknown frame, a negative delay and non-positive gains."""
+        require(self.frame in FRAMES, "frame", f"expected one of {list(FRAMES)}, got {self.frame!r}")
+        require(
+            np.isfinite(self.delay) and self.delay >= 0,
+            "delay",
+            f"expected a delay >= 0 s, got {self.delay!r}",
+        )
+        for name in ("k3", "k4"):
+            v = getattr(self, name)
+            require(np.isfinite(v) and v > 0, name, f"expected a number > 0, got {v!r}")
+
+
+class WebSettings:
+    """Thread-safe holder of :class:`LiveSettings` with change callbacks.
+
+    The page writes it (from viser's threads), the loop reads :attr:`value` (one
+    attribute read: the current frozen snapshot) or registers :meth:`on_change`.
+    """
+
+    def __init__(self, initial: LiveSettings | None = None) -> None:
+        self._value = initial or LiveSettings()
+        self._value.validate()
+        self._lock = threading.Lock()
+        self._callbacks: list[Callable[[LiveSettings, LiveSettings], None]] = []
+
+    @property
+    def value(self) -> LiveSettings:
+        """The current settings."""
+        return self._value
+
+    def update(self, **changes: Any) -> LiveSettings:
+        """Change some settings; callbacks get ``(old, new)`` when anything changed.
+
+        Raises:
+            ConfigError: A value out of range (nothing is changed then).
+            TypeError: An unknown setting name.
+        """
+        with self._lock:
+            old = self._value
+            new = replace(old, **changes)
+            new.validate()
+            self._value = new
+            callbacks = list(self._callbacks)
+        if new != old:
+            for cb in callbacks:
+                cb(old, new)
+        return new
+
+    def on_change(self, callback: Callable[[LiveSettings, LiveSettings], None]) -> None:
+        """Call ``callback(old, new)`` after every change."""
+        with self._lock:
+            self._callbacks.append(callback)
+
+
+def _clutch_key_script(button_id: str, key: str) -> str:
+    """HTML whose inline handler makes ``key`` press and release the clutch button.
+
+    Viser has no key events; its HTML element sets ``innerHTML``, where a ``<script>``
+    does not run but an ``onerror`` handler of an image does. ``data:,`` is not a
+    decodable image, so the handler runs without any request leaving the page. The
+    script dispatches pointer events on the button, so the key takes the button's own
+    hold path.
+    """
+    js = (
+        "(function(){if(window.__mmClutch)return;window.__mmClutch=1;"
+        f"var id={button_id!r},key={key!r},down=false;"
+        "function b(){return document.getElementById(id);}"
+        "function form(t){return t&&/^(INPUT|TEXTAREA|SELECT)$/.test(t.tagName);}"
+        "document.addEventListener('keydown',function(e){"
+        "if(e.code!==key||e.repeat||down||form(e.target))return;var el=b();if(!el)return;"
+        "down=true;el.dispatchEvent(new PointerEvent('pointerdown',"
+        "{bubbles:true,button:0,pointerId:9001,isPrimary:true}));});"
+        "function up(){if(!down)return;down=false;var el=b();if(el)el.dispatchEvent("
+        "new PointerEvent('pointerup',{bubbles:true,button:0,pointerId:9001}));}"
+        "document.addEventListener('keyup',function(e){if(e.code===key)up();});"
+        "window.addEventListener('blur',up);})()"
+    )
+    return f'<img src="data:," alt="" style="display:none" onerror="{html.escape(js)}">'
+
+
+class WebDevice:
+    """The browser master: a viser transform handle as the pen (see the module docstring).
+
+    Args:
+        server: A running ``viser.ViserServer`` to add the handle and GUI to; ``None``
+            starts one on ``host:port``.
+        host: Address to serve on when ``server`` is None (``127.0.0.1``: this machine
+            only; ``0.0.0.0`` to let others on the network connect).
+        port: Port to serve on when ``server`` is None.
+        anchor: World position (3,) [m] of the handle at rest (the centre of its box);
+            the end-effector's home position is a good choice.
+        scale: Metres of handle per metre of pen; the master's ``k1`` by default.
+        settings: Initial live settings.
+        params: Omni constants (workspace, rest pose, force limit); the packaged Omni by
+            default.
+        hold_timeout: Time [s] without a hold message before the clutch releases.
+        smoothing: Interpolation time [s] towards each new handle pose.
+        clock: Monotonic wall clock [s] (injectable for tests).
+
+    Raises:
+        DeviceUnavailableError: viser is not installed.
+        InvalidInputError: A bad anchor, scale, timeout or smoothing time.
+    """
+
+    def __init__(
+        self,
+        server: Any = None,
+        *,
+        host: str = "127.0.0.1",
+        port: int = 8080,
+        anchor: object = (0.864, 0.0, 0.514),
+        scale: float = 5.0,
+        settings: LiveSettings | None = None,
+        params: OmniParams | None = None,
+        hold_timeout: float = HOLD_TIMEOUT,
+        smoothing: float = SMOOTHING,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        a = np.asarray(anchor, dtype=float).reshape(-1)
+        if a.shape != (3,) or not np.isfinite(a).all():
+            raise InvalidInputError("anchor", "a finite (3,) world position [m]", repr(anchor))
+        if not (np.isfinite(scale) and scale > 0):
+            raise InvalidInputError("scale", "a finite number > 0 [m of handle per m of pen]", repr(scale))
+        if not (hold_timeout > 0 and smoothing >= 0):
+            raise InvalidInputError(
+                "hold_timeout, smoothing", "hold_timeout > 0 s and smoothing >= 0 s",
+                f"{hold_timeout!r}, {smoothing!r}",
+            )
+        params = params or load_robot().omni
+        self.params = params
+        self.max_force = float(params.max_force)
+        self.anchor = a
+        self.scale = float(scale)
+        self.workspace = np.asarray(params.workspace, dtype=float)
+        self.p_rest, _ = omni_pose(np.zeros(6), params)
+        self.hold_timeout = float(hold_timeout)
+        self.smoothing = float(smoothing)
+        self.settings = WebSettings(settings)
+        self._clock = clock
+        self._lock = threading.Lock()
+        # Interpolation state: from (p_from at t_from) to p_to over `smoothing`.
+        p0, R0, _ = handle_to_pen(np.zeros(3), np.eye(3), self.scale, self.workspace, self.p_rest)
+        self._p_from = p0
+        self._p_to = p0
+        self._R = R0
+        self._t_from = -np.inf
+        self._clipped = False
+        self._last_hold = -np.inf
+        self._reset = False
+        self.last_force = np.zeros(3)
+        self.last_feedback: Any = None
+        self.closed = False
+        self.handle_position = a.copy()
+        self._own_server = server is None
+        self.server = server if server is not None else self._start_server(host, port)
+        self._build_gui()
+
+    # ------------------------------------------------------------------ page
+
+    @staticmethod
+    def _start_server(host: str, port: int) -> Any:
+        try:
+            import viser
+        except ImportError:
+            raise DeviceUnavailableError(
+                "web", "viser is not installed; pip install 'mmteleop[live]'"
+            ) from None
+        return viser.ViserServer(host=host, port=port, verbose=False)
+
+    def _build_gui(self) -> None:
+        srv = self.server
+        box = pen_box_in_scene(self.workspace, self.scale)
+        self.box_handle = srv.scene.add_box(
+            "/master/workspace", dimensions=tuple(box), color=(90, 140, 220),
+            wireframe=True, position=tuple(self.anchor),
+        )
+        self.handle = srv.scene.add_transform_controls(
+            "/master/handle", scale=0.3, line_width=3.0, depth_test=False,
+            position=tuple(self.anchor),
+        )
+        self.handle.on_update(self._on_handle)
+        s = self.settings.value
+        gui = srv.gui
+        self.clutch_button = gui.add_button(
+            "Clutch (hold, or hold key C)", color="teal", hint="Hold to drive the robot"
+        )
+        self.clutch_button.on_hold(lambda _e: self.clutch_pulse(), callback_hz=HOLD_HZ)
+        gui.add_html(_clutch_key_script(self.clutch_button._impl.uuid, CLUTCH_KEY))
+        self.frame_dropdown = gui.add_dropdown("Frame", FRAMES, initial_value=s.frame)
+        self.delay_slider = gui.add_slider("Delay [s]", *DELAY_RANGE, initial_value=s.delay)
+        self.k3_slider = gui.add_slider("k3 [1/s]", *GAIN_RANGE, initial_value=s.k3)
+        self.k4_slider = gui.add_slider("k4 [1/s]", *GAIN_RANGE, initial_value=s.k4)
+        self.reset_button = gui.add_button("Reset", color="red")
+        self.frame_dropdown.on_update(lambda _e: self._set(frame=self.frame_dropdown.value))
+        self.delay_slider.on_update(lambda _e: self._set(delay=float(self.delay_slider.value)))
+        self.k3_slider.on_update(lambda _e: self._set(k3=float(self.k3_slider.value)))
+        self.k4_slider.on_update(lambda _e: self._set(k4=float(self.k4_slider.value)))
+        self.reset_button.on_click(lambda _e: self.request_reset())
+
+    def _set(self, **changes: Any) -> None:
+        try:
+            self.settings.update(**changes)
+        except ValueError:
+            pass  # the sliders' ranges keep values valid; a stale event is ignored
+
+    def _on_handle(self, event: Any) -> None:
+        target = event.target
+        self.handle_moved(np.asarray(target.position), np.asarray(target.wxyz))
+
+    # ------------------------------------------------------------------ inputs
+
+    def handle_moved(self, position: object, wxyz: object) -> None:
+        """The handle is at ``position`` (3,) [m] with orientation ``wxyz`` (world).
+
+        The path the browser's drag events take; usable from scripts too. A non-finite
+        pose is ignored (the pen keeps its last pose).
+        """
+        p = np.asarray(position, dtype=float).reshape(-1)
+        try:
+            R_h = quat_to_matrix(wxyz)
+            pen_p, pen_R, clipped = handle_to_pen(
+                p - self.anchor, R_h, self.scale, self.workspace, self.p_rest
+            )
+        except InvalidInputError:
+            return
+        now = self._clock()
+        with self._lock:
+            self._p_from = self._position_at(now)
+            self._t_from = now
+            self._p_to = pen_p
+            self._R = pen_R
+            self._clipped = clipped
+            self.handle_position = p.copy()
+
+    def clutch_pulse(self) -> None:
+        """One hold message: the clutch counts as held for :attr:`hold_timeout` from now."""
+        self._last_hold = self._clock()
+
+    def request_reset(self) -> None:
+        """Ask the loop for a reset (:meth:`take_reset`) and put the handle home."""
+        self._reset = True
+        self.recentre()
+
+    def recentre(self) -> None:
+        """Move the handle (in the page and here) back to its anchor, unrotated."""
+        self.handle.position = tuple(self.anchor)
+        self.handle.wxyz = (1.0, 0.0, 0.0, 0.0)
+        self.handle_moved(self.anchor, (1.0, 0.0, 0.0, 0.0))
+
+    @property
+    def reset_requested(self) -> bool:
+        """Whether the page asked for a reset not yet taken by :meth:`take_reset`."""
+        return self._reset
+
+    def take_reset(self) -> bool:
+        """Return whether a reset was requested, and clear the request."""
+        r, self._reset = self._reset, False
+        return r
+
+    @property
+    def clutch_held(self) -> bool:
+        """Whether the clutch is held now (a hold message within :attr:`hold_timeout`)."""
+        return self._clock() - self._last_hold < self.hold_timeout
+
+    @property
+    def clipped(self) -> bool:
+        """Whether the newest handle position lay outside the pen box (and was clipped)."""
+        return self._clipped
+
+    # ------------------------------------------------------------------ Device
+
+    def _position_at(self, now: float) -> np.ndarray:
+        if self.smoothing <= 0:
+            return self._p_to
+        s = min(1.0, max(0.0, (now - self._t_from) / self.smoothing))
+        return self._p_from + s * (self._p_to - self._p_from)
+
+    def read(self, t: float) -> DeviceState:
+        """The pen at time ``t`` [s]: the (interpolated) handle pose, the clutch bit.
+
+        ``t`` is stamped on the sample; the interpolation runs on the wall clock, as the
+        browser's messages do.
+        """
+        now = self._clock()
+        with self._lock:
+            p = self._position_at(now)
+            R = self._R
+        held = now - self._last_hold < self.hold_timeout
+        return DeviceState(
+            t=float(t), position=p, rotation=R, buttons=CLUTCH_BIT if held else 0
+        )
+
+    def write_force(self, t: float, force: np.ndarray) -> None:
+        """Keep ``force`` [N] (joystick frame, clipped to :attr:`max_force`) for the view.
+
+        A browser cannot push back; the view draws it as an arrow at the handle.
+        """
+        self.last_force = clip_force(force, self.max_force)
+
+    def observe(self, t: float, feedback: Any) -> None:
+        """Keep the newest delivered feedback (the loop calls this each master tick)."""
+        if feedback is not None:
+            self.last_feedback = feedback
+
+    def close(self) -> None:
+        """Zero the force and stop the server if this device started it."""
+        self.last_force = np.zeros(3)
+        if not self.closed:
+            self.closed = True
+            if self._own_server:
+                self.server.stop()
