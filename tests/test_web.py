@@ -44,21 +44,23 @@ def free_port() -> int:
 
 
 def feedback(T: np.ndarray, q: np.ndarray | None = None) -> Delivery:
-    fb = SlaveFeedback(q=np.zeros(10) if q is None else q, T_world_ee=T, base_moving=False,
-                       manipulability=0.02)
+    fb = SlaveFeedback(
+        q=np.zeros(10) if q is None else q, T_world_ee=T, base_moving=False, manipulability=0.02
+    )
     return Delivery(Message(seq=0, t_send=0.0, payload=fb), age=0.0)
 
 
-def master_change(frame: str, pen0, pen1, T=np.eye(4), k1=5.0):
+def master_change(frame: str, pen0, pen1, T=None, k1=5.0):
     """desired_change and rotation_error of the real master for a pen move pen0 -> pen1."""
     ctrl = MasterController(MasterConfig(frame=frame, k1=k1, Bm=0.0))
-    fb = feedback(T)
+    fb = feedback(np.eye(4) if T is None else T)
     ctrl.step(0.0, DeviceState(0.0, pen0[0], pen0[1], CLUTCH_BIT), fb)
     out = ctrl.step(0.001, DeviceState(0.001, pen1[0], pen1[1], CLUTCH_BIT), fb)
     return out
 
 
 # ---------------------------------------------------------------- handle -> pen map
+
 
 def test_world_frame_ee_moves_like_the_handle_times_k1_over_scale():
     """Through the real master (frame world): desired ee change = k1 / scale x handle move."""
@@ -131,6 +133,7 @@ def test_rest_orientation_is_a_rotation():
 
 # ---------------------------------------------------------------- live settings
 
+
 def test_settings_validate_and_call_back_on_change_only():
     s = WebSettings(LiveSettings(frame="world"))
     seen = []
@@ -164,7 +167,13 @@ def test_settings_updates_from_threads_are_not_lost():
 
 # ---------------------------------------------------------------- device and view
 
-viser = pytest.importorskip("viser", reason="viser missing: pip install 'mmteleop[live]'")
+try:
+    import viser
+except ImportError:  # the optional extra [live]
+    viser = None
+needs_viser = pytest.mark.skipif(
+    viser is None, reason="viser missing: pip install 'mmteleop[live]'"
+)
 
 
 class FakeClock:
@@ -184,6 +193,7 @@ def server():
     srv.stop()
 
 
+@needs_viser
 def test_device_clutch_holds_for_the_timeout_and_interpolates(server):
     from mmteleop.devices.web import WebDevice
 
@@ -197,6 +207,10 @@ def test_device_clutch_holds_for_the_timeout_and_interpolates(server):
     assert dev.read(0.2).clutch
     clock.t += 0.06
     assert not dev.read(0.26).clutch  # 0.26 s since the last hold message
+    dev.clutch_pulse()
+    assert dev.clutch_held
+    dev.clutch_release()  # the click of letting go: released at once
+    assert not dev.clutch_held and not dev.read(0.3).clutch
     dev.handle_moved((0.8, 0.0, 0.7), (1, 0, 0, 0))  # +0.2 m up = +0.04 m joystick y
     clock.t += 0.025
     np.testing.assert_allclose(dev.read(0).position - P_REST, [0, 0.02, 0], atol=1e-12)
@@ -215,6 +229,7 @@ def test_device_clutch_holds_for_the_timeout_and_interpolates(server):
     assert np.all(dev.last_force == 0)
 
 
+@needs_viser
 def test_device_refuses_bad_construction(server):
     from mmteleop.devices.web import WebDevice
 
@@ -224,6 +239,7 @@ def test_device_refuses_bad_construction(server):
         WebDevice(server, scale=-1.0)
 
 
+@needs_viser
 def test_view_shows_force_arrow_above_threshold_and_the_desired_pose(server, mm):
     from mmteleop.viz.web_view import WebView
 
@@ -241,6 +257,7 @@ def test_view_shows_force_arrow_above_threshold_and_the_desired_pose(server, mm)
     assert shown.force_visible and view.force_visible and view.arrow.visible
     np.testing.assert_allclose(view.desired.position, T[:3, 3] + d, atol=1e-9)
     assert view.desired.visible
+    assert view.status_text.startswith("fixed base | P_a 0.0200 (77 % of best)")
     # the arrow points like the force, joystick axes mapped to the world, from the ee
     pts = np.asarray(view.arrow.points, float)[0]
     direction = (pts[1] - pts[0]) / np.linalg.norm(pts[1] - pts[0])
@@ -251,6 +268,7 @@ def test_view_shows_force_arrow_above_threshold_and_the_desired_pose(server, mm)
     assert f_world @ d < -0.9 * np.linalg.norm(f_world) * np.linalg.norm(d)
 
 
+@needs_viser
 def test_view_hides_small_forces(server, mm):
     from mmteleop.viz.web_view import FORCE_THRESHOLD, WebView
 
@@ -266,3 +284,254 @@ def test_view_hides_small_forces(server, mm):
     assert 0 < np.linalg.norm(out.force) < FORCE_THRESHOLD
     assert not view.update(fb, out).force_visible and not view.arrow.visible
     assert not view.update(None, None).force_visible  # nothing yet: nothing drawn
+
+
+# ---------------------------------------------------------------- end to end, real browser
+
+CHROMIUM_ARGS = [
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--no-first-run",
+    "--disable-sync",
+]
+
+
+def _project(x, cam_pos, look_at, fov, width, height):
+    """Pixel (canvas) of world point x for viser's perspective camera (vertical fov)."""
+    f = (look_at - cam_pos) / np.linalg.norm(look_at - cam_pos)
+    r = np.cross(f, [0.0, 0.0, 1.0])
+    r /= np.linalg.norm(r)
+    u = np.cross(r, f)
+    d = np.asarray(x) - cam_pos
+    t = np.tan(fov / 2)
+    return np.array(
+        [
+            (d @ r / (d @ f * t * width / height) + 1) / 2 * width,
+            (1 - d @ u / (d @ f * t)) / 2 * height,
+        ]
+    )
+
+
+def _wait(cond, timeout=2.0):
+    """Poll ``cond`` until true or ``timeout`` [s]; its last value."""
+    end = time.monotonic() + timeout
+    while not cond() and time.monotonic() < end:
+        time.sleep(0.01)
+    return cond()
+
+
+def _drag(page, start, end, steps=6, pause=0.02):
+    page.mouse.move(*start)
+    time.sleep(0.3)  # let the page see the hover before the press (slow software GL)
+    page.mouse.down()
+    time.sleep(0.1)
+    for s in np.linspace(0.0, 1.0, steps + 1)[1:]:
+        page.mouse.move(*(start + (end - start) * s))
+        time.sleep(pause)
+    page.mouse.up()
+
+
+@needs_viser
+def test_browser_master_end_to_end():
+    """Chromium loads the page, holds the clutch key, drags the handle up and back with
+    the mouse; the simulated robot's ee follows by the handle's displacement (scale = k1,
+    frame world), the force arrow shows while the error is large; every request stays on
+    this machine; the GUI clutch button works by pointer too."""
+    if not os.path.exists(CHROMIUM) or shutil.which(CHROMIUM) is None:
+        pytest.skip(f"no browser at {CHROMIUM}: apt-get install chromium")
+    sync_api = pytest.importorskip(
+        "playwright.sync_api", reason="playwright missing: pip install playwright"
+    )
+    from mmteleop.runtime.config import run_config_from_dict
+    from mmteleop.viz.live_demo import LiveDemo
+
+    cfg = run_config_from_dict(
+        {
+            "master": {"frame": "world"},
+            "link": {"channel": {"delay": 0.2}},
+            "rates": {"slave_period": 0.005, "log_period": 0.01},
+        }
+    )
+    demo = LiveDemo(cfg, port=free_port())
+    dev, view = demo.device, demo.view
+    # Chromium renders WebGL in software here; on a busy 2-core machine one frame can
+    # stall the page's timers (and so the hold messages) for over a second. The release
+    # itself travels as a click and is checked below; only the lost-release timeout is
+    # widened for the test.
+    dev.hold_timeout = 3.0
+    anchor = dev.anchor.copy()
+    # from the robot's right side, the handle left of centre, clear of the GUI panel
+    look_at = anchor + np.array([0.3, 0.0, 0.0])
+    cam_pos, fov = look_at + np.array([0.0, -2.2, 0.1]), np.deg2rad(50)
+    cam = dev.server.initial_camera
+    cam.position, cam.look_at, cam.up, cam.fov = cam_pos, look_at, (0.0, 0.0, 1.0), fov
+    runner = threading.Thread(target=demo.run, daemon=True)
+    runner.start()
+    ARTIFACTS.mkdir(exist_ok=True)
+    (ARTIFACTS / ".gitignore").write_text("*\n")
+    requests: list[str] = []
+    T0 = time.monotonic()
+    try:
+        with sync_api.sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS, headless=True)
+            page = browser.new_page(viewport={"width": 960, "height": 600})
+            page.on("request", lambda r: requests.append(r.url))
+            page.on("websocket", lambda ws: requests.append(ws.url))
+            page.goto(f"http://127.0.0.1:{demo.port}/")
+            page.wait_for_selector("canvas", state="attached", timeout=30_000)
+            button_id = dev.clutch_button._impl.uuid
+            page.wait_for_selector(f"[id='{button_id}']", state="attached", timeout=30_000)
+            deadline = time.time() + 10
+            while not dev.server.get_clients() and time.time() < deadline:
+                time.sleep(0.05)
+            time.sleep(1.0)  # first frames drawn
+            print(f"[e2e] page up t={time.monotonic() - T0:.1f}s")
+            # the 3D canvas (the largest one), read without Playwright's actionability waits
+            box = page.evaluate("""() => { let best = null;
+                for (const c of document.querySelectorAll('canvas')) {
+                  const r = c.getBoundingClientRect();
+                  if (!best || r.width * r.height > best.width * best.height)
+                    best = {x: r.x, y: r.y, width: r.width, height: r.height}; }
+                return best; }""")
+            W, H = box["width"], box["height"]
+
+            def px(x):
+                return _project(x, cam_pos, look_at, fov, W, H) + [box["x"], box["y"]]
+
+            # clutch by keyboard (held), then drag the x arrow of the handle back 0.1 m
+            page.mouse.move(W * 0.2, H * 0.9)
+            page.keyboard.down("c")
+            assert _wait(lambda: dev.clutch_held), "key C did not hold the clutch"
+            grab = 0.27  # along the arrow of a 0.3 m handle: clear of the rotation rings
+            back = np.array([-0.1, 0.0, 0.0])
+            start = anchor + [grab, 0, 0]
+            _drag(page, px(start), px(start + back))
+            time.sleep(0.15)
+            print(f"[e2e] first drag done t={time.monotonic() - T0:.1f}s")
+            moved_back = dev.handle_position - anchor
+            # then the z arrow up 0.15 m
+            up = np.array([0.0, 0.0, 0.15])
+            start = dev.handle_position + [0, 0, grab]
+            _drag(page, px(start), px(start + up))
+            print(f"[e2e] second drag done t={time.monotonic() - T0:.1f}s")
+            page.screenshot(path=str(ARTIFACTS / "web_drag.png"))  # force arrow showing
+            print(f"[e2e] screenshot t={time.monotonic() - T0:.1f}s")
+            # k3 = 2 through 0.2 s of delay settles in ~2.5 s; wait for it (a slow machine
+            # may run the loop behind the wall clock)
+            dt = cfg.rates.physics_dt
+            t_drag = demo.session.tick * dt
+
+            def settled_now():
+                h = view.history[-1]
+                return (
+                    demo.session.tick * dt > t_drag + 2.5
+                    and h.t > t_drag + 2.5
+                    and h.error_norm < 0.003
+                )
+
+            settled = _wait(settled_now, 20.0)
+            print(f"[e2e] settled={settled} after drags, t={time.monotonic() - T0:.1f}s")
+            page.screenshot(path=str(ARTIFACTS / "web_settled.png"))
+            handle_delta = dev.handle_position - anchor
+            page.keyboard.up("c")
+            t_up = time.monotonic()
+            assert _wait(lambda: not dev.clutch_held), "releasing key C did not release it"
+            key_release_s = time.monotonic() - t_up
+            # the GUI button held by the pointer
+            b = page.evaluate(f"""() => {{ const r = document.getElementById('{button_id}')
+                .getBoundingClientRect(); return {{x: r.x, y: r.y, width: r.width,
+                height: r.height}}; }}""")
+            page.mouse.move(b["x"] + b["width"] / 2, b["y"] + b["height"] / 2)
+            page.mouse.down()
+            button_held = _wait(lambda: dev.clutch_held)
+            time.sleep(0.3)
+            page.mouse.up()
+            button_released = _wait(lambda: not dev.clutch_held, 0.4)
+            browser.close()
+    finally:
+        demo.stop()
+        runner.join(timeout=5)
+    data = demo.session.recorder.arrays()
+
+    # every request went to this machine: the page needs no internet
+    local = (
+        f"http://127.0.0.1:{demo.port}/",
+        f"ws://127.0.0.1:{demo.port}",
+        f"blob:http://127.0.0.1:{demo.port}/",
+        "data:",
+    )
+    assert any(u.startswith("ws://") for u in requests), "no websocket seen"
+    assert all(u.startswith(local) for u in requests), requests
+    assert button_held and button_released, "the GUI clutch button did not hold / release"
+    # the release travels as a click, not the hold timeout
+    assert key_release_s < 0.4, key_release_s
+    # the pointer path moved the handle as projected (within 15 % of each leg)
+    np.testing.assert_allclose(moved_back, back, atol=0.15 * 0.1)
+    np.testing.assert_allclose(handle_delta, up + back, atol=0.15 * 0.15)
+    # the pen moved by A^T d / k1 (the documented map, k1 = scale = 5)
+    on = np.nonzero(data["clutch"] > 0.5)[0]
+    presses = int(np.sum(np.diff(np.r_[0.0, data["clutch"] > 0.5]) > 0))
+    # one press by the key and one by the button (the robot is settled by then, so the
+    # latter adds no motion); more would mean the clutch flickered
+    edges = data["t"][np.nonzero(np.diff(np.r_[0.0, data["clutch"] > 0.5]) != 0)[0]]
+    assert presses <= 2, f"clutch engaged {presses} times; changes at t = {edges} s"
+    falls = np.nonzero(np.diff((data["clutch"] > 0.5).astype(int)) < 0)[0]
+    on = on[on <= falls[0]]  # the key's clutch session
+    assert on.size > 100
+    i0, i1 = on[0], on[-1]
+    pen_delta = data["pen_pos"][i1] - data["pen_pos"][i0]
+    np.testing.assert_allclose(pen_delta, JOYSTICK_TO_ROBOT.T @ handle_delta / 5.0, atol=1e-6)
+    # the robot's ee moved the way of the handle by k1 x the pen move (within 20 %:
+    # the residual of a settled delayed loop is ~1 %; the rest covers the slave's
+    # null-space motion and the ee's small rotation)
+    ee_delta = data["ee_pos"][i1] - data["ee_pos"][i0]
+    expected = 5.0 * JOYSTICK_TO_ROBOT @ pen_delta
+    assert np.linalg.norm(ee_delta - expected) < 0.2 * np.linalg.norm(expected), (
+        ee_delta,
+        expected,
+    )
+    assert ee_delta @ expected / (np.linalg.norm(ee_delta) * np.linalg.norm(expected)) > 0.98
+    # the force arrow was shown while the error was large, hidden once settled
+    hist = list(view.history)
+    large = [h for h in hist if h.clutch and h.error_norm > 0.03]
+    assert len(large) >= 5, "the error never became large"
+    assert all(h.force_visible for h in large)
+    settled = [h for h in hist if h.clutch][-5:]
+    assert all(h.error_norm < 0.01 and not h.force_visible for h in settled)
+    assert (ARTIFACTS / "web_drag.png").stat().st_size > 10_000
+    # not asserted: on a shared machine the loop may fall behind; it then lets the
+    # backlog go instead of fast-forwarding, which the checks above tolerate
+    print(f"[e2e] loop let a backlog go {demo.dropped} times")
+
+
+@needs_viser
+def test_live_settings_reach_the_running_session_and_reset_rebuilds_it():
+    from mmteleop.runtime.config import run_config_from_dict
+    from mmteleop.viz.live_demo import LiveDemo
+
+    cfg = run_config_from_dict({"plant": {"kind": "kinematic"}, "rates": {"log_period": 0.01}})
+    demo = LiveDemo(cfg, port=free_port())
+    try:
+        s = demo.session
+        demo.device.settings.update(k3=0.5, k4=0.75, delay=1.0)
+        demo._apply_settings()
+        assert (s.master.config.k3, s.master.config.k4) == (0.5, 0.75)
+        assert s.backward.config.delay == 1.0 and s.forward.config.delay == 0.0  # feedback mode
+        demo.device.settings.update(frame="base")
+        demo._apply_settings()
+        assert s.master.config.frame == "base"
+        # the page's reset rebuilds the session with the current settings
+        runner = threading.Thread(target=demo.run, daemon=True)
+        runner.start()
+        assert _wait(lambda: demo.session.tick > 50)
+        demo.device.request_reset()
+        assert _wait(lambda: demo.resets == 1)
+        new = demo.session
+        assert new is not s and new.master.config.k3 == 0.5 and new.backward.config.delay == 1.0
+        assert _wait(lambda: demo.view.updates > 3)  # the view thread draws
+    finally:
+        demo.stop()
+        time.sleep(0.3)
+        demo.device.close()  # idempotent: run() closes it too

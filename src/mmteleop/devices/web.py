@@ -25,9 +25,10 @@ pose (ee axes = world axes) the three frames agree. A handle rotation ``R_h`` (w
 the pen rotation ``R_pen = A^T R_h A R_rest``: the same turn, seen in the joystick frame.
 
 Clutch (bit 0): held while the page's clutch button is held or the keyboard key (``C``)
-is down. Viser's hold button sends a message every ``1 / HOLD_HZ`` s while pressed and
-nothing on release, so the clutch counts as held until ``hold_timeout`` passes without
-one. The key is wired in the page by a small script that presses and releases the same
+is down. Viser's hold button sends a message every ``1 / HOLD_HZ`` s while pressed and a
+click when let go: the click releases the clutch at once, and without it (the page closed,
+the pointer lost) the clutch releases ``hold_timeout`` after the last hold message. The
+key is wired in the page by a small script that presses, releases and clicks the same
 button (pointer events), so both inputs take one path.
 
 Messages arrive from the browser at about 20 Hz (viser throttles drags to 50 ms). Each
@@ -61,8 +62,11 @@ FRAMES: tuple[Frame, ...] = ("ee", "base", "world")
 #: Rate [Hz] at which the page repeats the clutch button's hold message.
 HOLD_HZ = 20.0
 #: Default time [s] without a hold message after which the clutch counts as released
-#: (5 hold periods: tolerates a late message or two over a real network).
-HOLD_TIMEOUT = 0.25
+#: when no release (click) arrived, i.e. only when the page went away: 20 hold periods,
+#: because a browser rendering WebGL in software on a busy machine delays its timers
+#: (measured: gaps of 0.41 s idle, over 0.5 s under load); a shorter timeout flickers the
+#: clutch, and every flicker restarts the clutch session.
+HOLD_TIMEOUT = 1.0
 #: Default interpolation time [s] towards each new handle pose (one drag message period).
 SMOOTHING = 0.05
 #: Keyboard key (``KeyboardEvent.code``) that holds the clutch.
@@ -158,7 +162,9 @@ class LiveSettings:
 
     def validate(self) -> None:
         """Refuse an unknown frame, a negative delay and non-positive gains."""
-        require(self.frame in FRAMES, "frame", f"expected one of {list(FRAMES)}, got {self.frame!r}")
+        require(
+            self.frame in FRAMES, "frame", f"expected one of {list(FRAMES)}, got {self.frame!r}"
+        )
         require(
             np.isfinite(self.delay) and self.delay >= 0,
             "delay",
@@ -230,7 +236,7 @@ def _clutch_key_script(button_id: str, key: str) -> str:
         "down=true;el.dispatchEvent(new PointerEvent('pointerdown',"
         "{bubbles:true,button:0,pointerId:9001,isPrimary:true}));});"
         "function up(){if(!down)return;down=false;var el=b();if(el)el.dispatchEvent("
-        "new PointerEvent('pointerup',{bubbles:true,button:0,pointerId:9001}));}"
+        "new PointerEvent('pointerup',{bubbles:true,button:0,pointerId:9001}));if(el)el.click();}"
         "document.addEventListener('keyup',function(e){if(e.code===key)up();});"
         "window.addEventListener('blur',up);})()"
     )
@@ -279,10 +285,13 @@ class WebDevice:
         if a.shape != (3,) or not np.isfinite(a).all():
             raise InvalidInputError("anchor", "a finite (3,) world position [m]", repr(anchor))
         if not (np.isfinite(scale) and scale > 0):
-            raise InvalidInputError("scale", "a finite number > 0 [m of handle per m of pen]", repr(scale))
+            raise InvalidInputError(
+                "scale", "a finite number > 0 [m of handle per m of pen]", repr(scale)
+            )
         if not (hold_timeout > 0 and smoothing >= 0):
             raise InvalidInputError(
-                "hold_timeout, smoothing", "hold_timeout > 0 s and smoothing >= 0 s",
+                "hold_timeout, smoothing",
+                "hold_timeout > 0 s and smoothing >= 0 s",
                 f"{hold_timeout!r}, {smoothing!r}",
             )
         params = params or load_robot().omni
@@ -305,6 +314,7 @@ class WebDevice:
         self._t_from = -np.inf
         self._clipped = False
         self._last_hold = -np.inf
+        self._released = True
         self._reset = False
         self.last_force = np.zeros(3)
         self.last_feedback: Any = None
@@ -330,11 +340,17 @@ class WebDevice:
         srv = self.server
         box = pen_box_in_scene(self.workspace, self.scale)
         self.box_handle = srv.scene.add_box(
-            "/master/workspace", dimensions=tuple(box), color=(90, 140, 220),
-            wireframe=True, position=tuple(self.anchor),
+            "/master/workspace",
+            dimensions=tuple(box),
+            color=(90, 140, 220),
+            wireframe=True,
+            position=tuple(self.anchor),
         )
         self.handle = srv.scene.add_transform_controls(
-            "/master/handle", scale=0.3, line_width=3.0, depth_test=False,
+            "/master/handle",
+            scale=0.3,
+            line_width=3.0,
+            depth_test=False,
             position=tuple(self.anchor),
         )
         self.handle.on_update(self._on_handle)
@@ -343,7 +359,17 @@ class WebDevice:
         self.clutch_button = gui.add_button(
             "Clutch (hold, or hold key C)", color="teal", hint="Hold to drive the robot"
         )
-        self.clutch_button.on_hold(lambda _e: self.clutch_pulse(), callback_hz=HOLD_HZ)
+
+        # async: run on viser's event loop in arrival order, so a late hold message can
+        # never overtake the release (a thread pool could reorder them)
+        async def on_hold(_event: Any) -> None:
+            self.clutch_pulse()
+
+        async def on_release(_event: Any) -> None:
+            self.clutch_release()
+
+        self.clutch_button.on_hold(on_hold, callback_hz=HOLD_HZ)
+        self.clutch_button.on_click(on_release)
         gui.add_html(_clutch_key_script(self.clutch_button._impl.uuid, CLUTCH_KEY))
         self.frame_dropdown = gui.add_dropdown("Frame", FRAMES, initial_value=s.frame)
         self.delay_slider = gui.add_slider("Delay [s]", *DELAY_RANGE, initial_value=s.delay)
@@ -369,7 +395,7 @@ class WebDevice:
     # ------------------------------------------------------------------ inputs
 
     def handle_moved(self, position: object, wxyz: object) -> None:
-        """The handle is at ``position`` (3,) [m] with orientation ``wxyz`` (world).
+        """Take the handle at ``position`` (3,) [m] with orientation ``wxyz`` (world).
 
         The path the browser's drag events take; usable from scripts too. A non-finite
         pose is ignored (the pen keeps its last pose).
@@ -394,6 +420,11 @@ class WebDevice:
     def clutch_pulse(self) -> None:
         """One hold message: the clutch counts as held for :attr:`hold_timeout` from now."""
         self._last_hold = self._clock()
+        self._released = False
+
+    def clutch_release(self) -> None:
+        """Release the clutch at once (the button was let go: its click)."""
+        self._released = True
 
     def request_reset(self) -> None:
         """Ask the loop for a reset (:meth:`take_reset`) and put the handle home."""
@@ -419,7 +450,7 @@ class WebDevice:
     @property
     def clutch_held(self) -> bool:
         """Whether the clutch is held now (a hold message within :attr:`hold_timeout`)."""
-        return self._clock() - self._last_hold < self.hold_timeout
+        return not self._released and self._clock() - self._last_hold < self.hold_timeout
 
     @property
     def clipped(self) -> bool:
@@ -435,7 +466,7 @@ class WebDevice:
         return self._p_from + s * (self._p_to - self._p_from)
 
     def read(self, t: float) -> DeviceState:
-        """The pen at time ``t`` [s]: the (interpolated) handle pose, the clutch bit.
+        """Return the pen at time ``t`` [s]: the (interpolated) handle pose, the clutch bit.
 
         ``t`` is stamped on the sample; the interpolation runs on the wall clock, as the
         browser's messages do.
@@ -444,10 +475,8 @@ class WebDevice:
         with self._lock:
             p = self._position_at(now)
             R = self._R
-        held = now - self._last_hold < self.hold_timeout
-        return DeviceState(
-            t=float(t), position=p, rotation=R, buttons=CLUTCH_BIT if held else 0
-        )
+        held = not self._released and now - self._last_hold < self.hold_timeout
+        return DeviceState(t=float(t), position=p, rotation=R, buttons=CLUTCH_BIT if held else 0)
 
     def write_force(self, t: float, force: np.ndarray) -> None:
         """Keep ``force`` [N] (joystick frame, clipped to :attr:`max_force`) for the view.

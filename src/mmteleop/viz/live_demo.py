@@ -1,4 +1,4 @@
-"""Run a whole session in real time with the browser as master: ``python -m mmteleop.viz.live_demo``.
+"""A whole session in real time with the browser as master (``python -m mmteleop.viz.live_demo``).
 
 One process: a loop thread steps a :class:`~mmteleop.runtime.session.Session` (device
 -> master -> channels -> slave -> plant, simulated robot) on the wall clock at the
@@ -76,9 +76,7 @@ class LiveDemo:
         robot = MobileManipulator(load_robot(self.config.robot_model or None))
         q0 = np.asarray(self.config.q0, float) if self.config.q0 else robot.q_home
         ee0 = robot.fk(q0, m.ee_frame)[:3, 3]
-        self.device = WebDevice(
-            host=host, port=port, anchor=ee0, scale=m.k1, settings=settings
-        )
+        self.device = WebDevice(host=host, port=port, anchor=ee0, scale=m.k1, settings=settings)
         self.session = self._new_session()
         self.view = WebView(
             self.device.server,

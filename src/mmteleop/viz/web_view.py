@@ -17,8 +17,8 @@
   mapped to the world by ``JOYSTICK_TO_ROBOT``), shown only while ``|F| >
   FORCE_THRESHOLD``; :attr:`WebView.force_visible` and :attr:`WebView.history` make that
   state inspectable from Python;
-- a status text: base mode, ``P_a`` (4.8) with a bar against the arm's best 0.026,
-  feedback age and the master's status.
+- a status label above the robot: base mode, ``P_a`` (4.8) and its share of the arm's
+  best 0.026, feedback age, ``|F|`` and the master's status (:attr:`WebView.status_text`).
 
 :meth:`WebView.update` is meant for a view thread at about 30 Hz, never the 1 kHz loop:
 each call queues a few dozen small messages on viser's websocket.
@@ -43,8 +43,10 @@ FORCE_SCALE = 0.1
 #: Force norm [N] above which the arrow shows (0.05 N: a tenth of what a hand notices,
 #: well above the rounding noise of a settled loop).
 FORCE_THRESHOLD = 0.05
-#: Best P_a of this arm (robot.toml [home] note), full scale of the bar.
+#: Best P_a of this arm (robot.toml [home] note), the 100 % of the status label.
 PA_FULL_SCALE = 0.026
+#: Height [m] of the status label above the base frame (over the arm, in view).
+STATUS_HEIGHT = 1.15
 #: How many updates :attr:`WebView.history` keeps.
 HISTORY = 4000
 
@@ -138,12 +140,18 @@ class WebView:
             sc.add_icosphere(f"/robot/joint_{n}", radius=float(r) * 1.1, color=(70, 70, 80))
             for n, r in zip(m.arm.joints, m.arm.link_radius, strict=True)
         ]
-        self._joint_rows = [robot.frame_row(n) - 1 for n in m.arm.joints]  # joint i sits at frame i-1
+        self._joint_rows = [
+            robot.frame_row(n) - 1 for n in m.arm.joints
+        ]  # joint i sits at frame i-1
         if len(cylinder) == 3:
             x, y, r = (float(v) for v in cylinder)
             height = cylinder_height - floor
             sc.add_cylinder(
-                "/scene/cylinder", radius=r, height=height, color=(200, 60, 60), opacity=0.8,
+                "/scene/cylinder",
+                radius=r,
+                height=height,
+                color=(200, 60, 60),
+                opacity=0.8,
                 position=(x, y, floor + height / 2.0),
             )
         self.measured = sc.add_frame("/ee/measured", axes_length=0.12, axes_radius=0.008)
@@ -152,12 +160,24 @@ class WebView:
         )
         self.desired.visible = False
         self.arrow = sc.add_arrows(
-            "/force", points=np.zeros((1, 2, 3)), colors=(255, 40, 200),
-            shaft_radius=0.012, head_radius=0.03, head_length=0.05, visible=False,
+            "/force",
+            points=np.zeros((1, 2, 3)),
+            colors=(255, 40, 200),
+            shaft_radius=0.012,
+            head_radius=0.03,
+            head_length=0.05,
+            visible=False,
         )
-        gui = server.gui
-        self.status = gui.add_markdown("**waiting for the robot**")
-        self.pa_bar = gui.add_progress_bar(0.0, color="green")
+        # The status is a scene label, not GUI markdown: updating a GUI element at the
+        # view rate re-renders the control panel, which stops the clutch button's hold
+        # timers in the page (measured: one hold message, then none).
+        self.status = sc.add_label(
+            "/status",
+            "waiting for the robot",
+            position=(0.0, 0.0, STATUS_HEIGHT),
+            anchor="bottom-center",
+        )
+        self.status_text = ""
 
     # ------------------------------------------------------------------ drawing
 
@@ -222,13 +242,15 @@ class WebView:
                         self.arrow.points = np.stack([origin, tip])[None].astype(np.float32)
                 mode = "moving base" if fb.base_moving else "fixed base"
                 pa = float(fb.manipulability)
-                self.pa_bar.value = float(np.clip(100.0 * pa / PA_FULL_SCALE, 0.0, 100.0))
                 status = "-" if master_output is None else master_output.status
-                self.status.content = (
-                    f"**Base:** {mode}  \n**P_a:** {pa:.4f}  \n"
-                    f"**Feedback age:** {age * 1000:.0f} ms  \n"
-                    f"**|F|:** {fnorm:.2f} N  \n**Master:** {status}"
+                text = (
+                    f"{mode} | P_a {pa:.4f} ({100.0 * pa / PA_FULL_SCALE:.0f} % of best) | "
+                    f"feedback age {age * 1000:.0f} ms | |F| {fnorm:.2f} N | {status}"
                 )
+                self.status.position = (float(fb.q[0]), float(fb.q[1]), STATUS_HEIGHT)
+                if text != self.status_text:
+                    self.status.text = text
+                    self.status_text = text
             self.arrow.visible = visible
         sample = ViewSample(float(t), visible, fnorm, float(np.linalg.norm(err)), clutch)
         with self._lock:
