@@ -322,7 +322,7 @@ def _wait(cond, timeout=2.0):
     return cond()
 
 
-def _drag(page, start, end, steps=6, pause=0.02):
+def _drag(page, start, end, steps=6, pause=0.02, shot=None):
     page.mouse.move(*start)
     time.sleep(0.3)  # let the page see the hover before the press (slow software GL)
     page.mouse.down()
@@ -330,6 +330,8 @@ def _drag(page, start, end, steps=6, pause=0.02):
     for s in np.linspace(0.0, 1.0, steps + 1)[1:]:
         page.mouse.move(*(start + (end - start) * s))
         time.sleep(pause)
+    if shot is not None:  # while the handle is still held: the error is large
+        page.screenshot(path=str(shot))
     page.mouse.up()
 
 
@@ -414,10 +416,8 @@ def test_browser_master_end_to_end():
             # then the z arrow up 0.15 m
             up = np.array([0.0, 0.0, 0.15])
             start = dev.handle_position + [0, 0, grab]
-            _drag(page, px(start), px(start + up))
+            _drag(page, px(start), px(start + up), shot=ARTIFACTS / "web_drag.png")
             print(f"[e2e] second drag done t={time.monotonic() - T0:.1f}s")
-            page.screenshot(path=str(ARTIFACTS / "web_drag.png"))  # force arrow showing
-            print(f"[e2e] screenshot t={time.monotonic() - T0:.1f}s")
             # k3 = 2 through 0.2 s of delay settles in ~2.5 s; wait for it (a slow machine
             # may run the loop behind the wall clock)
             dt = cfg.rates.physics_dt
@@ -535,3 +535,13 @@ def test_live_settings_reach_the_running_session_and_reset_rebuilds_it():
         demo.stop()
         time.sleep(0.3)
         demo.device.close()  # idempotent: run() closes it too
+
+
+def test_box_edges_are_the_twelve_edges_of_the_box():
+    from mmteleop.devices.web import box_edges
+
+    e = box_edges(np.array([0.35, 0.8, 0.6]))
+    assert e.shape == (12, 2, 3)
+    lengths = np.sort(np.linalg.norm(e[:, 1] - e[:, 0], axis=1))
+    np.testing.assert_allclose(lengths, np.repeat([0.35, 0.6, 0.8], 4))
+    np.testing.assert_allclose(np.abs(e).max(axis=(0, 1)), [0.175, 0.4, 0.3])

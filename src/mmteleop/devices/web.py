@@ -144,6 +144,19 @@ def pen_box_in_scene(workspace: object, scale: float) -> np.ndarray:
     return np.abs(JOYSTICK_TO_ROBOT) @ np.asarray(workspace, dtype=float) * scale
 
 
+def box_edges(extent: np.ndarray) -> np.ndarray:
+    """Return the 12 edges (12, 2, 3) of a box of ``extent`` (3,) [m] centred at the origin."""
+    h = 0.5 * np.asarray(extent, dtype=float)
+    corners = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)]) * h
+    edges = [
+        (a, b)
+        for a in range(8)
+        for b in range(a + 1, 8)
+        if np.count_nonzero(corners[a] != corners[b]) == 1
+    ]
+    return np.array([[corners[a], corners[b]] for a, b in edges])
+
+
 @dataclass(frozen=True)
 class LiveSettings:
     """What the operator can change on the page while the loop runs.
@@ -339,11 +352,11 @@ class WebDevice:
     def _build_gui(self) -> None:
         srv = self.server
         box = pen_box_in_scene(self.workspace, self.scale)
-        self.box_handle = srv.scene.add_box(
+        self.box_handle = srv.scene.add_line_segments(
             "/master/workspace",
-            dimensions=tuple(box),
-            color=(90, 140, 220),
-            wireframe=True,
+            points=box_edges(box),
+            colors=(90, 140, 220),
+            thickness=0.004,
             position=tuple(self.anchor),
         )
         self.handle = srv.scene.add_transform_controls(

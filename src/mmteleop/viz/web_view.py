@@ -17,7 +17,7 @@
   mapped to the world by ``JOYSTICK_TO_ROBOT``), shown only while ``|F| >
   FORCE_THRESHOLD``; :attr:`WebView.force_visible` and :attr:`WebView.history` make that
   state inspectable from Python;
-- a status label above the robot: base mode, ``P_a`` (4.8) and its share of the arm's
+- a status label above the end-effector: base mode, ``P_a`` (4.8) and its share of the arm's
   best 0.026, feedback age, ``|F|`` and the master's status (:attr:`WebView.status_text`).
 
 :meth:`WebView.update` is meant for a view thread at about 30 Hz, never the 1 kHz loop:
@@ -38,15 +38,16 @@ from mmteleop.control.master import JOYSTICK_TO_ROBOT
 from mmteleop.kinematics import MobileManipulator
 from mmteleop.model.layout import quat_wxyz
 
-#: Force arrow length per newton [m/N].
-FORCE_SCALE = 0.1
+#: Force arrow length per newton [m/N]: the Omni's 3.3 N peak draws 0.83 m, 0.2 N still
+#: clears the handle's centre.
+FORCE_SCALE = 0.25
 #: Force norm [N] above which the arrow shows (0.05 N: a tenth of what a hand notices,
 #: well above the rounding noise of a settled loop).
 FORCE_THRESHOLD = 0.05
 #: Best P_a of this arm (robot.toml [home] note), the 100 % of the status label.
 PA_FULL_SCALE = 0.026
-#: Height [m] of the status label above the base frame (over the arm, in view).
-STATUS_HEIGHT = 1.15
+#: Height [m] of the status label above the delivered end-effector (in view with it).
+STATUS_HEIGHT = 0.45
 #: How many updates :attr:`WebView.history` keeps.
 HISTORY = 4000
 
@@ -244,10 +245,11 @@ class WebView:
                 pa = float(fb.manipulability)
                 status = "-" if master_output is None else master_output.status
                 text = (
-                    f"{mode} | P_a {pa:.4f} ({100.0 * pa / PA_FULL_SCALE:.0f} % of best) | "
+                    f"{mode} | P_a {pa:.4f} ({100.0 * pa / PA_FULL_SCALE:.0f} % of best)\n"
                     f"feedback age {age * 1000:.0f} ms | |F| {fnorm:.2f} N | {status}"
                 )
-                self.status.position = (float(fb.q[0]), float(fb.q[1]), STATUS_HEIGHT)
+                if T.shape == (4, 4) and np.isfinite(T).all():
+                    self.status.position = tuple(T[:3, 3] + [0.0, 0.0, STATUS_HEIGHT])
                 if text != self.status_text:
                     self.status.text = text
                     self.status_text = text
