@@ -340,7 +340,7 @@ def test_browser_master_end_to_end():
     """Chromium loads the page, holds the clutch key, drags the handle up and back with
     the mouse; the simulated robot's ee follows by the handle's displacement (scale = k1,
     frame world), the force arrow shows while the error is large; every request stays on
-    this machine; the GUI clutch button works by pointer too."""
+    this machine; the GUI clutch button works by pointer too, and Reset resets."""
     if not os.path.exists(CHROMIUM) or shutil.which(CHROMIUM) is None:
         pytest.skip(f"no browser at {CHROMIUM}: apt-get install chromium")
     sync_api = pytest.importorskip(
@@ -449,11 +449,26 @@ def test_browser_master_end_to_end():
             time.sleep(0.3)
             page.mouse.up()
             button_released = _wait(lambda: not dev.clutch_held, 0.4)
+            # the Reset button rebuilds the session and puts the handle home
+            run_session = demo.session
+            reset_id = dev.reset_button._impl.uuid
+            page.click(f"[id='{reset_id}']", timeout=10_000)
+            reset_done = _wait(lambda: demo.resets == 1, 5.0)
+            handle_home = np.allclose(dev.handle_position, anchor)
+            # the frame selector: open the dropdown, pick "base"
+            page.click("input[value='world']", timeout=10_000)
+            page.get_by_role("option", name="base").click(timeout=10_000)
+            frame_set = _wait(
+                lambda: dev.settings.value.frame == demo.session.master.config.frame == "base",
+                5.0,
+            )
             browser.close()
     finally:
         demo.stop()
         runner.join(timeout=5)
-    data = demo.session.recorder.arrays()
+    data = run_session.recorder.arrays()
+    assert reset_done and demo.session is not run_session and handle_home
+    assert frame_set, "the frame selector did not reach the running master"
 
     # every request went to this machine: the page needs no internet
     local = (
