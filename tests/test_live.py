@@ -453,3 +453,36 @@ def test_omni_master_writes_the_force_every_cycle(monkeypatch) -> None:  # type:
     assert len(sent) == fake.ticks > 500
     assert np.linalg.norm(sent, axis=1).max() == pytest.approx(peak, rel=0.05)
     assert stats["slave"]["commands"]["accepted"] == m["commands"]["sent"]
+
+
+def test_teleop_with_the_web_device_serves_the_page_and_draws_the_robot(tmp_path: Path) -> None:
+    pytest.importorskip("viser", reason="the browser device needs the [live] extra: pip install -e '.[live]'")
+    import urllib.request
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        web_port = s.getsockname()[1]
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        zport = s.getsockname()[1]
+    p = subprocess.Popen(
+        [sys.executable, "-m", "mmteleop", "teleop", "--device", "web", "--web-port", str(web_port),
+         "--endpoint", f"tcp/127.0.0.1:{zport}", "--duration", "12"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        deadline = time.monotonic() + 40
+        page = None
+        while time.monotonic() < deadline and page is None:
+            try:
+                with urllib.request.urlopen(f"http://127.0.0.1:{web_port}/", timeout=2) as r:
+                    page = r.read().decode()
+            except OSError:
+                time.sleep(0.3)
+        assert page is not None and "<html" in page.lower()
+        out, err = p.communicate(timeout=60)
+    finally:
+        p.kill()
+    assert p.returncode == 0, err
+    assert f"open http://127.0.0.1:{web_port} in a browser" in out
+    assert "master: commands sent" in out + err

@@ -334,6 +334,7 @@ class WebDevice:
         self.closed = False
         self.handle_position = a.copy()
         self._own_server = server is None
+        self._host = host
         self.server = server if server is not None else self._start_server(host, port)
         self._build_gui()
 
@@ -443,6 +444,11 @@ class WebDevice:
         """Ask the loop for a reset (:meth:`take_reset`) and put the handle home."""
         self._reset = True
         self.recentre()
+
+    @property
+    def url(self) -> str:
+        """Address of the page."""
+        return f"http://{self._host}:{self.server.get_port()}"
 
     def recentre(self) -> None:
         """Move the handle (in the page and here) back to its anchor, unrotated."""

@@ -31,7 +31,7 @@ import importlib
 import math
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, Literal
 
@@ -97,7 +97,22 @@ def open_device(kind: str, config: RunConfig, web_port: int | None = None) -> De
             web_device = module.WebDevice
         except ImportError as e:  # ModuleNotFoundError, or the module lacks WebDevice
             raise DeviceUnavailableError("web", MSG_WEB_MISSING.format(error=e)) from None
-        return web_device() if web_port is None else web_device(port=web_port)  # type: ignore[no-any-return]
+        from mmteleop.devices.web import LiveSettings
+        from mmteleop.kinematics import MobileManipulator
+        from mmteleop.model import load_robot
+
+        m = config.master
+        robot = MobileManipulator(load_robot(config.robot_model or None))
+        q0 = np.asarray(config.q0, float) if config.q0 else robot.q_home
+        kwargs: dict[str, Any] = {
+            # the handle rests on the end-effector's start, so it previews the goal
+            "anchor": robot.fk(q0, m.ee_frame)[:3, 3],
+            "scale": m.k1,
+            "settings": LiveSettings(frame=m.frame, delay=config.link.channel.delay, k3=m.k3, k4=m.k4),
+        }
+        if web_port is not None:
+            kwargs["port"] = web_port
+        return web_device(**kwargs)  # type: ignore[no-any-return]
     raise ConfigError("--device", MSG_DEVICE.format(kinds=list(DEVICE_KINDS), value=kind))
 
 
@@ -151,6 +166,22 @@ class MasterProcess:
         self.stop = StopFlag()
         # devices that watch the robot (a simulated operator, the web page) get the feedback
         self._observe = getattr(device, "observe", None)
+        # the browser device: draw the robot on its page and take its live settings
+        self._view = None
+        self._settings_changed = False
+        if hasattr(device, "server") and hasattr(device, "settings"):
+            from mmteleop.kinematics import MobileManipulator
+            from mmteleop.model import load_robot
+            from mmteleop.viz.web_view import WebView
+
+            self._view = WebView(
+                device.server,
+                MobileManipulator(load_robot(config.robot_model or None)),
+                cylinder=config.scene.cylinder,
+                cylinder_height=config.scene.cylinder_height,
+                handle_position=lambda: device.handle_position,
+            )
+            device.settings.on_change(lambda old, new: setattr(self, "_settings_changed", True))
         self._t_dev0 = 0.0
         self.force_writes = 0
         self.clutch_ticks = 0
@@ -176,6 +207,21 @@ class MasterProcess:
         self.last_status = out.status
         if out.status.startswith("hold"):
             self.hold_ticks += 1
+        if self._view is not None:
+            self._web_tick(k, t, fb, out)
+
+    def _web_tick(self, k: int, t: float, fb: Any, out: Any) -> None:
+        """Page updates at about 30 Hz; gains and frame from the page between periods."""
+        if self._settings_changed:
+            self._settings_changed = False
+            s = self.device.settings.value  # type: ignore[attr-defined]
+            # a new controller: the clutch session restarts, the robot is never jerked
+            self.master = MasterController(replace(self.config.master, frame=s.frame, k3=s.k3, k4=s.k4))
+        if self.device.take_reset():  # type: ignore[attr-defined]
+            self.master.reset()
+            self.device.recentre()  # type: ignore[attr-defined]
+        if k % 33 == 0:
+            self._view.update(fb, out, t)  # type: ignore[union-attr]
 
     def run(self) -> dict[str, Any]:
         """Connect, run until stopped, release the robot; returns the statistics.
