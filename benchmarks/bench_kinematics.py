@@ -32,8 +32,10 @@ def main() -> None:
         "P (base moving) + gradient": lambda: mm.manipulability_and_gradient(q(), "P", base_moving=True),
         "w5 (base moving) + gradient": lambda: mm.manipulability_and_gradient(q(), "w5", base_moving=True),
     }
-    print(f"mmteleop kinematics benchmark on {platform.processor() or platform.machine()}, "
-          f"python {platform.python_version()}")
+    print(
+        f"mmteleop kinematics benchmark on {platform.processor() or platform.machine()}, "
+        f"python {platform.python_version()}"
+    )
     print(header())
     for name, fn in cases.items():
         print(row(name, time_calls(fn)))

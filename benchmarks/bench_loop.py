@@ -32,13 +32,10 @@ def main() -> None:
     args = ap.parse_args()
     # compile (or load) every numba kernel before timing, on both plants
     for plant in ("kinematic", "mujoco"):
-        Session(
-            run_config_from_dict(case_tables(args.case), ["duration=0.05", f"plant.kind={plant}"])
-        ).run()
+        Session(run_config_from_dict(case_tables(args.case), ["duration=0.05", f"plant.kind={plant}"])).run()
     print(f"loop benchmark: {args.case}, 1 kHz master/slave/physics")
-    head = (
-        f"{'plant':<10s} {'sim [s]':>8s} {'wall [s]':>9s} {'RTF':>7s} {'RTF cpu':>8s}  "
-        + " ".join(f"{p:>8s}" for p in (*PARTS, "other", "total"))
+    head = f"{'plant':<10s} {'sim [s]':>8s} {'wall [s]':>9s} {'RTF':>7s} {'RTF cpu':>8s}  " + " ".join(
+        f"{p:>8s}" for p in (*PARTS, "other", "total")
     )
     print(head + "   [us per tick]")
     for plant in ("kinematic", "mujoco"):

@@ -69,9 +69,7 @@ def main() -> None:
             bare[i] = time_calls(lambda m=m, d=d, n=n: mujoco.mj_step(m, d, n), 1, n)[0]
         rows.append(row(f"mj_step alone, n={n}", bare, cfg.dt))
         rows.append(row(f"MujocoPlant.step, n={n}", plant, cfg.dt))
-        rows.append(
-            f"{'':<34} Python overhead {np.median(plant) - np.median(bare):6.3f} us per step"
-        )
+        rows.append(f"{'':<34} Python overhead {np.median(plant) - np.median(bare):6.3f} us per step")
     for n in (1, 10, 1000):
         kin.reset(robot.q_home)
         kin.step(u, 10)

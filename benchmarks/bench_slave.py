@@ -75,9 +75,7 @@ def pink_stepper():  # type: ignore[no-untyped-def]
         model.upperPositionLimit[k] = m.arm.position_upper[k]
         model.velocityLimit[k] = m.arm.velocity_limit[k]
         model.appendBodyToJoint(jid, pin.Inertia.Random(), pin.SE3.Identity())
-        fixed = pin.SE3(np.eye(3), np.array([0, 0, r.d])) * pin.SE3(
-            np.eye(3), np.array([r.a, 0, 0])
-        )
+        fixed = pin.SE3(np.eye(3), np.array([0, 0, r.d])) * pin.SE3(np.eye(3), np.array([r.a, 0, 0]))
         placement = fixed * pin.SE3(pin.utils.rotate("x", r.alpha), np.zeros(3))
         parent = jid
     model.addFrame(pin.Frame("flange", parent, placement, pin.FrameType.OP_FRAME))

@@ -141,9 +141,7 @@ def main() -> None:
     raw_us: list[float] = []
     mm_us: list[float] = []
     try:
-        with MasterLink(
-            ZenohLinkConfig(robot=robot, endpoint=endpoint, hello_timeout=15.0)
-        ) as master:
+        with MasterLink(ZenohLinkConfig(robot=robot, endpoint=endpoint, hello_timeout=15.0)) as master:
             master.connect()
             raw = master.zenoh_session  # peers do not relay: use the link's own session
             sub = raw.declare_subscriber(f"bench/{robot}/rep")
@@ -190,9 +188,7 @@ def main() -> None:
         f"ratio mmteleop / raw: median {np.median(mm_a) / np.median(raw_a):.2f}x, "
         f"p99 {np.percentile(mm_a, 99) / np.percentile(raw_a, 99):.2f}x  (target <= 1.5x)"
     )
-    print(
-        f"feedback accepted {st.accepted}, missing {st.missing}, dropped {sum(st.dropped.values())}"
-    )
+    print(f"feedback accepted {st.accepted}, missing {st.missing}, dropped {sum(st.dropped.values())}")
 
 
 if __name__ == "__main__":

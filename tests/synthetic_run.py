@@ -38,9 +38,7 @@ def synthetic_columns(
     d = thesis_fixed_base_input(t)
     m = thesis_fixed_base_input(t - delay) * (t >= delay)[:, None]
     e = d - m
-    force = -2.0 * e + ripple * np.sin(2 * np.pi * RIPPLE_HZ * t)[:, None] * np.array(
-        [1.0, 0.5, 0.0]
-    )
+    force = -2.0 * e + ripple * np.sin(2 * np.pi * RIPPLE_HZ * t)[:, None] * np.array([1.0, 0.5, 0.0])
     base = np.zeros(n)
     for i, ts in enumerate(switches):
         base[t >= ts] = 1.0 - (i % 2)

@@ -55,4 +55,7 @@ def test_bad_model_file_is_a_one_line_error(tmp_path):
         text=True,
     )
     assert r.returncode == 2
-    assert r.stderr.strip() == "mmteleop: error: robot model field 'dh': is missing; expected an array of [[dh]] tables"
+    assert (
+        r.stderr.strip()
+        == "mmteleop: error: robot model field 'dh': is missing; expected an array of [[dh]] tables"
+    )

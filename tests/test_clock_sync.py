@@ -69,7 +69,5 @@ def test_corrupt_exchanges_are_refused() -> None:
 
 
 def test_window_must_be_positive() -> None:
-    with pytest.raises(
-        InvalidInputError, match="argument 'window': expected a positive integer; got 0"
-    ):
+    with pytest.raises(InvalidInputError, match="argument 'window': expected a positive integer; got 0"):
         ClockSync(0)

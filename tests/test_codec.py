@@ -40,14 +40,10 @@ others = st.one_of(
     st.builds(Ping, origin=u64),
     st.builds(Pong, ping_seq=u64, t0=floats, t1=floats, answerer=u64),
     st.builds(Hello, session=u64, name=st.text(max_size=30)),
-    st.builds(
-        HelloReply, session=u64, accepted=st.booleans(), holder=u64, reason=st.text(max_size=80)
-    ),
+    st.builds(HelloReply, session=u64, accepted=st.booleans(), holder=u64, reason=st.text(max_size=80)),
     st.builds(Bye, session=u64),
 )
-messages = st.builds(
-    Message, seq=u64, t_send=floats, payload=st.one_of(commands, feedbacks, others)
-)
+messages = st.builds(Message, seq=u64, t_send=floats, payload=st.one_of(commands, feedbacks, others))
 
 
 def same_float(a: float, b: float) -> bool:
@@ -214,15 +210,9 @@ def test_encode_refuses_bad_payloads() -> None:
         match=r"'feedback\.q': expected an array of shape \(10,\); got shape \(9,\)",
     ):
         encode(Message(0, 0.0, feedback(q=np.zeros(9))))
-    with pytest.raises(
-        InvalidInputError, match=r"'command\.twist_ee': expected an array of shape \(6,\)"
-    ):
+    with pytest.raises(InvalidInputError, match=r"'command\.twist_ee': expected an array of shape \(6,\)"):
         encode(Message(0, 0.0, MasterCommand(np.zeros(3), True)))
-    with pytest.raises(
-        InvalidInputError, match=r"'message\.seq': expected an integer in \[0, 2\*\*64\)"
-    ):
+    with pytest.raises(InvalidInputError, match=r"'message\.seq': expected an integer in \[0, 2\*\*64\)"):
         encode(Message(-1, 0.0, MasterCommand(np.zeros(6), True)))
-    with pytest.raises(
-        InvalidInputError, match=r"'message\.payload': expected one of MasterCommand"
-    ):
+    with pytest.raises(InvalidInputError, match=r"'message\.payload': expected one of MasterCommand"):
         encode(Message(0, 0.0, "hello"))

@@ -42,9 +42,7 @@ def test_fixed_base_input_first_piece(t: float) -> None:
 @pytest.mark.parametrize("t", [10.01, 11.0, 11.99])
 def test_fixed_base_input_second_piece(t: float) -> None:
     c = np.cos(np.pi * t / 6)
-    np.testing.assert_allclose(
-        thesis_input_fixed_base(t), MM * np.array([0, 35 * (c - 1), 10 * (1 - c)])
-    )
+    np.testing.assert_allclose(thesis_input_fixed_base(t), MM * np.array([0, 35 * (c - 1), 10 * (1 - c)]))
 
 
 @pytest.mark.parametrize("t", [0.0, 3.3, 10.0, 10.5, 11.9])
@@ -253,9 +251,7 @@ def test_missing_libhd_shared_object_raises_clear_error(monkeypatch) -> None:
 
 def test_device_that_does_not_initialise(fake_hd) -> None:
     fake_hd.init_ok = False
-    with pytest.raises(
-        DeviceUnavailableError, match="could not initialise device 'Default Device'"
-    ):
+    with pytest.raises(DeviceUnavailableError, match="could not initialise device 'Default Device'"):
         PhantomOmni()
 
 

@@ -119,14 +119,19 @@ def test_parse_cases():
     [
         (["experiments", "--cases", "9"], "mmteleop: error: configuration '--cases': unknown case '9'"),
         (["experiments", "--set", "master.k9=1"], "mmteleop: error: configuration 'master.k9': unknown key"),
-        (["experiments", "--set", "master.k3=abc"], "mmteleop: error: configuration 'master.k3': expected a finite number"),
+        (
+            ["experiments", "--set", "master.k3=abc"],
+            "mmteleop: error: configuration 'master.k3': expected a finite number",
+        ),
         (["experiments", "--out", "/proc/nope/x"], "mmteleop: error: configuration '--out': cannot write to"),
         (["run", "case9"], "mmteleop: error: configuration 'case': unknown case 'case9'"),
     ],
 )
 def test_bad_input_stops_with_one_line_before_anything_runs(argv, message, tmp_path):
     t0 = time.perf_counter()
-    r = subprocess.run([sys.executable, "-m", "mmteleop", *argv], capture_output=True, text=True, cwd=tmp_path)
+    r = subprocess.run(
+        [sys.executable, "-m", "mmteleop", *argv], capture_output=True, text=True, cwd=tmp_path
+    )
     assert r.returncode == 2
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith(message), r.stderr

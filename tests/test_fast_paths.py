@@ -34,16 +34,10 @@ def test_maker_builds_the_same_frozen_object() -> None:
     a = make(q, T, True, 0.2, 0.5, "ok")
     b = SlaveFeedback(q, T, True, 0.2, 0.5, "ok")
     assert type(a) is SlaveFeedback
-    assert [getattr(a, f.name) is getattr(b, f.name) for f in dataclasses.fields(b)][:4] == [
-        True
-    ] * 4
+    assert [getattr(a, f.name) is getattr(b, f.name) for f in dataclasses.fields(b)][:4] == [True] * 4
     assert a.command_age == 0.5 and a.status == "ok" and a.extra == {}
     c = make(q, T, False, 0.1)  # defaults and a fresh default_factory value
-    assert (
-        c.command_age == float("inf")
-        and c.status == "ok"
-        and c.extra is not make(q, T, False, 0.1).extra
-    )
+    assert c.command_age == float("inf") and c.status == "ok" and c.extra is not make(q, T, False, 0.1).extra
     with pytest.raises(dataclasses.FrozenInstanceError):
         a.status = "changed"  # type: ignore[misc]
 
@@ -69,9 +63,7 @@ def test_closed_form_scripted_device_matches_the_generic_path(inp, home) -> None
     plain = ScriptedDevice(lambda t: inp(t), home_angles=home, clutch=lambda t: t >= 0.5)
     assert fast._closed_form is not None and plain._closed_form is None
     # piece boundaries (0, 10, 12 s) and their neighbours within the velocity step
-    ts = np.concatenate(
-        [np.arange(-0.02, 12.5, 0.0137), [0.0, 1e-6, 10.0, 10.0 + 1e-6, 12.0 - 1e-6, 12.0]]
-    )
+    ts = np.concatenate([np.arange(-0.02, 12.5, 0.0137), [0.0, 1e-6, 10.0, 10.0 + 1e-6, 12.0 - 1e-6, 12.0]])
     for t in ts:
         a, b = fast.read(t), plain.read(t)
         # the same libm sines and BLAS product: equal (a tolerance of round-off only in
@@ -120,9 +112,7 @@ def test_delay_line_uses_the_seeded_stream_in_order(policy: str) -> None:
 def test_master_checks_keep_their_order() -> None:
     """A rotation numpy cannot convert: the earlier position hold wins, else it raises."""
     ctrl = MasterController()
-    bad_pos = DeviceState(
-        t=0.0, position=np.array([np.nan, 0, 0]), rotation="x", buttons=CLUTCH_BIT
-    )  # type: ignore[arg-type]
+    bad_pos = DeviceState(t=0.0, position=np.array([np.nan, 0, 0]), rotation="x", buttons=CLUTCH_BIT)  # type: ignore[arg-type]
     assert ctrl.step(0.0, bad_pos, None).status == HOLD_POSITION
     good_pos = DeviceState(t=0.0, position=np.zeros(3), rotation="x", buttons=CLUTCH_BIT)  # type: ignore[arg-type]
     with pytest.raises(ValueError):
@@ -153,9 +143,7 @@ def test_master_feedback_q_that_does_not_convert_raises_where_it_is_reached() ->
         Message(
             0,
             0.0,
-            SlaveFeedback(
-                q="x", T_world_ee=np.full((4, 4), np.nan), base_moving=False, manipulability=0.1
-            ),
+            SlaveFeedback(q="x", T_world_ee=np.full((4, 4), np.nan), base_moving=False, manipulability=0.1),
         ),
         0.0,
     )  # type: ignore[arg-type]

@@ -41,9 +41,7 @@ def test_deviation_force_figure(cols):
     dev_axes = [a for a in fig.axes if a.get_ylabel().startswith("deviation")]
     force_axes = [a for a in fig.axes if a.get_ylabel().startswith("force")]
     assert len(dev_axes) == len(force_axes) == 3
-    np.testing.assert_allclose(
-        dev_axes[1].get_lines()[0].get_ydata(), cols["error"][:, 1], atol=1e-15
-    )
+    np.testing.assert_allclose(dev_axes[1].get_lines()[0].get_ydata(), cols["error"][:, 1], atol=1e-15)
     np.testing.assert_array_equal(force_axes[2].get_lines()[0].get_ydata(), cols["force"][:, 2])
     # The base moves from 1.0 s to 2.5 s: one shaded span per deviation axis.
     assert all(len(a.patches) == 1 for a in dev_axes)

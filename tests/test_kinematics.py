@@ -5,9 +5,9 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 import pytest
-
 from conftest import random_configurations
 from helpers import assert_close, central_difference
+
 from mmteleop.errors import InvalidInputError, MMTeleopError
 from mmteleop.kinematics import MEASURES, MobileManipulator, nonholonomic_M
 from mmteleop.model.mjcf import mjcf_string
@@ -70,7 +70,7 @@ def test_jacobian_matches_finite_differences_of_fk(mm):
         T0 = mm.fk(q)
         Jv = central_difference(lambda x: mm.fk(x)[:3, 3], q)
         # angular: omega such that R(q + dq) = exp([omega]) R(q), world frame
-        Jw = central_difference(lambda x: _rotvec_of(mm.fk(x)[:3, :3] @ T0[:3, :3].T), q)
+        Jw = central_difference(lambda x, R0=T0[:3, :3]: _rotvec_of(mm.fk(x)[:3, :3] @ R0.T), q)
         assert_close(mm.jacobian(q)[:3], Jv, 1e-7, "linear part")
         assert_close(mm.jacobian(q)[3:], Jw, 1e-7, "angular part")
 

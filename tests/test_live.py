@@ -114,9 +114,7 @@ def test_link_configs_put_the_run_delay_on_the_right_side() -> None:
 
 def test_omni_needs_the_servo_period_and_without_libhd_suggests_web(capsys) -> None:  # type: ignore[no-untyped-def]
     slow = RunConfig(rates=RatesConfig(master_period=0.002, slave_period=0.002, log_period=0.002))
-    with pytest.raises(
-        ConfigError, match=r"'rates.master_period'.*servo period 0.001 s.*got 0.002"
-    ):
+    with pytest.raises(ConfigError, match=r"'rates.master_period'.*servo period 0.001 s.*got 0.002"):
         open_device("omni", slow)
     if importlib.util.find_spec("pyOpenHaptics") is None:
         with pytest.raises(DeviceUnavailableError, match="OpenHaptics"):
@@ -127,9 +125,7 @@ def test_omni_needs_the_servo_period_and_without_libhd_suggests_web(capsys) -> N
         assert "--device web" in err[0]
 
 
-@pytest.mark.skipif(
-    importlib.util.find_spec("mmteleop.devices.web") is not None, reason="web device present"
-)
+@pytest.mark.skipif(importlib.util.find_spec("mmteleop.devices.web") is not None, reason="web device present")
 def test_web_device_missing_is_one_line(capsys) -> None:  # type: ignore[no-untyped-def]
     assert main(["teleop", "--endpoint", f"tcp/127.0.0.1:{free_port()}"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
@@ -174,9 +170,7 @@ class Procs:
         argv += ["--robot", self.robot, *args]
         if name:
             argv += ["--name", name]
-        p = subprocess.Popen(
-            argv, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
-        )
+        p = subprocess.Popen(argv, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         self.all.append(p)
         return p
 
@@ -222,9 +216,7 @@ def test_two_processes_1khz_for_30s_lose_nothing(procs: Procs) -> None:
     tmp = procs.tmp
     slave = procs.start("slave", "--stats", str(tmp / "s.json"), "--ready-file", str(tmp / "s.rdy"))
     wait_file(tmp / "s.rdy", slave)
-    master = procs.start(
-        "master", "--device", "scripted", "--duration", "30", "--stats", str(tmp / "m.json")
-    )
+    master = procs.start("master", "--device", "scripted", "--duration", "30", "--stats", str(tmp / "m.json"))
     rc, err = finish(master, 60)
     assert rc == 0, err
     slave_err = stop_slave(slave)
@@ -260,9 +252,7 @@ def test_killed_master_stops_the_robot_refuses_a_second_and_a_new_one_does_not_j
         "--ready-file", str(tmp / "s.rdy"),
     )  # fmt: skip
     wait_file(tmp / "s.rdy", slave)
-    alice = procs.start(
-        "master", "--device", "scripted", "--ready-file", str(tmp / "a.rdy"), name="alice"
-    )
+    alice = procs.start("master", "--device", "scripted", "--ready-file", str(tmp / "a.rdy"), name="alice")
     wait_file(tmp / "a.rdy", alice)
 
     # Bad input: a second master while alice holds the robot.

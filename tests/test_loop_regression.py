@@ -33,9 +33,7 @@ def test_loop_matches_reference_time_series(case: str) -> None:
     assert sorted(got) == sorted(ref)
     for name, want in ref.items():
         assert got[name].shape == want.shape, name
-        np.testing.assert_allclose(
-            got[name], want, rtol=0.0, atol=1e-9, equal_nan=True, err_msg=name
-        )
+        np.testing.assert_allclose(got[name], want, rtol=0.0, atol=1e-9, equal_nan=True, err_msg=name)
     # the reference really moves: a motion of centimetres, forces, ages of about 1 s
     assert np.ptp(ref["ee_pos"][:, 0]) > 0.05
     assert np.nanmax(np.abs(ref["force"])) > 0.01

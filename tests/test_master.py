@@ -128,9 +128,7 @@ def test_force_proportional_to_error_when_still(seed: int, scale: float, frame: 
         ctrl = MasterController(MasterConfig(frame=frame, max_force=1e6))
         ctrl.step(0.0, state(0.0, pp0, Rp), feedback(pose(np.zeros(3), Re)))
         for k in range(1, 30):  # hold the pen at pp long past the velocity window
-            out = ctrl.step(
-                k * DT + 1.0, state(k * DT + 1.0, pp, Rp), feedback(pose(s * offset, Re))
-            )
+            out = ctrl.step(k * DT + 1.0, state(k * DT + 1.0, pp, Rp), feedback(pose(s * offset, Re)))
         np.testing.assert_array_equal(out.velocity, np.zeros(3))
         np.testing.assert_allclose(out.force, -ctrl.config.Km * out.epsilon_m, atol=1e-12)
     # eps_m = d - G^T R_we^T offset / k1 is affine in the offset; with the pen at its
@@ -239,18 +237,14 @@ def integrate_ee(T: np.ndarray, twist: np.ndarray, dt: float) -> np.ndarray:
     return T
 
 
-def run_loop(
-    device, cfg: MasterConfig, delay: float, T_end: float, jitter: float = 0.0, dt: float = DT
-):
+def run_loop(device, cfg: MasterConfig, delay: float, T_end: float, jitter: float = 0.0, dt: float = DT):
     ctrl = MasterController(cfg)
     back = DelayLine(ChannelConfig(delay=delay, jitter=jitter, policy="thesis", seed=2))
     T = pose([0.8, 0.1, 1.0], rot(3))
     log = []
     for k in range(int(round(T_end / dt))):
         t = k * dt
-        back.send(
-            t, SlaveFeedback(q=np.zeros(10), T_world_ee=T, base_moving=False, manipulability=0.05)
-        )
+        back.send(t, SlaveFeedback(q=np.zeros(10), T_world_ee=T, base_moving=False, manipulability=0.05))
         out = ctrl.step(t, device.read(t), back.receive(t))
         device.write_force(t, out.force)
         T = integrate_ee(T, out.command.twist_ee, dt)
@@ -272,29 +266,21 @@ def test_still_pen_converges_exponentially_at_rate_k3() -> None:
 
 def test_pen_rotation_is_followed_with_scaling_k2() -> None:
     r = np.array([0.2, -0.1, 0.3])
-    dev = ScriptedDevice(
-        lambda t: np.zeros(3), rotation_change=lambda t: r if t > 0 else np.zeros(3)
-    )
+    dev = ScriptedDevice(lambda t: np.zeros(3), rotation_change=lambda t: r if t > 0 else np.zeros(3))
     cfg = MasterConfig(k2=0.5, k4=3.0)
     ctrl, log = run_loop(dev, cfg, delay=0.0, T_end=4.0)
     T_final = log[-1][2]
     R0 = ctrl.start.R_ee
-    np.testing.assert_allclose(
-        Rotation.from_matrix(R0.T @ T_final[:3, :3]).as_rotvec(), 0.5 * r, atol=1e-4
-    )
+    np.testing.assert_allclose(Rotation.from_matrix(R0.T @ T_final[:3, :3]).as_rotvec(), 0.5 * r, atol=1e-4)
 
 
-@pytest.mark.parametrize(
-    ("delay", "jitter", "k3"), [(0.0, 0.0, 2.0), (1.0, 0.0, 0.5), (0.5, 0.5, 0.5)]
-)
+@pytest.mark.parametrize(("delay", "jitter", "k3"), [(0.0, 0.0, 2.0), (1.0, 0.0, 0.5), (0.5, 0.5, 0.5)])
 def test_thesis_input_tracked_and_settles(delay, jitter, k3) -> None:
     """Cases 1-3 with a perfect slave: settles at the input's rest value (zero change)."""
     dev = ScriptedDevice(thesis_input_fixed_base)
     cfg = MasterConfig(k3=k3, k4=k3 * 1.5)
     # 5 ms steps: the thesis' slave runs well below the 1 kHz master; keeps the test fast.
-    ctrl, log = run_loop(
-        dev, cfg, delay=delay, T_end=18.0 if delay == 0 else 24.0, jitter=jitter, dt=5e-3
-    )
+    ctrl, log = run_loop(dev, cfg, delay=delay, T_end=18.0 if delay == 0 else 24.0, jitter=jitter, dt=5e-3)
     final = log[-1][1]
     assert np.linalg.norm(final.error) < 0.01
     peak = max(np.linalg.norm(o.measured_change) for _, o, _ in log)
@@ -413,9 +399,7 @@ def test_bad_config(table, key, text) -> None:
 
 @settings(max_examples=200, deadline=None)
 @given(
-    axis=st.lists(st.floats(-1, 1), min_size=3, max_size=3).filter(
-        lambda a: np.linalg.norm(a) > 1e-3
-    ),
+    axis=st.lists(st.floats(-1, 1), min_size=3, max_size=3).filter(lambda a: np.linalg.norm(a) > 1e-3),
     angle=st.one_of(st.floats(0.0, np.pi), st.floats(np.pi - 1e-6, np.pi), st.floats(0.0, 1e-7)),
 )
 def test_rotation_vector_matches_scipy(axis, angle) -> None:

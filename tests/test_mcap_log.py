@@ -100,15 +100,11 @@ def test_decoded_values_equal_the_input_with_mcap_ros2(run):
     np.testing.assert_array_equal(arm.velocity, cols["u_meas"][i, 2:])
     base = msgs["/base/joint_states"][i].ros_msg
     q, u = cols["q"][i], cols["u_meas"][i]
-    np.testing.assert_allclose(
-        base.velocity, [u[0] * np.cos(q[2]), u[0] * np.sin(q[2]), u[1]], rtol=1e-15
-    )
+    np.testing.assert_allclose(base.velocity, [u[0] * np.cos(q[2]), u[0] * np.sin(q[2]), u[1]], rtol=1e-15)
     f = msgs["/master/force"][i].ros_msg.wrench
     np.testing.assert_array_equal([f.force.x, f.force.y, f.force.z], cols["force"][i])
     tw = msgs["/master/twist"][i].ros_msg.twist
-    np.testing.assert_array_equal(
-        [tw.linear.x, tw.linear.y, tw.linear.z], cols["twist_master"][i, :3]
-    )
+    np.testing.assert_array_equal([tw.linear.x, tw.linear.y, tw.linear.z], cols["twist_master"][i, :3])
     st = msgs["/teleop/status"][i].ros_msg
     assert st.clutch is True and st.manipulability == cols["manipulability"][i]
     assert st.active_limits == int(cols["active_limits"][i])
@@ -159,9 +155,7 @@ def test_write_row_streams_a_subset_of_columns(tmp_path):
 
 def test_bad_rows_are_refused(tmp_path):
     with McapLogger(tmp_path / "b.mcap", joint_names=NAMES) as log:
-        with pytest.raises(
-            InvalidInputError, match="argument 'force': expected 3 values per row; got 2"
-        ):
+        with pytest.raises(InvalidInputError, match="argument 'force': expected 3 values per row; got 2"):
             log.write_row({"t": 0.0, "force": [1.0, 2.0]})
         with pytest.raises(InvalidInputError, match="argument 'row': expected a mapping with 't'"):
             log.write_row({"force": [1.0, 2.0, 3.0]})

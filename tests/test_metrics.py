@@ -96,9 +96,7 @@ def test_overshoot_of_an_underdamped_second_order_step():
     t = _t(20.0)
     s = np.clip(t - t_stop, 0.0, None)
     wd = wn * math.sqrt(1 - zeta**2)
-    step = 1 - np.exp(-zeta * wn * s) * (
-        np.cos(wd * s) + zeta / math.sqrt(1 - zeta**2) * np.sin(wd * s)
-    )
+    step = 1 - np.exp(-zeta * wn * s) * (np.cos(wd * s) + zeta / math.sqrt(1 - zeta**2) * np.sin(wd * s))
     m = (target * step)[:, None]
     d = np.where(t >= t_stop, target, 0.0)[:, None]
     os, rel = overshoot_after_stop(t, d, m, t_stop, tol=0.001)
@@ -180,9 +178,7 @@ def test_exponentially_converging_error_is_stable_converging():
 
 def test_growing_oscillation_is_unstable_with_the_reason():
     t = _t(22.0)
-    e = (0.01 * np.exp(0.3 * np.clip(t - 12, 0, None)) * np.sin(2 * np.pi * 0.4 * t))[
-        :, None
-    ] * np.ones(3)
+    e = (0.01 * np.exp(0.3 * np.clip(t - 12, 0, None)) * np.sin(2 * np.pi * 0.4 * t))[:, None] * np.ones(3)
     v = _verdict(e, t)
     assert v.stable is False and v.label == "unstable"
     assert v.reason.startswith("error envelope grows at 0.3")

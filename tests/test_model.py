@@ -8,9 +8,9 @@ import tomllib
 import mujoco
 import numpy as np
 import pytest
-
 from conftest import random_configurations
 from helpers import assert_close
+
 from mmteleop.errors import MMTeleopError, ModelError
 from mmteleop.model import default_model_path, load_robot
 from mmteleop.model.mjcf import mjcf_string
@@ -44,15 +44,43 @@ def test_packaged_model_has_the_reference_numbers():
 @pytest.mark.parametrize(
     ("edit", "field", "message"),
     [
-        (lambda t: t.replace("link_mass = [5.99", "link_mass = [-5.99"), "arm.link_mass[0]", "must be positive, got -5.99"),
-        (lambda t: re.sub(r"\nmass = 70.0", "\nmass = \"heavy\"", t), "base.mass", "expected a finite number, got 'heavy'"),
-        (lambda t: re.sub(r"\nvelocity_limit = 1.2 .*", "", t), "base.velocity_limit", "is missing; expected a finite number"),
-        (lambda t: t.replace("effort_limit = [370.0, 370.0, ", "effort_limit = [370.0, "), "arm.effort_limit", "expected 7 entries, got 6"),
-        (lambda t: t.replace('type = "revolute"\na = -0.35', 'type = "spherical"\na = -0.35'), "dh[3].type", "expected one of ('fixed', 'prismatic', 'revolute')"),
+        (
+            lambda t: t.replace("link_mass = [5.99", "link_mass = [-5.99"),
+            "arm.link_mass[0]",
+            "must be positive, got -5.99",
+        ),
+        (
+            lambda t: re.sub(r"\nmass = 70.0", '\nmass = "heavy"', t),
+            "base.mass",
+            "expected a finite number, got 'heavy'",
+        ),
+        (
+            lambda t: re.sub(r"\nvelocity_limit = 1.2 .*", "", t),
+            "base.velocity_limit",
+            "is missing; expected a finite number",
+        ),
+        (
+            lambda t: t.replace("effort_limit = [370.0, 370.0, ", "effort_limit = [370.0, "),
+            "arm.effort_limit",
+            "expected 7 entries, got 6",
+        ),
+        (
+            lambda t: t.replace('type = "revolute"\na = -0.35', 'type = "spherical"\na = -0.35'),
+            "dh[3].type",
+            "expected one of ('fixed', 'prismatic', 'revolute')",
+        ),
         (lambda t: t.replace("d = -0.408", 'd = "long"'), "dh[6].d", "expected a finite number, got 'long'"),
         (lambda t: t.replace("L1 = 0.135", "L1 = 0"), "omni.L1", "must be positive, got 0"),
-        (lambda t: t.replace("q = [0.0, 0.0, 0.0, 0.0, -0.8", "q = [0.0, 0.0, 0.0, 0.0, -2.5"), "home.q[4]", "outside the joint limits [-1.97, 1.97]"),
-        (lambda t: t.replace("position_lower = [-3.1415, -1.97", "position_lower = [-3.1415, 2.5"), "arm.position_lower[1]", "must be below arm.position_upper[1] = 1.97"),
+        (
+            lambda t: t.replace("q = [0.0, 0.0, 0.0, 0.0, -0.8", "q = [0.0, 0.0, 0.0, 0.0, -2.5"),
+            "home.q[4]",
+            "outside the joint limits [-1.97, 1.97]",
+        ),
+        (
+            lambda t: t.replace("position_lower = [-3.1415, -1.97", "position_lower = [-3.1415, 2.5"),
+            "arm.position_lower[1]",
+            "must be below arm.position_upper[1] = 1.97",
+        ),
     ],
 )
 def test_bad_model_fields_are_named(tmp_path, edit, field, message):
@@ -94,7 +122,9 @@ def test_mjcf_carries_limits_masses_and_actuators():
         j = mj.joint(name)
         assert_close(j.range, [m.arm.position_lower[i], m.arm.position_upper[i]], 1e-12, name)
         assert mj.body(name).mass[0] == pytest.approx(m.arm.link_mass[i])
-        assert_close(mj.actuator(name).ctrlrange, [-m.arm.effort_limit[i], m.arm.effort_limit[i]], 1e-12, name)
+        assert_close(
+            mj.actuator(name).ctrlrange, [-m.arm.effort_limit[i], m.arm.effort_limit[i]], 1e-12, name
+        )
     assert mj.body("base_yaw").mass[0] == pytest.approx(m.base.mass)
     assert mj.nu == 10
     assert mj.site("arm_6").id >= 0 and mj.site("flange").id >= 0
@@ -105,7 +135,11 @@ def test_mjcf_carries_limits_masses_and_actuators():
 def test_urdf_kinematics_match(mm):
     text = urdf_string()
     # MuJoCo reads URDF; keep the fixed frames as bodies to look at them.
-    text = text.replace("<robot name=\"seekur_jr_lwa3\">", "<robot name=\"seekur_jr_lwa3\"><mujoco><compiler fusestatic=\"false\"/></mujoco>", 1)
+    text = text.replace(
+        '<robot name="seekur_jr_lwa3">',
+        '<robot name="seekur_jr_lwa3"><mujoco><compiler fusestatic="false"/></mujoco>',
+        1,
+    )
     mj = mujoco.MjModel.from_xml_string(text)
     data = mujoco.MjData(mj)
     assert [mj.joint(i).name for i in range(mj.njnt)] == list(mm.model.joint_names)

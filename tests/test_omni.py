@@ -6,8 +6,8 @@ import dataclasses
 
 import numpy as np
 import pytest
-
 from helpers import assert_close
+
 from mmteleop.errors import InvalidInputError
 from mmteleop.kinematics import omni_pose
 from mmteleop.model import load_robot
@@ -69,7 +69,9 @@ def test_j6_does_not_change_the_pen_frame():
 
 
 def test_bad_angles_are_refused():
-    with pytest.raises(InvalidInputError, match=r"argument 'angles': expected a finite array of shape \(6,\)"):
+    with pytest.raises(
+        InvalidInputError, match=r"argument 'angles': expected a finite array of shape \(6,\)"
+    ):
         omni_pose(np.zeros(5))
     with pytest.raises(InvalidInputError, match="got nan at index 2"):
         omni_pose([0, 0, np.nan, 0, 0, 0])

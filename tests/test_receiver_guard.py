@@ -97,9 +97,7 @@ def test_commands_of_another_master_are_dropped_without_moving_the_numbering() -
 
 
 def test_guard_config_is_checked() -> None:
-    with pytest.raises(
-        ConfigError, match="'future_tolerance': expected a tolerance >= 0 s, got -1.0"
-    ):
+    with pytest.raises(ConfigError, match="'future_tolerance': expected a tolerance >= 0 s, got -1.0"):
         ReceiverGuard(GuardConfig(future_tolerance=-1.0))
 
 

@@ -14,9 +14,7 @@ from mmteleop.experiments.report_data import FIGURES, analyse_run, metrics_confi
 
 @pytest.fixture(scope="module")
 def run_dir(tmp_path_factory):
-    return write_run(
-        tmp_path_factory.mktemp("runs") / "case4", name="case4", duration=14.0, dt=0.002
-    )
+    return write_run(tmp_path_factory.mktemp("runs") / "case4", name="case4", duration=14.0, dt=0.002)
 
 
 def test_analyse_run_writes_metrics_figures_and_mcap(run_dir):
@@ -69,7 +67,5 @@ def test_bad_folder_and_bad_options_are_refused(tmp_path):
         metrics_config({"slave": {"delta_l": 0.05, "delta_h": 0.04}})
     d = write_run(tmp_path / "c", duration=1.0, dt=0.01)
     (d / "config.toml").write_text("name = 'c'\n[scene]\ncylinder = [1, 2]\n")
-    with pytest.raises(
-        ConfigError, match=r"configuration 'scene.cylinder': expected \[x, y, radius\]"
-    ):
+    with pytest.raises(ConfigError, match=r"configuration 'scene.cylinder': expected \[x, y, radius\]"):
         analyse_run(d)

@@ -5,11 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from mmteleop.channel import ChannelConfig, DelayLine
 from mmteleop.devices import DeviceState, ScriptedDevice, thesis_input_fixed_base
 from mmteleop.errors import ConfigError
 from mmteleop.experiments.cases import case_tables
-from mmteleop.runtime.config import RatesConfig, run_config_from_dict
+from mmteleop.runtime.config import run_config_from_dict
 from mmteleop.runtime.session import Session, run_session
 
 PLANTS = ["kinematic", "mujoco"]
@@ -174,7 +173,8 @@ def test_rates_must_be_whole_multiples_of_the_physics_step():
     with pytest.raises(ConfigError) as e:
         run_config_from_dict({"rates": {"master_period": 0.0015}})
     assert str(e.value) == (
-        "configuration 'rates.master_period': must be a whole multiple of rates.physics_dt = 0.001 s, got 0.0015 s"
+        "configuration 'rates.master_period': must be a whole multiple of "
+        "rates.physics_dt = 0.001 s, got 0.0015 s"
     )
 
 

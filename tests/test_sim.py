@@ -140,9 +140,7 @@ def test_anti_windup_limits_overshoot_after_saturation() -> None:
     # A weak drive on joint 1 (20 N m against 2.2 kg m^2): a 2 rad/s step saturates
     # the torque for ~0.2 s; without anti-windup the integral would store ~0.2 rad of
     # error and overshoot by far more than 100 %.
-    arm = dataclasses.replace(
-        ROBOT.arm, effort_limit=np.array([20.0, 370, 176, 176, 41.6, 20.1, 9.6])
-    )
+    arm = dataclasses.replace(ROBOT.arm, effort_limit=np.array([20.0, 370, 176, 176, 41.6, 20.1, 9.6]))
     robot = dataclasses.replace(ROBOT, arm=arm)
     p = MujocoPlant(NO_ARM_ACC, robot)
     u = np.zeros(9)
@@ -280,9 +278,7 @@ def test_kinematic_step_is_m_of_q_times_u() -> None:
 
 def test_kinematic_lag_is_first_order() -> None:
     tau = 0.02
-    p = KinematicPlant(
-        PlantConfig(kind="kinematic", kinematic_lag=tau, arm_acceleration_limited=False)
-    )
+    p = KinematicPlant(PlantConfig(kind="kinematic", kinematic_lag=tau, arm_acceleration_limited=False))
     u = np.zeros(9)
     u[4] = 1.0
     for k in range(1, 101):
@@ -336,9 +332,7 @@ def test_reset_restores_rest_and_repeats_exactly(kind: str) -> None:
 
 
 def test_reset_refuses_bad_q0(mj: MujocoPlant) -> None:
-    with pytest.raises(
-        InvalidInputError, match=r"argument 'q0': expected a finite array of shape \(10,\)"
-    ):
+    with pytest.raises(InvalidInputError, match=r"argument 'q0': expected a finite array of shape \(10,\)"):
         mj.reset(np.zeros(9))
     q = ROBOT.q_home.copy()
     q[4] = 2.5
@@ -452,9 +446,7 @@ def test_config_round_trips_and_refuses_bad_values() -> None:
         PlantConfig(kp=(1.0, 1.0, 0.0, 1.0, 1.0, 1.0, 1.0))
     with pytest.raises(ConfigError, match=r"configuration 'ki\[0\]': must be >= 0"):
         PlantConfig(ki=(-1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0))
-    with pytest.raises(
-        ConfigError, match="configuration 'joint_limit_gain': must be positive and below"
-    ):
+    with pytest.raises(ConfigError, match="configuration 'joint_limit_gain': must be positive and below"):
         PlantConfig(joint_limit_gain=1000.0)
     with pytest.raises(ConfigError, match="configuration 'kinematic_lag'"):
         PlantConfig(kinematic_lag=-1.0)

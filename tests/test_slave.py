@@ -143,7 +143,9 @@ def test_thesis_and_smooth_agree_without_limits_and_null_space() -> None:
 
 @pytest.mark.parametrize("method", METHODS)
 def test_velocity_limit_scales_uniformly(method: str) -> None:
-    ctrl = SlaveController(SlaveConfig(ee_frame="flange", method=method, kappa1=0, kappa2=0, limit_acceleration=False))
+    ctrl = SlaveController(
+        SlaveConfig(ee_frame="flange", method=method, kappa1=0, kappa2=0, limit_acceleration=False)
+    )
     q = MM.q_home
     tw = np.array([3.0, -1.0, 2.0, 0.0, 0.0, 0.0])  # far too fast for 2 rad/s joints
     cmd = ctrl.step(q, tw, 0.001)
@@ -236,9 +238,7 @@ def test_bad_input_raises_before_anything_changes(q, tw, dt, message) -> None:  
     with pytest.raises(InvalidInputError) as e:
         ctrl.step(q, tw, dt)
     assert str(e.value) == message
-    np.testing.assert_array_equal(
-        ctrl.step(good_q, good_tw, 0.01).u, ref.step(good_q, good_tw, 0.01).u
-    )
+    np.testing.assert_array_equal(ctrl.step(good_q, good_tw, 0.01).u, ref.step(good_q, good_tw, 0.01).u)
 
 
 @pytest.mark.parametrize("method", METHODS)
@@ -281,8 +281,8 @@ def test_thesis_singularity_rule_forces_joints_away_from_zero() -> None:
 
 def test_smooth_damps_near_singularity_and_stays_bounded() -> None:
     # thresholds near zero keep the base fixed, so the arm alone meets the singularity
-    cfg = SlaveConfig(ee_frame="flange", 
-        limit_acceleration=False, kappa1=0.0, kappa2=0.0, delta_l=1e-12, delta_h=2e-12
+    cfg = SlaveConfig(
+        ee_frame="flange", limit_acceleration=False, kappa1=0.0, kappa2=0.0, delta_l=1e-12, delta_h=2e-12
     )
     q = MM.q_home.copy()
     q[6] = -0.01

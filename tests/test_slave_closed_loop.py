@@ -78,9 +78,7 @@ def stretch_and_roll(method: str, T: float = 20.0, dt: float = 0.01, **kw):  # t
         ref = ref + np.array([0.1, 0.0, 0.0]) * dt
         log["ee"].append(MM.fk(q)[:3, 3])
         log["ref"].append(ref.copy())
-    return ctrl.config, {
-        k: np.array(v, dtype=object if k == "active" else float) for k, v in log.items()
-    }
+    return ctrl.config, {k: np.array(v, dtype=object if k == "active" else float) for k, v in log.items()}
 
 
 def active_set_changes(active: np.ndarray) -> int:

@@ -117,9 +117,7 @@ def test_rank_tolerance_drops_tiny_singular_values() -> None:
     A[5, 5] = 1e-9  # below 1.19e-7 * 9 * 1
     U, s, Vt = np.linalg.svd(A, full_matrices=False)
     out = np.empty(9)
-    rank = L.solve_with_null(
-        U, s, Vt, np.ones(6), np.zeros(9), 0.0, float(np.finfo(np.float32).eps), out
-    )
+    rank = L.solve_with_null(U, s, Vt, np.ones(6), np.zeros(9), 0.0, float(np.finfo(np.float32).eps), out)
     assert rank == 5
     assert out[5] == 0.0  # no 1e9 gain through the dropped direction
 

@@ -171,9 +171,7 @@ try:
     import viser
 except ImportError:  # the optional extra [live]
     viser = None
-needs_viser = pytest.mark.skipif(
-    viser is None, reason="viser missing: pip install 'mmteleop[live]'"
-)
+needs_viser = pytest.mark.skipif(viser is None, reason="viser missing: pip install 'mmteleop[live]'")
 
 
 class FakeClock:
@@ -343,9 +341,7 @@ def test_browser_master_end_to_end():
     this machine; the GUI clutch button works by pointer too, and Reset resets."""
     if not os.path.exists(CHROMIUM) or shutil.which(CHROMIUM) is None:
         pytest.skip(f"no browser at {CHROMIUM}: apt-get install chromium")
-    sync_api = pytest.importorskip(
-        "playwright.sync_api", reason="playwright missing: pip install playwright"
-    )
+    sync_api = pytest.importorskip("playwright.sync_api", reason="playwright missing: pip install playwright")
     from mmteleop.runtime.config import run_config_from_dict
     from mmteleop.viz.live_demo import LiveDemo
 
@@ -425,11 +421,7 @@ def test_browser_master_end_to_end():
 
             def settled_now():
                 h = view.history[-1]
-                return (
-                    demo.session.tick * dt > t_drag + 2.5
-                    and h.t > t_drag + 2.5
-                    and h.error_norm < 0.003
-                )
+                return demo.session.tick * dt > t_drag + 2.5 and h.t > t_drag + 2.5 and h.error_norm < 0.003
 
             settled = _wait(settled_now, 20.0)
             print(f"[e2e] settled={settled} after drags, t={time.monotonic() - T0:.1f}s")

@@ -108,12 +108,8 @@ def test_clocks_that_differ_are_measured_and_ages_corrected(cfg: ZenohLinkConfig
     with SlaveLink(cfg, clock=slave_clock) as slave, MasterLink(cfg) as master:
         master.connect()
         slave.wait_synced()
-        assert master.clock_sync.offset == pytest.approx(
-            1000.0, abs=master.clock_sync.uncertainty + 1e-5
-        )
-        assert slave.clock_sync.offset == pytest.approx(
-            -1000.0, abs=slave.clock_sync.uncertainty + 1e-5
-        )
+        assert master.clock_sync.offset == pytest.approx(1000.0, abs=master.clock_sync.uncertainty + 1e-5)
+        assert slave.clock_sync.offset == pytest.approx(-1000.0, abs=slave.clock_sync.uncertainty + 1e-5)
         master.send(master.clock(), cmd(1.0))
         slave.send(slave.clock(), FB)
         d = poll(slave, lambda d: True)
@@ -150,9 +146,7 @@ def test_second_master_is_refused_until_the_first_leaves(pair, cfg: ZenohLinkCon
         assert d is not None and d.message.payload.session == carol.session
 
 
-def test_bad_messages_on_the_wire_are_dropped_counted_and_never_applied(
-    pair, cfg: ZenohLinkConfig
-) -> None:  # type: ignore[no-untyped-def]
+def test_bad_messages_on_the_wire_are_dropped_counted_and_never_applied(pair, cfg: ZenohLinkConfig) -> None:  # type: ignore[no-untyped-def]
     master, slave = pair
     raw = zenoh.open(zenoh_config(connect=(cfg.endpoint,)))
     try:

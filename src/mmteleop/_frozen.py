@@ -24,11 +24,7 @@ def maker(cls: type[C]) -> Callable[..., C]:
     Raises:
         TypeError: ``cls`` is not a dataclass this shortcut is exact for.
     """
-    if (
-        not dataclasses.is_dataclass(cls)
-        or hasattr(cls, "__post_init__")
-        or "__slots__" in vars(cls)
-    ):
+    if not dataclasses.is_dataclass(cls) or hasattr(cls, "__post_init__") or "__slots__" in vars(cls):
         raise TypeError(f"{cls!r}: expected a plain dataclass (no __post_init__, no __slots__)")
     fields = [f for f in dataclasses.fields(cls) if f.init]
     if len(fields) != len(dataclasses.fields(cls)) or any(f.kw_only for f in fields):

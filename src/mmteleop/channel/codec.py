@@ -326,9 +326,7 @@ def decode(data: bytes, expect: type | None = None) -> Message[Any]:
         v = _REPLY.unpack_from(data)
         reason, pos = _read_string(data, _REPLY.size, "reply.reason")
         _end(data, pos, "reply")
-        payload = HelloReply(
-            session=v[4], accepted=_bool(v[5], "reply.accepted"), holder=v[6], reason=reason
-        )
+        payload = HelloReply(session=v[4], accepted=_bool(v[5], "reply.accepted"), holder=v[6], reason=reason)
     else:  # sid == 7, schema_of admits nothing else
         _exact(data, _BYE.size, "bye")
         v = _BYE.unpack(data)

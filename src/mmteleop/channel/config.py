@@ -46,9 +46,7 @@ class ChannelConfig:
         """
         require(self.delay >= 0.0, "delay", f"expected a delay >= 0 s, got {self.delay!r}")
         require(self.jitter >= 0.0, "jitter", f"expected a jitter >= 0 s, got {self.jitter!r}")
-        require(
-            0.0 <= self.loss < 1.0, "loss", f"expected a probability in [0, 1), got {self.loss!r}"
-        )
+        require(0.0 <= self.loss < 1.0, "loss", f"expected a probability in [0, 1), got {self.loss!r}")
         require(
             0.0 <= self.duplicate <= 1.0,
             "duplicate",

@@ -243,7 +243,5 @@ class DelayLine(Generic[P]):
         except (TypeError, ValueError):
             raise InvalidInputError(argument, "a finite time [s]", repr(t)) from None
         if not math.isfinite(t) or t < last:
-            raise InvalidInputError(
-                argument, MSG_TIME_BACKWARDS.format(what=what, last=last), repr(t)
-            )
+            raise InvalidInputError(argument, MSG_TIME_BACKWARDS.format(what=what, last=last), repr(t))
         return t

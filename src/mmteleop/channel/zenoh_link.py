@@ -57,6 +57,7 @@ import numpy as np
 
 from mmteleop.channel.clock_sync import ClockSync, Ping, Pong
 from mmteleop.channel.codec import DecodeError, decode, encode
+from mmteleop.channel.config import ChannelConfig
 from mmteleop.channel.message import Delivery, Message
 from mmteleop.channel.receiver_guard import (
     Bye,
@@ -80,12 +81,9 @@ MSG_NO_SLAVE = (
     "'{robot}' running and listening on {endpoint}?"
 )
 MSG_NOT_SYNCED = (
-    "clock of the peer not synchronised within {timeout:g} s (no pong on '{key}'); "
-    "is the peer running?"
+    "clock of the peer not synchronised within {timeout:g} s (no pong on '{key}'); is the peer running?"
 )
-MSG_NOT_CONNECTED = (
-    "master session {session:#018x} does not hold robot '{robot}': call connect() first"
-)
+MSG_NOT_CONNECTED = "master session {session:#018x} does not hold robot '{robot}': call connect() first"
 MSG_TIME_BACKWARDS = "a finite time [s] not earlier than the previous {what} at {last!r} s"
 _BAD_KEY_CHARS = set("/*$?#")
 
@@ -129,21 +127,14 @@ class InjectionConfig:
     seed: int = 0
 
     def validate(self) -> None:
-        """Range checks.
+        """Range checks: the delay line's own (:class:`ChannelConfig`), one set of rules.
 
         Raises:
             ConfigError: A negative delay or jitter, or a probability out of range.
         """
-        require(self.delay >= 0.0, "delay", f"expected a delay >= 0 s, got {self.delay!r}")
-        require(self.jitter >= 0.0, "jitter", f"expected a jitter >= 0 s, got {self.jitter!r}")
-        require(
-            0.0 <= self.loss < 1.0, "loss", f"expected a probability in [0, 1), got {self.loss!r}"
-        )
-        require(
-            0.0 <= self.duplicate <= 1.0,
-            "duplicate",
-            f"expected a probability in [0, 1], got {self.duplicate!r}",
-        )
+        ChannelConfig(
+            delay=self.delay, jitter=self.jitter, loss=self.loss, duplicate=self.duplicate
+        ).validate()
 
     @property
     def active(self) -> bool:
@@ -311,9 +302,7 @@ class _Endpoint(Generic[S, R]):
         self._ping_seq = 0
         self._last_send = -math.inf
         self._last_receive = -math.inf
-        self._counts = {
-            k: 0 for k in ("sent", "lost", "duplicated", "delivered", "dropped_old", "received")
-        }
+        self._counts = {k: 0 for k in ("sent", "lost", "duplicated", "delivered", "dropped_old", "received")}
         self._stop = threading.Event()
         self._wake = threading.Event()
         self._ping_thread: threading.Thread | None = None
@@ -351,9 +340,7 @@ class _Endpoint(Generic[S, R]):
         )
         self._subs.append(self._data)
         self._declare()
-        self._ping_thread = threading.Thread(
-            target=self._ping_loop, name="mmteleop-ping", daemon=True
-        )
+        self._ping_thread = threading.Thread(target=self._ping_loop, name="mmteleop-ping", daemon=True)
         self._ping_thread.start()
         return self
 
@@ -502,9 +489,7 @@ class _Endpoint(Generic[S, R]):
                 the robot).
         """
         if type(payload) is not self._send_type:
-            raise InvalidInputError(
-                "payload", f"a {self._send_type.__name__}", type(payload).__name__
-            )
+            raise InvalidInputError("payload", f"a {self._send_type.__name__}", type(payload).__name__)
         t = _check_time(t, self._last_send, "send")
         payload = self._prepare(payload)
         self._last_send = t
@@ -549,9 +534,7 @@ class _Endpoint(Generic[S, R]):
                 except DecodeError:
                     guard.drop(DropReason.SCHEMA)
                     continue
-                if guard.check(
-                    msg, sync.to_local(msg.t_send), t_arr, sync.uncertainty, self._holder()
-                ):
+                if guard.check(msg, sync.to_local(msg.t_send), t_arr, sync.uncertainty, self._holder()):
                     continue
                 self._accepted(msg, t_arr)
                 if inject:
@@ -591,9 +574,7 @@ class _Endpoint(Generic[S, R]):
         heapq.heappush(self._flight, (t_arr + inj.delay + inj.jitter * u_delay, msg.seq, 0, msg))
         if u_dup < inj.duplicate:
             self._counts["duplicated"] += 1
-            heapq.heappush(
-                self._flight, (t_arr + inj.delay + inj.jitter * u_dup_delay, msg.seq, 1, msg)
-            )
+            heapq.heappush(self._flight, (t_arr + inj.delay + inj.jitter * u_dup_delay, msg.seq, 1, msg))
 
     def _release(self, t: float) -> None:
         while self._flight and self._flight[0][0] <= t:
@@ -669,9 +650,7 @@ class MasterLink(_Endpoint[MasterCommand, SlaveFeedback]):
         self._ping_pub = s.declare_publisher(f"{p}/ping/master", express=True)
         self._subs.append(s.declare_subscriber(f"{p}/{self._pong_key()}", self._on_pong))
         self._subs.append(s.declare_subscriber(f"{p}/ping/slave", self._on_ping))
-        self._subs.append(
-            s.declare_subscriber(f"{p}/control/reply/{_hex(self.session)}", self._on_reply)
-        )
+        self._subs.append(s.declare_subscriber(f"{p}/control/reply/{_hex(self.session)}", self._on_reply))
 
     def _on_pong(self, sample: Any) -> None:
         self._take_pong(sample.payload.to_bytes())
@@ -740,9 +719,7 @@ class MasterLink(_Endpoint[MasterCommand, SlaveFeedback]):
     def _prepare(self, payload: MasterCommand) -> MasterCommand:
         payload = super()._prepare(payload)
         if not self.holds_robot:
-            raise TransportError(
-                MSG_NOT_CONNECTED.format(session=self.session, robot=self.config.robot)
-            )
+            raise TransportError(MSG_NOT_CONNECTED.format(session=self.session, robot=self.config.robot))
         if payload.session != self.session:
             payload = MasterCommand(payload.twist_ee, payload.clutch, self.session)
         return payload

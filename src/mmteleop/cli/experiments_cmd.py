@@ -7,7 +7,7 @@ import signal
 import sys
 from pathlib import Path
 
-from mmteleop.cli.run_cmd import prepare_out_dir
+from mmteleop.cli.run_cmd import add_overrides_argument, prepare_out_dir
 from mmteleop.experiments.report import SUMMARY_HEAD, TASK_HEAD, markdown_table, summary_rows, task_rows
 
 
@@ -21,10 +21,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p.add_argument("--out", type=Path, default=Path("runs/experiments"), help="output folder")
     p.add_argument("--plant", choices=("mujoco", "kinematic"), default="mujoco", help="plant")
     p.add_argument("--workers", type=int, default=None, help="parallel processes (default: CPUs)")
-    p.add_argument(
-        "--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-        help="override a configuration entry in every run (repeatable)",
-    )  # fmt: skip
+    add_overrides_argument(p, every_run=True)
     p.set_defaults(func=cmd_experiments)
 
 

@@ -21,6 +21,7 @@ import tempfile
 import time
 from pathlib import Path
 
+from mmteleop.cli.run_cmd import add_overrides_argument
 from mmteleop.errors import ConfigError, MMTeleopError
 from mmteleop.runtime.config import RunConfig, run_config_from_dict
 from mmteleop.runtime.realtime import DEFAULT_ENDPOINT, DEFAULT_ROBOT, live_link_config
@@ -49,14 +50,7 @@ def _common(p: argparse.ArgumentParser) -> None:
         metavar="CONFIG_OR_CASE",
         help="a case name or a run configuration TOML (default: the default configuration)",
     )
-    p.add_argument(
-        "--set",
-        dest="overrides",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="override one configuration entry, e.g. --set master.k3=0.5 (repeatable)",
-    )
+    add_overrides_argument(p)
     p.add_argument(
         "--robot",
         default=DEFAULT_ROBOT,
@@ -135,9 +129,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         default=DEFAULT_ENDPOINT,
         help=f"loopback locator for the pair (default {DEFAULT_ENDPOINT})",
     )
-    t.add_argument(
-        "--stats-dir", default="", metavar="DIR", help="write slave.json and master.json"
-    )
+    t.add_argument("--stats-dir", default="", metavar="DIR", help="write slave.json and master.json")
     t.set_defaults(func=cmd_teleop)
 
 
@@ -182,9 +174,7 @@ def cmd_master(args: argparse.Namespace) -> int:
 
     config = _config(args)
     device = open_device(args.device, config, args.web_port)
-    link = live_link_config(
-        config, "master", args.endpoint, args.robot, args.name, args.connect_timeout
-    )
+    link = live_link_config(config, "master", args.endpoint, args.robot, args.name, args.connect_timeout)
     opts = MasterOptions(args.duration, args.stats, ready_path=args.ready_file)
     run_master(config, link, device, opts)
     return 0

@@ -51,8 +51,7 @@ def model_summary(mm: MobileManipulator) -> str:
         )
     b = m.base
     lines.append(
-        f"base: |v| <= {b.velocity_limit} m/s, |omega| <= {b.angular_velocity_limit} rad/s, "
-        f"mass {b.mass} kg"
+        f"base: |v| <= {b.velocity_limit} m/s, |omega| <= {b.angular_velocity_limit} rad/s, mass {b.mass} kg"
     )
     lines.append("")
     T = F[-1]

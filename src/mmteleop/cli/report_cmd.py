@@ -9,9 +9,7 @@ from pathlib import Path
 
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     """Add the ``report`` command."""
-    p = sub.add_parser(
-        "report", help="recompute metrics.json and redraw the figures of a saved run folder"
-    )
+    p = sub.add_parser("report", help="recompute metrics.json and redraw the figures of a saved run folder")
     p.add_argument("run_dir", type=Path, metavar="RUN_DIR", help="folder with timeseries.npz")
     p.set_defaults(func=cmd_report)
 

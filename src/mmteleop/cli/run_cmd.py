@@ -20,16 +20,22 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         description="Run a thesis case (" + ", ".join(CASES) + ") or a run configuration TOML.",
     )
     p.add_argument("target", metavar="CONFIG_OR_CASE", help="a case name or a TOML file")
+    add_overrides_argument(p)
+    p.add_argument("--out", type=Path, default=None, help="output folder (default: runs/<name>)")
+    p.set_defaults(func=cmd_run)
+
+
+def add_overrides_argument(p: argparse.ArgumentParser, every_run: bool = False) -> None:
+    """The repeatable ``--set KEY=VALUE`` option of the commands that take a configuration."""
+    where = " in every run" if every_run else ""
     p.add_argument(
         "--set",
         dest="overrides",
         action="append",
         default=[],
         metavar="KEY=VALUE",
-        help="override one configuration entry, e.g. --set master.k3=0.5 (repeatable)",
+        help=f"override one configuration entry{where}, e.g. --set master.k3=0.5 (repeatable)",
     )
-    p.add_argument("--out", type=Path, default=None, help="output folder (default: runs/<name>)")
-    p.set_defaults(func=cmd_run)
 
 
 def resolve_config(target: str, overrides: list[str]) -> RunConfig:
@@ -95,12 +101,13 @@ def cmd_run(args: argparse.Namespace) -> int:
     simulated = float(data["t"][-1]) if len(data["t"]) else 0.0
     if stop["signal"] is not None:
         print(
-            f"{config.name}: stopped by {stop['signal']} at t = {simulated:.2f} s of {config.duration:.1f} s; "
-            f"saved what ran to {path} and the log {out / MCAP_FILE}"
+            f"{config.name}: stopped by {stop['signal']} at t = {simulated:.2f} s "
+            f"of {config.duration:.1f} s; saved what ran to {path} and the log {out / MCAP_FILE}"
         )
         return 130 if stop["signal"] == "SIGINT" else 143
     print(
         f"{config.name}: {config.duration:.1f} s simulated in {wall:.2f} s "
-        f"({config.duration / wall:.1f}x real time); wrote {path}, {out / MCAP_FILE} and {out / 'config.toml'}"
+        f"({config.duration / wall:.1f}x real time); wrote {path}, {out / MCAP_FILE} "
+        f"and {out / 'config.toml'}"
     )
     return 0

@@ -178,9 +178,7 @@ def master_step(t, p, R, flags, T, phi_q, frame, P, st_f, st_i, window, res):  #
     for i in range(N_O):
         res[i] = 0.0
     # --- device sample (positions first, as the Python checks)
-    if flags & F_POSITION_SHAPE or not (
-        math.isfinite(p[0]) and math.isfinite(p[1]) and math.isfinite(p[2])
-    ):
+    if flags & F_POSITION_SHAPE or not (math.isfinite(p[0]) and math.isfinite(p[1]) and math.isfinite(p[2])):
         _velocity_reset(st_i)
         st_i[0] = 0
         return BAD_POSITION

@@ -213,32 +213,9 @@ def rotation_vector(R: np.ndarray) -> np.ndarray:
     ``arccos``-of-the-trace route loses the axis. About 10 times faster than
     ``scipy.spatial.transform.Rotation.from_matrix(R).as_rotvec()``, which it matches.
     """
-    r00, r01, r02 = float(R[0, 0]), float(R[0, 1]), float(R[0, 2])
-    r10, r11, r12 = float(R[1, 0]), float(R[1, 1]), float(R[1, 2])
-    r20, r21, r22 = float(R[2, 0]), float(R[2, 1]), float(R[2, 2])
-    tr = r00 + r11 + r22
-    big = max(tr, r00, r11, r22)
-    if big == tr:
-        w = 0.5 * math.sqrt(max(1.0 + tr, 0.0))
-        f = 0.25 / w
-        x, y, z = (r21 - r12) * f, (r02 - r20) * f, (r10 - r01) * f
-    elif big == r00:
-        x = 0.5 * math.sqrt(max(1.0 + r00 - r11 - r22, 0.0))
-        f = 0.25 / x
-        w, y, z = (r21 - r12) * f, (r01 + r10) * f, (r02 + r20) * f
-    elif big == r11:
-        y = 0.5 * math.sqrt(max(1.0 - r00 + r11 - r22, 0.0))
-        f = 0.25 / y
-        w, x, z = (r02 - r20) * f, (r01 + r10) * f, (r12 + r21) * f
-    else:
-        z = 0.5 * math.sqrt(max(1.0 - r00 - r11 + r22, 0.0))
-        f = 0.25 / z
-        w, x, y = (r10 - r01) * f, (r02 + r20) * f, (r12 + r21) * f
-    if w < 0.0:  # the quaternion with w >= 0 gives the angle in [0, pi]
-        w, x, y, z = -w, -x, -y, -z
-    n = math.sqrt(x * x + y * y + z * z)
-    scale = 2.0 * math.atan2(n, w) / n if n > 1e-12 else 2.0 / w
-    return np.array([x * scale, y * scale, z * scale])
+    out = np.empty(3)
+    _K.rotvec_into(np.ascontiguousarray(R, dtype=float), out, 0)
+    return out
 
 
 _EYE3 = np.eye(3)
@@ -313,9 +290,7 @@ class MasterController:
             status=status,
         )
 
-    def step(
-        self, t: float, device: DeviceState, feedback: Delivery[SlaveFeedback] | None
-    ) -> MasterOutput:
+    def step(self, t: float, device: DeviceState, feedback: Delivery[SlaveFeedback] | None) -> MasterOutput:
         """One master step.
 
         Args:

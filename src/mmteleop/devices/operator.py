@@ -62,7 +62,15 @@ class OperatorSkill:
 OPERATORS: tuple[OperatorSkill, ...] = (
     OperatorSkill("operator 1 (new)", reaction_time=0.35, gain=0.6, pen_speed=0.08, dwell=0.7, noise=0.12),
     OperatorSkill("operator 2 (new)", reaction_time=0.30, gain=0.7, pen_speed=0.07, dwell=0.8, noise=0.10),
-    OperatorSkill("operator 3 (practised)", reaction_time=0.22, gain=0.9, pen_speed=0.12, dwell=0.4, noise=0.04, workspace_margin=0.05),
+    OperatorSkill(
+        "operator 3 (practised)",
+        reaction_time=0.22,
+        gain=0.9,
+        pen_speed=0.12,
+        dwell=0.4,
+        noise=0.04,
+        workspace_margin=0.05,
+    ),
 )
 
 

@@ -109,9 +109,7 @@ def _vector(value: object, what: str, t: float) -> np.ndarray:
     except (TypeError, ValueError):
         arr = np.empty(0)
     if arr.shape != (3,):
-        raise InvalidInputError(
-            what, "a callable returning an array of shape (3,)", f"{value!r} at t={t!r}"
-        )
+        raise InvalidInputError(what, "a callable returning an array of shape (3,)", f"{value!r} at t={t!r}")
     return arr
 
 
@@ -161,7 +159,7 @@ class ScriptedDevice:
         self.last_force = np.zeros(3)
         self.closed = False
         # a thesis input without rotation: the whole sample in one compiled call
-        amps = _PIECEWISE_AMPLITUDES.get(displacement)  # type: ignore[call-overload]
+        amps = _PIECEWISE_AMPLITUDES.get(displacement)  # type: ignore[call-overload,arg-type]
         self._closed_form = amps if rotation_change is None else None
         self._p_home_c = np.ascontiguousarray(self.p_home, dtype=float)
         self._R_home_c = np.ascontiguousarray(self.R_home, dtype=float)

@@ -149,10 +149,7 @@ def box_edges(extent: np.ndarray) -> np.ndarray:
     h = 0.5 * np.asarray(extent, dtype=float)
     corners = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)]) * h
     edges = [
-        (a, b)
-        for a in range(8)
-        for b in range(a + 1, 8)
-        if np.count_nonzero(corners[a] != corners[b]) == 1
+        (a, b) for a in range(8) for b in range(a + 1, 8) if np.count_nonzero(corners[a] != corners[b]) == 1
     ]
     return np.array([[corners[a], corners[b]] for a, b in edges])
 
@@ -175,9 +172,7 @@ class LiveSettings:
 
     def validate(self) -> None:
         """Refuse an unknown frame, a negative delay and non-positive gains."""
-        require(
-            self.frame in FRAMES, "frame", f"expected one of {list(FRAMES)}, got {self.frame!r}"
-        )
+        require(self.frame in FRAMES, "frame", f"expected one of {list(FRAMES)}, got {self.frame!r}")
         require(
             np.isfinite(self.delay) and self.delay >= 0,
             "delay",
@@ -298,9 +293,7 @@ class WebDevice:
         if a.shape != (3,) or not np.isfinite(a).all():
             raise InvalidInputError("anchor", "a finite (3,) world position [m]", repr(anchor))
         if not (np.isfinite(scale) and scale > 0):
-            raise InvalidInputError(
-                "scale", "a finite number > 0 [m of handle per m of pen]", repr(scale)
-            )
+            raise InvalidInputError("scale", "a finite number > 0 [m of handle per m of pen]", repr(scale))
         if not (hold_timeout > 0 and smoothing >= 0):
             raise InvalidInputError(
                 "hold_timeout, smoothing",

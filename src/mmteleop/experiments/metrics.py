@@ -126,9 +126,7 @@ class Verdict:
 def _as_time(t: np.ndarray) -> np.ndarray:
     t = np.asarray(t, dtype=float).reshape(-1)
     if t.size < 2 or not np.all(np.isfinite(t)) or np.any(np.diff(t) <= 0):
-        raise InvalidInputError(
-            "t", "at least 2 finite, strictly increasing times [s]", f"{t.size} samples"
-        )
+        raise InvalidInputError("t", "at least 2 finite, strictly increasing times [s]", f"{t.size} samples")
     return t
 
 
@@ -456,9 +454,7 @@ def time_where(t: np.ndarray, condition: np.ndarray) -> float:
     return float(np.sum(_durations(t)[c]))
 
 
-def manipulability_stats(
-    t: np.ndarray, p_a: np.ndarray, delta_l: float, delta_h: float
-) -> dict[str, Any]:
+def manipulability_stats(t: np.ndarray, p_a: np.ndarray, delta_l: float, delta_h: float) -> dict[str, Any]:
     """Minimum of P_a (4.8), when it occurs, and the time spent below each threshold."""
     t = _as_time(t)
     p = np.asarray(p_a, dtype=float).reshape(-1)
@@ -564,16 +560,13 @@ def stability_verdict(
         )
     mids, peaks = envelope(t, mag, t_stop, config.envelope_window)
     if peaks.size < 2:
-        return Verdict(
-            None, "undetermined", "fewer than two envelope windows after the input stops"
-        )
+        return Verdict(None, "undetermined", "fewer than two envelope windows after the input stops")
     a_peak = float(peaks.max())
     if a_peak <= config.settle_abs:
         return Verdict(
             True,
             "stable, at rest",
-            f"error stays below {config.settle_abs:g} m after the input stops "
-            f"(peak {a_peak:.3g} m)",
+            f"error stays below {config.settle_abs:g} m after the input stops (peak {a_peak:.3g} m)",
         )
     k = int(np.argmax(peaks))
     if k == peaks.size - 1:
@@ -581,11 +574,7 @@ def stability_verdict(
         k = int(np.argmin(peaks[:-1]))
     tail_m, tail_p = mids[k:], peaks[k:]
     floor = 0.1 * config.settle_abs  # keeps log() finite for an error that reached zero
-    slope = (
-        float(np.polyfit(tail_m, np.log(np.maximum(tail_p, floor)), 1)[0])
-        if tail_m.size >= 2
-        else 0.0
-    )
+    slope = float(np.polyfit(tail_m, np.log(np.maximum(tail_p, floor)), 1)[0]) if tail_m.size >= 2 else 0.0
     final = (t >= t[-1] - config.ss_window) & np.isfinite(mag)
     final_rms = float(np.sqrt(np.mean(mag[final] ** 2)))
     ratio = final_rms / a_peak
@@ -626,9 +615,7 @@ def _axes(v: np.ndarray) -> dict[str, float | None]:
     return {a: _f(x) for a, x in zip(AXES, v, strict=True)}
 
 
-def compute_metrics(
-    data: dict[str, np.ndarray], config: MetricsConfig | None = None
-) -> dict[str, Any]:
+def compute_metrics(data: dict[str, np.ndarray], config: MetricsConfig | None = None) -> dict[str, Any]:
     """All metrics of a run, as a JSON-ready dict (the content of ``metrics.json``).
 
     Args:
@@ -661,8 +648,7 @@ def compute_metrics(
     ripple_axes, ripple_all = ripple_index(t, force, cfg.ripple_cutoff)
     hold = 0.5 * cfg.ss_window
     settle_axes = [
-        settling_time(t, e[:, j], cfg.input_stop, cfg.settle_fraction, cfg.settle_abs, hold)
-        for j in range(3)
+        settling_time(t, e[:, j], cfg.input_stop, cfg.settle_fraction, cfg.settle_abs, hold) for j in range(3)
     ]
     jumps = switch_jumps(t, base, ee_pos, force, cfg.switch_window)
     watched: dict[str, np.ndarray] = {k: data[k] for k in ("q", "ee_pos", "force") if k in data}
@@ -683,9 +669,7 @@ def compute_metrics(
         "lag": {**_axes(lag_axes), "combined": _f(lag_all)},
         "settling_time": {
             **_axes(np.array(settle_axes)),
-            "norm": _f(
-                settling_time(t, e, cfg.input_stop, cfg.settle_fraction, cfg.settle_abs, hold)
-            ),
+            "norm": _f(settling_time(t, e, cfg.input_stop, cfg.settle_fraction, cfg.settle_abs, hold)),
         },
         "force_ripple": {
             **_axes(ripple_axes),

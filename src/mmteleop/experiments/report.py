@@ -182,7 +182,11 @@ def write_report(out: Path, metrics: Mapping[str, Mapping[str, Any]], wall: floa
             POLICY_HEAD,
             policy_rows(metrics),
         ),
-        ("Case 7: simulated operators to the top of the cylinder (thesis 7.3.3)", TASK_HEAD, task_rows(metrics)),
+        (
+            "Case 7: simulated operators to the top of the cylinder (thesis 7.3.3)",
+            TASK_HEAD,
+            task_rows(metrics),
+        ),
     ]
     md = ["# mmteleop experiment report", "", intro, ""]
     for title, head, rows in sections:

@@ -67,9 +67,7 @@ def _table(cfg: Mapping[str, Any], key: str) -> dict[str, Any]:
     return dict(v) if isinstance(v, Mapping) else {}
 
 
-def metrics_config(
-    cfg: Mapping[str, Any], overrides: Mapping[str, Any] | None = None
-) -> MetricsConfig:
+def metrics_config(cfg: Mapping[str, Any], overrides: Mapping[str, Any] | None = None) -> MetricsConfig:
     """Build the :class:`MetricsConfig` of a run: ``[slave]``, ``[metrics]``, overrides.
 
     Raises:
@@ -97,9 +95,7 @@ def cylinder_of(cfg: Mapping[str, Any]) -> tuple[float, float, float] | None:
         return None  # no cylinder (a run configuration writes an empty list)
     ok = isinstance(v, list | tuple) and len(v) == 3 and all(isinstance(x, int | float) for x in v)
     if not ok or v[2] <= 0:
-        raise ConfigError(
-            "scene.cylinder", f"expected [x, y, radius] in m with radius > 0, got {v!r}"
-        )
+        raise ConfigError("scene.cylinder", f"expected [x, y, radius] in m with radius > 0, got {v!r}")
     return float(v[0]), float(v[1]), float(v[2])
 
 
@@ -188,9 +184,11 @@ def analyse_run(
         from mmteleop.experiments.case7 import read_operator, task_metrics
 
         x, y, _ = cylinder_of(cfg)  # type: ignore[misc]
-        target = np.array([x, y, float(scene.get("cylinder_height", 0.45)) + float(scene.get("clearance", 0.05))])
+        goal = np.array(
+            [x, y, float(scene.get("cylinder_height", 0.45)) + float(scene.get("clearance", 0.05))]
+        )
         op = read_operator(folder) or {}
-        metrics["task"] = task_metrics(data, target, op.get("done_time"))
+        metrics["task"] = task_metrics(data, goal, op.get("done_time"))
         metrics["task"]["operator"] = op.get("operator")
     metrics["run"] = {
         "name": name,

@@ -73,9 +73,7 @@ def parse_cases(text: str | None) -> list[str]:
         elif name in CASES:
             names.append(name)
         else:
-            raise ConfigError(
-                "--cases", f"unknown case {item!r}; known: 1-7 or {', '.join(CASES)}"
-            )
+            raise ConfigError("--cases", f"unknown case {item!r}; known: 1-7 or {', '.join(CASES)}")
     return list(dict.fromkeys(names))
 
 

@@ -151,9 +151,7 @@ class MobileManipulator:
         try:
             return self._frame_row[frame]
         except KeyError:
-            raise InvalidInputError(
-                "frame", f"one of {sorted(self._frame_row)}", repr(frame)
-            ) from None
+            raise InvalidInputError("frame", f"one of {sorted(self._frame_row)}", repr(frame)) from None
 
     def check_q(self, q: object) -> np.ndarray:
         """Validate a configuration: finite, shape (10,). Returns it as float array."""
@@ -167,9 +165,7 @@ class MobileManipulator:
         Index i matches :attr:`frame_names`; the last is the flange (3.43).
         """
         qv = self.check_q(q)
-        return _chain.chain_frames(
-            qv, self._a, self._alpha, self._d, self._theta, self._jtype, self._qidx
-        )
+        return _chain.chain_frames(qv, self._a, self._alpha, self._d, self._theta, self._jtype, self._qidx)
 
     def fk(self, q: object, frame: str = FLANGE) -> np.ndarray:
         """World pose (4, 4) of ``frame`` (default the flange, ``T_g^n`` of (3.43)).
@@ -197,7 +193,7 @@ class MobileManipulator:
         return _chain.chain_hessian(F, self._jtype, self._qidx, self.nq, self.frame_row(frame))
 
     def M(self, q: object) -> np.ndarray:
-        """``M(q)`` (10, 9) of (3.56): ``q_dot = M(q) u``."""
+        """Return the configuration kinematic model (10, 9) of (3.56), q_dot = M u."""
         return nonholonomic_M(float(self.check_q(q)[PHI_INDEX]))
 
     def jbar(self, q: object, base_moving: bool, frame: str = FLANGE) -> np.ndarray:
@@ -267,9 +263,7 @@ class MobileManipulator:
             raise InvalidInputError("measure", f"one of {list(MEASURES)}", repr(measure))
         qv = self.check_q(q)
         row = self.frame_row(frame)
-        F = _chain.chain_frames(
-            qv, self._a, self._alpha, self._d, self._theta, self._jtype, self._qidx
-        )
+        F = _chain.chain_frames(qv, self._a, self._alpha, self._d, self._theta, self._jtype, self._qidx)
         J = _chain.chain_jacobian(F, self._jtype, self._qidx, self.nq, row)
         H = _chain.chain_hessian(F, self._jtype, self._qidx, self.nq, row)
 

@@ -65,14 +65,7 @@ def omni_rotation(angles: object, params: OmniParams | None = None) -> np.ndarra
     """
     p = params or _default_params()
     a = np.asarray(angles, dtype=float)
-    return (
-        _rz(np.pi)
-        @ _ry(a[0])
-        @ _rx(a[2] + p.J3_0)
-        @ _ry(-a[3])
-        @ _rx(np.pi + a[4])
-        @ _rz(-np.pi / 2.0)
-    )
+    return _rz(np.pi) @ _ry(a[0]) @ _rx(a[2] + p.J3_0) @ _ry(-a[3]) @ _rx(np.pi + a[4]) @ _rz(-np.pi / 2.0)
 
 
 def omni_pose(angles: object, params: OmniParams | None = None) -> tuple[np.ndarray, np.ndarray]:

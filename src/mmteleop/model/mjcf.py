@@ -122,9 +122,7 @@ def mjcf_string(model: RobotModel | None = None, *, timestep: float = 0.001) -> 
                     mass=mass,
                 )
             else:
-                ET.SubElement(
-                    el, "geom", name=f"{b.name}_link", type="sphere", size=fmt(r * 1.15), mass=mass
-                )
+                ET.SubElement(el, "geom", name=f"{b.name}_link", type="sphere", size=fmt(r * 1.15), mass=mass)
         elif b.joint_type == "prismatic":
             ET.SubElement(
                 el,

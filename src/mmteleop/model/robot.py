@@ -244,9 +244,11 @@ def model_from_dict(data: dict[str, Any]) -> RobotModel:
                 theta=_number(r, "theta", key),
             )
         )
-    if sum(r.type != "fixed" for r in rows) != 10 or [r.type for r in rows if r.type != "fixed"][
-        :3
-    ] != ["prismatic", "prismatic", "revolute"]:
+    if sum(r.type != "fixed" for r in rows) != 10 or [r.type for r in rows if r.type != "fixed"][:3] != [
+        "prismatic",
+        "prismatic",
+        "revolute",
+    ]:
         raise ModelError(
             "dh",
             "expected 10 joint rows: base x, y (prismatic), yaw (revolute), then 7 arm joints",
@@ -286,9 +288,7 @@ def model_from_dict(data: dict[str, Any]) -> RobotModel:
         velocity_limit=_number(base_t, "velocity_limit", "base", positive=True),
         angular_velocity_limit=_number(base_t, "angular_velocity_limit", "base", positive=True),
         acceleration_limit=_number(base_t, "acceleration_limit", "base", positive=True),
-        angular_acceleration_limit=_number(
-            base_t, "angular_acceleration_limit", "base", positive=True
-        ),
+        angular_acceleration_limit=_number(base_t, "angular_acceleration_limit", "base", positive=True),
         mass=_number(base_t, "mass", "base", positive=True),
         size=tuple(_vector(base_t, "size", 3, "base", positive=True)),  # type: ignore[arg-type]
         top_plate_height=_number(base_t, "top_plate_height", "base", positive=True),
@@ -331,9 +331,7 @@ def model_from_dict(data: dict[str, Any]) -> RobotModel:
     if parent not in valid:
         raise ModelError("ee.parent", f"expected one of {sorted(valid)}", parent)
     ee = EEParams(parent=str(parent), rpy=tuple(_vector(ee_t, "rpy", 3, "ee")))  # type: ignore[arg-type]
-    return RobotModel(
-        name=name, dh=tuple(rows), arm=arm, base=base, q_home=q_home, omni=omni, ee=ee
-    )
+    return RobotModel(name=name, dh=tuple(rows), arm=arm, base=base, q_home=q_home, omni=omni, ee=ee)
 
 
 # ---------------------------------------------------------------------------- helpers
@@ -360,9 +358,7 @@ def _is_number(v: Any) -> bool:
     return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
 
 
-def _number(
-    table: dict[str, Any], key: str, parent: str | None = None, positive: bool = False
-) -> float:
+def _number(table: dict[str, Any], key: str, parent: str | None = None, positive: bool = False) -> float:
     field = _path(parent, key)
     v = _get(table, key, "a finite number", parent)
     if not _is_number(v):
@@ -378,16 +374,12 @@ def _vector(
     field = _path(parent, key)
     v = _get(table, key, f"a list of {n} finite numbers", parent)
     if not isinstance(v, list):
-        raise ModelError(
-            field, MSG_NOT_NUMBER.format(expected=f"a list of {n} finite numbers", value=v), v
-        )
+        raise ModelError(field, MSG_NOT_NUMBER.format(expected=f"a list of {n} finite numbers", value=v), v)
     if len(v) != n:
         raise ModelError(field, MSG_LENGTH.format(n=n, m=len(v)), v)
     for i, x in enumerate(v):
         if not _is_number(x):
-            raise ModelError(
-                f"{field}[{i}]", MSG_NOT_NUMBER.format(expected="a finite number", value=x), x
-            )
+            raise ModelError(f"{field}[{i}]", MSG_NOT_NUMBER.format(expected="a finite number", value=x), x)
         if positive and x <= 0:
             raise ModelError(f"{field}[{i}]", MSG_NEGATIVE.format(value=x), x)
     return np.asarray(v, dtype=float)

@@ -44,7 +44,7 @@ from mmteleop.devices import Device, DeviceUnavailableError
 from mmteleop.errors import ConfigError
 from mmteleop.runtime.clock import WallClock
 from mmteleop.runtime.config import RunConfig
-from mmteleop.runtime.realtime import FixedRateLoop, StopFlag, write_stats
+from mmteleop.runtime.realtime import FixedRateLoop, StopFlag, received_stats, write_stats
 
 DeviceKind = Literal["web", "omni", "scripted"]
 DEVICE_KINDS: tuple[str, ...] = ("web", "omni", "scripted")
@@ -179,7 +179,7 @@ class MasterProcess:
                 MobileManipulator(load_robot(config.robot_model or None)),
                 cylinder=config.scene.cylinder,
                 cylinder_height=config.scene.cylinder_height,
-                handle_position=lambda: device.handle_position,
+                handle_position=lambda: getattr(device, "handle_position", None),
             )
             device.settings.on_change(lambda old, new: setattr(self, "_settings_changed", True))
         self._t_dev0 = 0.0
@@ -278,15 +278,7 @@ class MasterProcess:
             "device": type(self.device).__name__,
             "loop": self.loop.stats().as_dict(),
             "commands": {"sent": s.sent},
-            "feedback": {
-                "received": s.received,
-                "accepted": s.accepted,
-                "missing": s.missing,
-                "dropped": s.dropped,
-                "delivered": s.delivered,
-                "dropped_old": s.dropped_old,
-                "lost_injected": s.lost,
-            },
+            "feedback": received_stats(s),
             "force_writes": self.force_writes,
             "clutch_ticks": self.clutch_ticks,
             "hold_ticks": self.hold_ticks,

@@ -47,7 +47,7 @@ from mmteleop.kinematics import MobileManipulator
 from mmteleop.model import load_robot
 from mmteleop.runtime.clock import WallClock
 from mmteleop.runtime.config import RunConfig
-from mmteleop.runtime.realtime import FixedRateLoop, StopFlag, write_stats
+from mmteleop.runtime.realtime import FixedRateLoop, StopFlag, received_stats, write_stats
 from mmteleop.runtime.session import Watchdog
 from mmteleop.sim import make_plant
 
@@ -134,9 +134,7 @@ class SlaveProcess:
         ConfigError: A bad configuration.
     """
 
-    def __init__(
-        self, config: RunConfig, link: ZenohLinkConfig, options: SlaveOptions | None = None
-    ) -> None:
+    def __init__(self, config: RunConfig, link: ZenohLinkConfig, options: SlaveOptions | None = None) -> None:
         self.config = config
         self.options = options or SlaveOptions()
         model = load_robot(config.robot_model or None)
@@ -293,15 +291,7 @@ class SlaveProcess:
             "robot": self.link_config.robot,
             "endpoint": self.link_config.endpoint,
             "loop": loop.as_dict(),
-            "commands": {
-                "received": s.received,
-                "accepted": s.accepted,
-                "missing": s.missing,
-                "dropped": s.dropped,
-                "delivered": s.delivered,
-                "dropped_old": s.dropped_old,
-                "lost_injected": s.lost,
-            },
+            "commands": received_stats(s),
             "feedback": {"sent": s.sent},
             "masters": {"grants": self.link.lock.grants, "refused": self.link.lock.refused},
             "applied_ticks": self.applied_ticks,

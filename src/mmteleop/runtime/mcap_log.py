@@ -63,8 +63,7 @@ _HDR_DEPS = [("std_msgs/Header", _HEADER), ("builtin_interfaces/Time", _TIME)]
 #: Schema name -> ROS 2 message definition text (main type first, then dependencies).
 MSGDEFS: dict[str, str] = {
     "sensor_msgs/msg/JointState": _msgdef(
-        "std_msgs/Header header\nstring[] name\nfloat64[] position\nfloat64[] velocity\n"
-        "float64[] effort\n",
+        "std_msgs/Header header\nstring[] name\nfloat64[] position\nfloat64[] velocity\nfloat64[] effort\n",
         _HDR_DEPS,
     ),
     "geometry_msgs/msg/PoseStamped": _msgdef(
@@ -391,9 +390,7 @@ class McapLogger:
         self.counts: dict[str, int] = {tp.name: 0 for tp in TOPICS}
         self._last_t = -np.inf
         self._stream: IO[bytes] = open(self.path, "wb")  # noqa: SIM115 (closed by close())
-        self._writer = _McapWriter(
-            self._stream, chunk_size=chunk_size, compression=CompressionType.ZSTD
-        )
+        self._writer = _McapWriter(self._stream, chunk_size=chunk_size, compression=CompressionType.ZSTD)
         self._writer.start(profile="ros2", library="mmteleop mcap_log")
         schema_ids = {
             name: self._writer.register_schema(name=name, encoding="ros2msg", data=text.encode())
@@ -434,9 +431,7 @@ class McapLogger:
         enc = serialize_dynamic(topic.schema, MSGDEFS[topic.schema])[topic.schema]
         ref = enc(_as_message(topic, stamp, _pack_values(topic, vals), self.joint_names))
         if bytes(ref) != data:
-            raise McapLogError(
-                f"CDR layout of {topic.schema} on {topic.name} disagrees with its schema"
-            )
+            raise McapLogError(f"CDR layout of {topic.schema} on {topic.name} disagrees with its schema")
         self._checked.add(topic.name)
 
     def _write(self, t: float, values: Mapping[str, np.ndarray], i: int) -> None:

@@ -112,12 +112,8 @@ class FixedRateLoop:
         ConfigError: A non-finite or non-positive period, or ``max_catchup < 1``.
     """
 
-    def __init__(
-        self, period: float, clock: WallClock | None = None, max_catchup: int = 10
-    ) -> None:
-        require(
-            math.isfinite(period) and period > 0, "period", f"must be a time > 0 s, got {period!r}"
-        )
+    def __init__(self, period: float, clock: WallClock | None = None, max_catchup: int = 10) -> None:
+        require(math.isfinite(period) and period > 0, "period", f"must be a time > 0 s, got {period!r}")
         require(max_catchup >= 1, "max_catchup", f"expected >= 1 period, got {max_catchup!r}")
         self.period = float(period)
         self.clock = clock or WallClock()
@@ -287,3 +283,20 @@ def live_link_config(
     if timeout is not None:
         cfg = replace(cfg, hello_timeout=timeout, sync_timeout=timeout)
     return cfg
+
+
+def received_stats(s: Any) -> dict[str, Any]:
+    """What a live process received over its link, as its statistics JSON reports it.
+
+    Args:
+        s: The link's ``LinkStats``.
+    """
+    return {
+        "received": s.received,
+        "accepted": s.accepted,
+        "missing": s.missing,
+        "dropped": s.dropped,
+        "delivered": s.delivered,
+        "dropped_old": s.dropped_old,
+        "lost_injected": s.lost,
+    }

@@ -93,7 +93,7 @@ class Recorder:
         if p.is_dir() or p.suffix == "":
             p.mkdir(parents=True, exist_ok=True)
             p = p / "timeseries.npz"
-        np.savez_compressed(p, **self.arrays())
+        np.savez_compressed(p, **self.arrays())  # type: ignore[arg-type]
         return p
 
 

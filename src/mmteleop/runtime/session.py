@@ -24,11 +24,12 @@ import numpy as np
 
 from mmteleop._frozen import maker
 from mmteleop.channel import DelayLine
-from mmteleop.control.master import MasterController
+from mmteleop.control.master import MasterController, MasterOutput
 from mmteleop.control.messages import MasterCommand, SlaveFeedback
-from mmteleop.control.slave import SlaveController
+from mmteleop.control.slave import SlaveCommand, SlaveController
 from mmteleop.devices import (
     Device,
+    DeviceState,
     ScriptedDevice,
     thesis_input_fixed_base,
     thesis_input_moving_base,
@@ -149,9 +150,9 @@ class Session:
         self.recorder = Recorder(self._n_ticks // self._k_log + 1)
         self._u_cmd = np.zeros(9)
         self._twist_applied = ZERO_TWIST
-        self._master_out = None
-        self._slave_cmd = None
-        self._pen = None
+        self._master_out: MasterOutput | None = None
+        self._slave_cmd: SlaveCommand | None = None
+        self._pen: DeviceState | None = None
         self._fwd_age = np.nan
         self._bwd_age = np.nan
         self._watchdog_hold = True
@@ -178,14 +179,19 @@ class Session:
         self._log_off = np.array([OFFSETS[k] for k in LOG_ORDER], dtype=np.int64)
 
     def _preroll_feedback(self, q0: np.ndarray) -> None:
-        """The robot stood at ``q0`` before t = 0 and said so: one feedback message sent
-        early enough to have arrived by t = 0 whatever the delay, so the master can set
-        its start at once (the thesis' robot was running before each case began)."""
+        """Send the rest pose at ``q0`` as feedback from before t = 0.
+
+        One message, sent early enough to have arrived by t = 0 whatever the delay, so
+        the master can set its start at once (the thesis' robot was running before each
+        case began).
+        """
         link = self.config.link.backward()
         t_pre = -(link.delay + link.jitter) - self.config.rates.physics_dt
         T = self.robot.fk(q0, self.config.slave.ee_frame)
         pa = self.robot.manipulability(q0, "P_a")
-        self.backward.send(t_pre, SlaveFeedback(q=q0.copy(), T_world_ee=T, base_moving=False, manipulability=pa))
+        self.backward.send(
+            t_pre, SlaveFeedback(q=q0.copy(), T_world_ee=T, base_moving=False, manipulability=pa)
+        )
 
     @property
     def n_ticks(self) -> int:
@@ -274,7 +280,11 @@ class Session:
         tm.ticks += 1
         self.tick = k + 1
 
-    def run(self, progress: Callable[[int, int], None] | None = None, should_stop: Callable[[], bool] | None = None) -> Recorder:
+    def run(
+        self,
+        progress: Callable[[int, int], None] | None = None,
+        should_stop: Callable[[], bool] | None = None,
+    ) -> Recorder:
         """Run to the configured duration (or until ``should_stop()``); returns the data.
 
         Args:
@@ -317,13 +327,12 @@ class Session:
             sc = (True, bool(cmd.base_moving), float(cmd.manipulability), len(cmd.active_limits))
         else:
             sc = (False, False, 0.0, 0)
-        log_row(
+        log_row(  # type: ignore[call-arg]
             r.buffer, i, self._log_off, float(t), state.q, self._u_cmd, state.u,
             self._twist_applied, T_ee, *m, *pp, *sc,
             float(self._fwd_age), float(self._bwd_age), bool(self._watchdog_hold),
         )  # fmt: skip
         r.commit()
-
 
     def _log_numpy(self, i: int, t: float, state, T: np.ndarray) -> None:  # type: ignore[no-untyped-def]
         """Write the row of :meth:`_log` column by column (any array-likes numpy takes)."""

@@ -163,9 +163,7 @@ def pack_params(u_lim: np.ndarray, a_lim: np.ndarray, lo: np.ndarray, hi: np.nda
     return P
 
 
-def pack_scalars(
-    dt: float, limit_gain: float, arm_acc: bool, gravcomp: bool, lag: float
-) -> np.ndarray:
+def pack_scalars(dt: float, limit_gain: float, arm_acc: bool, gravcomp: bool, lag: float) -> np.ndarray:
     """Pack the scalars ``S`` (6,) of the kernels."""
     alpha = 1.0 if lag == 0.0 else -math.expm1(-dt / lag)
     return np.array([dt, limit_gain, float(arm_acc), float(gravcomp), alpha, 0.0])

@@ -96,9 +96,7 @@ class Plant(Protocol):
         ...
 
 
-def new_state(
-    t: float, q: np.ndarray, u: np.ndarray, q_dot: np.ndarray, tau: np.ndarray
-) -> PlantState:
+def new_state(t: float, q: np.ndarray, u: np.ndarray, q_dot: np.ndarray, tau: np.ndarray) -> PlantState:
     """Build a :class:`PlantState` (same object as ``PlantState(...)``, built faster)."""
     return _new_state(t, q, u, q_dot, tau)
 
@@ -114,12 +112,7 @@ def check_u_cmd(u_cmd: object) -> np.ndarray:
     Raises:
         InvalidInputError: Wrong shape or a non-finite entry (the message names the index).
     """
-    if (
-        type(u_cmd) is np.ndarray
-        and u_cmd.dtype == np.float64
-        and u_cmd.shape == (9,)
-        and all_finite(u_cmd)
-    ):
+    if type(u_cmd) is np.ndarray and u_cmd.dtype == np.float64 and u_cmd.shape == (9,) and all_finite(u_cmd):
         return u_cmd
     return _check_finite(u_cmd, 9, "u_cmd", U_CMD_FORM)
 

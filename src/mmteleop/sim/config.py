@@ -91,9 +91,7 @@ class PlantConfig:
         require(self.dt <= 0.01, "dt", f"must be at most 0.01 s for the PI loops, got {self.dt!r}")
         for name in ("kp", "ki"):
             gains = getattr(self, name)
-            require(
-                len(gains) == 7, name, f"expected 7 gains (one per arm joint), got {len(gains)}"
-            )
+            require(len(gains) == 7, name, f"expected 7 gains (one per arm joint), got {len(gains)}")
             for i, g in enumerate(gains):
                 require(g >= 0.0, f"{name}[{i}]", f"must be >= 0, got {g!r}")
         for i, g in enumerate(self.kp):
@@ -101,8 +99,7 @@ class PlantConfig:
         require(
             self.joint_limit_gain > 0.0 and self.joint_limit_gain * self.dt < 1.0,
             "joint_limit_gain",
-            f"must be positive and below 1/dt = {1.0 / self.dt!r} [1/s], "
-            f"got {self.joint_limit_gain!r}",
+            f"must be positive and below 1/dt = {1.0 / self.dt!r} [1/s], got {self.joint_limit_gain!r}",
         )
         require(
             self.base_servo_gain > 0.0,

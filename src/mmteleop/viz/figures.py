@@ -35,9 +35,7 @@ FORCE = "tab:green"
 BASE = "tab:orange"
 
 
-def _figure(
-    rows: int, cols: int = 1, size: tuple[float, float] = (8.0, 7.0)
-) -> tuple[Figure, np.ndarray]:
+def _figure(rows: int, cols: int = 1, size: tuple[float, float] = (8.0, 7.0)) -> tuple[Figure, np.ndarray]:
     fig = Figure(figsize=size, layout="constrained")
     FigureCanvasAgg(fig)
     axs = np.atleast_1d(fig.subplots(rows, cols, sharex=True, squeeze=False)).reshape(rows, cols)

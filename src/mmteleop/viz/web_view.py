@@ -133,17 +133,13 @@ class WebView:
             length = math.hypot(row.d, row.a)
             if row.name in arm_rows and length > 1e-9:
                 r = float(radii[row.name])
-                h = sc.add_cylinder(
-                    f"/robot/link_{row.name}", radius=r, height=length, color=(150, 150, 160)
-                )
+                h = sc.add_cylinder(f"/robot/link_{row.name}", radius=r, height=length, color=(150, 150, 160))
                 self._links.append((i, length, h))
         self._joints = [
             sc.add_icosphere(f"/robot/joint_{n}", radius=float(r) * 1.1, color=(70, 70, 80))
             for n, r in zip(m.arm.joints, m.arm.link_radius, strict=True)
         ]
-        self._joint_rows = [
-            robot.frame_row(n) - 1 for n in m.arm.joints
-        ]  # joint i sits at frame i-1
+        self._joint_rows = [robot.frame_row(n) - 1 for n in m.arm.joints]  # joint i sits at frame i-1
         if len(cylinder) == 3:
             x, y, r = (float(v) for v in cylinder)
             height = cylinder_height - floor

@@ -102,9 +102,7 @@ def control_step(
                 u[i] = 0.0
             P = pa
         else:
-            P = thesis_solve(
-                q, xi, J, Jb, moving, Ua, sa, Vta, gPa, p, q_lo, q_hi, colq_bar, u, active, diag
-            )  # noqa: E501
+            P = thesis_solve(q, xi, J, Jb, moving, Ua, sa, Vta, gPa, p, q_lo, q_hi, colq_bar, u, active, diag)  # noqa: E501
     else:
         P = smooth_solve(
             q,

@@ -185,9 +185,7 @@ class SlaveController:
         )
 
     @staticmethod
-    def _checked_slow(
-        q: object, twist_ee: object, dt: object
-    ) -> tuple[np.ndarray, np.ndarray, float]:
+    def _checked_slow(q: object, twist_ee: object, dt: object) -> tuple[np.ndarray, np.ndarray, float]:
         """Check the inputs one by one (q, twist_ee, dt); raise on the first bad one."""
         qv = _vector(q, 10, "q", "[x, y, phi, qa1..qa7] in [m, m, rad, rad...]")
         tw = _vector(twist_ee, 6, "twist_ee", "[vx, vy, vz, wx, wy, wz] in [m/s, rad/s]")
