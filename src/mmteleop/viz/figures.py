@@ -88,12 +88,17 @@ def deviation_force_figure(
 ) -> Figure:
     """Deviation ``desired - measured`` [m] and device force [N] per axis, base mode shaded.
 
-    The deviation is in the ee frame, the force in the joystick frame (both as recorded);
-    the thesis scales the force onto the deviation axis, here it has its own axis in N.
+    The deviation is in the ee frame. The force is recorded in the joystick frame; it is
+    drawn in the pen frame (``R_pen^T F``, from the recorded pen orientation), whose axes
+    the master's ``ee`` mapping (4.15) lays onto the ee frame's, so each row pairs the
+    same axis. The thesis scales the force onto the deviation axis; here it has its own
+    axis in N, with both zeros on one line.
     """
     t = np.asarray(data["t"], dtype=float)
     e = _col(data, "desired_change", 3) - _col(data, "measured_change", 3)
     f = _col(data, "force", 3)
+    if "pen_quat" in data:
+        f = _in_pen_frame(f, _col(data, "pen_quat", 4))
     base = _col(data, "base_moving", 1)[:, 0]
     fig, axs = _figure(3)
     for j, ax in enumerate(axs[:, 0]):
@@ -104,7 +109,11 @@ def deviation_force_figure(
         _shade(ax, t, base, BASE, "base moving")
         axf = ax.twinx()
         axf.plot(t, f[:, j], color=FORCE, lw=0.8, label="force")
-        axf.set_ylabel(f"force {AXES[j]} [N]", color=FORCE)
+        axf.set_ylabel(f"force {AXES[j]} [N] (pen frame)", color=FORCE)
+        for a, v in ((ax, e[:, j]), (axf, f[:, j])):  # zeros level across the two axes
+            m = float(np.nanmax(np.abs(v))) if np.isfinite(v).any() else 0.0
+            if m > 0:
+                a.set_ylim(-1.1 * m, 1.1 * m)
         if j == 0:
             h1, l1 = ax.get_legend_handles_labels()
             h2, l2 = axf.get_legend_handles_labels()
@@ -112,6 +121,24 @@ def deviation_force_figure(
     axs[-1, 0].set_xlabel("t [s]")
     fig.suptitle(f"{title}: deviation and force feedback".lstrip(": "))
     return fig
+
+
+def _in_pen_frame(f: np.ndarray, quat_wxyz: np.ndarray) -> np.ndarray:
+    """Rows of ``f`` (joystick frame) expressed in the pen frame of each row's quaternion."""
+    w, x, y, z = (quat_wxyz[:, i] for i in range(4))
+    # R (n, 3, 3) of (w, x, y, z); rows where the quaternion is missing stay as recorded
+    R = np.stack(
+        [
+            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+            np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+            np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
+        ],
+        -2,
+    )
+    out = np.einsum("nji,nj->ni", R, f)  # R^T f
+    bad = ~np.isfinite(quat_wxyz).all(axis=1)
+    out[bad] = f[bad]
+    return out
 
 
 def manipulability_figure(
