@@ -42,7 +42,13 @@ def test_deviation_force_figure(cols):
     force_axes = [a for a in fig.axes if a.get_ylabel().startswith("force")]
     assert len(dev_axes) == len(force_axes) == 3
     np.testing.assert_allclose(dev_axes[1].get_lines()[0].get_ydata(), cols["error"][:, 1], atol=1e-15)
-    np.testing.assert_array_equal(force_axes[2].get_lines()[0].get_ydata(), cols["force"][:, 2])
+    # the force is drawn in the pen frame: R_pen^T F, checked through scipy's rotations
+    from scipy.spatial.transform import Rotation
+
+    q = cols["pen_quat"]
+    R = Rotation.from_quat(np.column_stack([q[:, 1], q[:, 2], q[:, 3], q[:, 0]]))
+    f_pen = R.inv().apply(cols["force"])
+    np.testing.assert_allclose(force_axes[2].get_lines()[0].get_ydata(), f_pen[:, 2], atol=1e-12)
     # The base moves from 1.0 s to 2.5 s: one shaded span per deviation axis.
     assert all(len(a.patches) == 1 for a in dev_axes)
 
