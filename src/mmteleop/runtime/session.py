@@ -26,7 +26,8 @@ from mmteleop._frozen import maker
 from mmteleop.channel import DelayLine
 from mmteleop.control.master import MasterController, MasterOutput
 from mmteleop.control.messages import MasterCommand, SlaveFeedback
-from mmteleop.control.slave import SlaveCommand, SlaveController
+from mmteleop.control.slave import SlaveController
+from mmteleop.control.slave.controller import _N_ACTIVE
 from mmteleop.devices import (
     Device,
     DeviceState,
@@ -124,9 +125,18 @@ class Session:
         config: The run configuration.
         device: Override the scripted device (e.g. a simulated operator).
         plant: Override the plant built from ``config.plant``.
+        profile: Time each part of every step into :attr:`timings` (bench_loop's cost
+            split). The timers cost a few microseconds a tick, so by default a step
+            times nothing and :attr:`timings` counts only ticks and the total.
     """
 
-    def __init__(self, config: RunConfig, device: Device | None = None, plant: Plant | None = None) -> None:
+    def __init__(
+        self,
+        config: RunConfig,
+        device: Device | None = None,
+        plant: Plant | None = None,
+        profile: bool = False,
+    ) -> None:
         self.config = config
         model = load_robot(config.robot_model or None)
         self.robot = MobileManipulator(model)
@@ -151,7 +161,8 @@ class Session:
         self._u_cmd = np.zeros(9)
         self._twist_applied = ZERO_TWIST
         self._master_out: MasterOutput | None = None
-        self._slave_cmd: SlaveCommand | None = None
+        # (had a step, base_moving, manipulability, active limits) of the last slave step
+        self._slave_sc: tuple[bool, bool, float, int] = (False, False, 0.0, 0)
         self._pen: DeviceState | None = None
         self._fwd_age = np.nan
         self._bwd_age = np.nan
@@ -167,7 +178,8 @@ class Session:
         self._read = self.device.read
         self._write_force = self.device.write_force
         self._master_step = self.master.step
-        self._slave_step = self.slave.step
+        self._slave_step = self.slave._step_raw
+        self._profile = bool(profile)
         self._fwd_send, self._fwd_receive = self.forward.send, self.forward.receive
         self._bwd_send, self._bwd_receive = self.backward.send, self.backward.receive
         rb = self.robot
@@ -207,6 +219,59 @@ class Session:
 
     def step(self) -> None:
         """Advance the loop by one physics step."""
+        if self._profile:
+            self._step_profiled()
+            return
+        k = self.tick
+        t = k * self._dt
+        state = self._state()
+        T_ee = None
+
+        if k % self._k_master == 0:
+            pen = self._read(t)
+            fb = self._bwd_receive(t)
+            if self._observe is not None:
+                self._observe(t, fb)
+            out = self._master_step(t, pen, fb)
+            self._fwd_send(t, out.command)
+            self._write_force(t, out.force)
+            self._master_out = out
+            self._pen = pen
+            self._bwd_age = fb.age if fb is not None else np.nan
+
+        if k % self._k_slave == 0:
+            d = self._fwd_receive(t)
+            wd = self.watchdog
+            if d is not None:
+                ok = wd.check(t, d.message.seq, d.age)
+                self._fwd_age = d.age
+            else:
+                ok = wd.check(t, None, np.inf)
+            twist = ZERO_TWIST
+            if ok:  # ok implies a delivery
+                cmd_msg: MasterCommand = d.message.payload  # type: ignore[union-attr]
+                if cmd_msg.clutch:
+                    twist = cmd_msg.twist_ee
+            self._watchdog_hold = not ok
+            self._twist_applied = twist
+            q = state.q
+            u, moving, pa, mask = self._slave_step(q, twist, self._slave_period)
+            self._u_cmd = u
+            self._slave_sc = (True, bool(moving), float(pa), _N_ACTIVE[mask])
+            T_ee = ee_pose(q, *self._fk_args)
+            self._bwd_send(
+                t, _feedback(q, T_ee, moving, pa, self._fwd_age, "ok" if ok else wd.reason)
+            )
+
+        if k % self._k_log == 0:
+            self._log(t, state, T_ee)
+
+        self._plant_step(self._u_cmd)
+        self.timings.ticks += 1
+        self.tick = k + 1
+
+    def _step_profiled(self) -> None:
+        """:meth:`step` with each part timed into :attr:`timings`."""
         k = self.tick
         t = k * self._dt
         clock = time.perf_counter
@@ -253,18 +318,14 @@ class Session:
             self._watchdog_hold = not ok
             self._twist_applied = twist
             q = state.q
-            cmd = self._slave_step(q, twist, self._slave_period)
-            self._u_cmd = cmd.u
-            self._slave_cmd = cmd
+            u, moving, pa, mask = self._slave_step(q, twist, self._slave_period)
+            self._u_cmd = u
+            self._slave_sc = (True, bool(moving), float(pa), _N_ACTIVE[mask])
             T_ee = ee_pose(q, *self._fk_args)
             t2 = clock()
             self._bwd_send(
-                t,
-                _feedback(
-                    q, T_ee, cmd.base_moving, cmd.manipulability, self._fwd_age,
-                    "ok" if ok else wd.reason,
-                ),
-            )  # fmt: skip
+                t, _feedback(q, T_ee, moving, pa, self._fwd_age, "ok" if ok else wd.reason)
+            )
             t3 = clock()
             tm.channel += (t1 - t0) + (t3 - t2)
             tm.slave += t2 - t1
@@ -307,7 +368,7 @@ class Session:
         i = r.row()
         if T_ee is None:  # no slave tick now: the pose of this tick's state
             T_ee = ee_pose(state.q, *self._fk_args)
-        out, pen, cmd = self._master_out, self._pen, self._slave_cmd
+        out, pen = self._master_out, self._pen
         if not (
             _is_f64(state.q, (10,))
             and _is_f64(state.u, (9,))
@@ -323,10 +384,7 @@ class Session:
         else:
             m = (False, ZERO_TWIST, _Z3, _Z3, _Z3, _Z3, False, False)
         pp = (True, pen.position, pen.rotation) if pen is not None else (False, _Z3, _EYE3)
-        if cmd is not None:
-            sc = (True, bool(cmd.base_moving), float(cmd.manipulability), len(cmd.active_limits))
-        else:
-            sc = (False, False, 0.0, 0)
+        sc = self._slave_sc
         log_row(  # type: ignore[call-arg]
             r.buffer, i, self._log_off, float(t), state.q, self._u_cmd, state.u,
             self._twist_applied, T_ee, *m, *pp, *sc,
@@ -358,11 +416,11 @@ class Session:
             d["pen_quat"][i] = quat_wxyz(pen.rotation)
         d["ee_pos"][i] = T[:3, 3]
         d["ee_quat"][i] = quat_wxyz(T)
-        cmd = self._slave_cmd
-        if cmd is not None:
-            d["base_moving"][i, 0] = float(cmd.base_moving)
-            d["manipulability"][i, 0] = cmd.manipulability
-            d["active_limits"][i, 0] = len(cmd.active_limits)
+        has, moving, pa, n_active = self._slave_sc
+        if has:
+            d["base_moving"][i, 0] = float(moving)
+            d["manipulability"][i, 0] = pa
+            d["active_limits"][i, 0] = n_active
         d["fwd_age"][i, 0] = self._fwd_age
         d["bwd_age"][i, 0] = self._bwd_age
         d["watchdog"][i, 0] = float(self._watchdog_hold)

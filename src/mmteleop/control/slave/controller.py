@@ -150,6 +150,22 @@ class SlaveController:
             InvalidInputError: q or twist_ee not finite of the right shape, or a bad dt;
                 raised before anything is computed or any state changes.
         """
+        out, moving, pa, mask = self._step_raw(q, twist_ee, dt)
+        return _command(
+            out,
+            moving,
+            pa,
+            _ACTIVE[mask],
+            dict(zip(_diag.DIAG_NAMES, self._diag.tolist(), strict=True)),
+        )
+
+    def _step_raw(self, q: np.ndarray, twist_ee: np.ndarray, dt: float) -> tuple[np.ndarray, bool, float, int]:
+        """:meth:`step` without building its :class:`SlaveCommand` (the loop's fast path).
+
+        Returns ``(u, base_moving, manipulability, active-limit bit mask)``; ``u`` is a new
+        array (it becomes the previous command, so the caller must not write into it).
+        Same checks, state changes and errors as :meth:`step`.
+        """
         if (
             type(dt) is float
             and dt > 0.0
@@ -176,13 +192,7 @@ class SlaveController:
             raise RuntimeError("unreachable: a non-finite input passed the checks")
         self._moving = moving
         self._u_prev = out
-        return _command(
-            out,
-            moving,
-            pa,
-            _ACTIVE[mask],
-            dict(zip(_diag.DIAG_NAMES, self._diag.tolist(), strict=True)),
-        )
+        return out, moving, pa, mask
 
     @staticmethod
     def _checked_slow(q: object, twist_ee: object, dt: object) -> tuple[np.ndarray, np.ndarray, float]:
@@ -202,3 +212,6 @@ class SlaveController:
 #: Active-limit bit mask (bit i: arm joint i) -> SlaveCommand.active_limits.
 _ACTIVE = tuple(tuple(i for i in range(7) if m >> i & 1) for m in range(128))
 _command = maker(SlaveCommand)
+
+#: Active-limit bit mask -> how many arm joints it names (len of SlaveCommand.active_limits).
+_N_ACTIVE = tuple(len(a) for a in _ACTIVE)
