@@ -108,6 +108,9 @@ class DelayLine(Generic[P]):
         self._thesis = c.policy == "thesis"
         self._delay0, self._jitter = c.delay, c.jitter
         self._loss, self._dup = c.loss, c.duplicate
+        # thesis policy, nothing lost or duplicated: a send only appends (its four draws
+        # are still consumed, so the stream of the look-ups is the same)
+        self._plain = self._thesis and c.loss <= 0.0 and c.duplicate <= 0.0
         self._max_delay = c.max_delay
         self._seq = 0
         self._last_send = -math.inf
@@ -160,6 +163,11 @@ class DelayLine(Generic[P]):
         if i + 4 > len(self._uniforms):
             self._refill(4)
             i = 0
+        if self._plain:  # u < 0 never holds for u in [0, 1): no loss, no duplicate
+            self._u_next = i + 4
+            self._times.append(t)
+            self._history.append(msg)
+            return msg
         u = self._uniforms
         u_loss, u_delay, u_dup, u_dup_delay = u[i], u[i + 1], u[i + 2], u[i + 3]
         self._u_next = i + 4
@@ -194,8 +202,9 @@ class DelayLine(Generic[P]):
         cur = self._current
         if cur is not None and msg.seq < cur.seq:
             self._reordered += 1
-        self._current = msg
-        self._used.add(msg.seq)
+        if msg is not cur:  # the same message again is already counted
+            self._current = msg
+            self._used.add(msg.seq)
         return _delivery(msg, t - msg.t_send)
 
     def _lookup(self, t: float) -> Message[P] | None:

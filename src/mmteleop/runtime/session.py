@@ -369,9 +369,15 @@ class Session:
         if T_ee is None:  # no slave tick now: the pose of this tick's state
             T_ee = ee_pose(state.q, *self._fk_args)
         out, pen = self._master_out, self._pen
+        sq, su = state.q, state.u
+        # (the checks of _is_f64 written out: this runs every logged tick)
         if not (
-            _is_f64(state.q, (10,))
-            and _is_f64(state.u, (9,))
+            type(sq) is _NDARRAY
+            and sq.dtype == _F64
+            and sq.shape == (10,)
+            and type(su) is _NDARRAY
+            and su.dtype == _F64
+            and su.shape == (9,)
             and (pen is None or (_is_f64(pen.position, (3,)) and _is_f64(pen.rotation, (3, 3))))
         ):
             # unusual inputs (a custom plant or device): numpy assignment, its own errors
@@ -386,7 +392,7 @@ class Session:
         pp = (True, pen.position, pen.rotation) if pen is not None else (False, _Z3, _EYE3)
         sc = self._slave_sc
         log_row(  # type: ignore[call-arg]
-            r.buffer, i, self._log_off, float(t), state.q, self._u_cmd, state.u,
+            r.buffer, i, self._log_off, float(t), sq, self._u_cmd, su,
             self._twist_applied, T_ee, *m, *pp, *sc,
             float(self._fwd_age), float(self._bwd_age), bool(self._watchdog_hold),
         )  # fmt: skip
@@ -432,6 +438,7 @@ def _is_f64(x: object, shape: tuple[int, ...]) -> bool:
     return type(x) is np.ndarray and x.dtype == np.float64 and x.shape == shape
 
 
+_NDARRAY, _F64 = np.ndarray, np.dtype(np.float64)
 _Z3 = np.zeros(3)
 _EYE3 = np.eye(3)
 _feedback = maker(SlaveFeedback)
