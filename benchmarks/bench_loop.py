@@ -7,10 +7,11 @@ microseconds per 1 ms tick. ``other`` is what no part's timer covers: the plant'
 snapshot, the loop's bookkeeping and the timers themselves; ``total`` is the wall time
 per tick of that timed run (the parts and ``other`` add up to it). ``wall``, ``RTF`` and
 ``plain`` are of the loop without timers (``Session(config)``; the split comes from
-``Session(config, profile=True)``, whose timers cost a few microseconds a tick). ``RTF cpu`` divides by the process'
-CPU time instead of the wall time: on a machine other jobs share, it shows what the
-loop itself costs when the scheduler lends its core away. The target is ``RTF >= 30`` with MuJoCo,
-about 33 us per tick for everything. On a shared machine take the best of a few repeats.
+``Session(config, profile=True)``, whose timers cost a few microseconds a tick).
+``RTF cpu`` divides by the process' CPU time instead of the wall time: on a machine other
+jobs share, it shows what the loop itself costs when the scheduler lends its core away.
+The target is ``RTF >= 30`` with MuJoCo, about 33 us per tick for everything. On a shared
+machine take the best of a few repeats.
 
 Run: ``.venv/bin/python benchmarks/bench_loop.py [--case case2] [--repeat 2]``
 """
@@ -68,6 +69,7 @@ def main() -> None:
         plain = wall / tm.ticks * 1e6
         dur = config.duration
         print(f"{plant:<10s} {dur:8.1f} {wall:9.2f} {dur / wall:7.1f} {dur / cpu:8.1f}  {split} {plain:8.2f}")
+
 
 if __name__ == "__main__":
     main()

@@ -52,7 +52,11 @@ def test_plain_thesis_line_matches_the_general_path(seed: int, jitter: float) ->
         if d1 is None or d2 is None:
             assert d1 is d2
         else:
-            assert (d1.message.seq, d1.message.payload, d1.age) == (d2.message.seq, d2.message.payload, d2.age)
+            assert (d1.message.seq, d1.message.payload, d1.age) == (
+                d2.message.seq,
+                d2.message.payload,
+                d2.age,
+            )
         t += float(rng.uniform(0.0, 0.0005))
     assert fast.stats == general.stats
     assert fast.stats.delivered > 100

@@ -259,9 +259,7 @@ class Session:
             self._u_cmd = u
             self._slave_sc = (True, bool(moving), float(pa), _N_ACTIVE[mask])
             T_ee = ee_pose(q, *self._fk_args)
-            self._bwd_send(
-                t, _feedback(q, T_ee, moving, pa, self._fwd_age, "ok" if ok else wd.reason)
-            )
+            self._bwd_send(t, _feedback(q, T_ee, moving, pa, self._fwd_age, "ok" if ok else wd.reason))
 
         if k % self._k_log == 0:
             self._log(t, state, T_ee)
@@ -323,9 +321,7 @@ class Session:
             self._slave_sc = (True, bool(moving), float(pa), _N_ACTIVE[mask])
             T_ee = ee_pose(q, *self._fk_args)
             t2 = clock()
-            self._bwd_send(
-                t, _feedback(q, T_ee, moving, pa, self._fwd_age, "ok" if ok else wd.reason)
-            )
+            self._bwd_send(t, _feedback(q, T_ee, moving, pa, self._fwd_age, "ok" if ok else wd.reason))
             t3 = clock()
             tm.channel += (t1 - t0) + (t3 - t2)
             tm.slave += t2 - t1

@@ -159,7 +159,9 @@ class SlaveController:
             dict(zip(_diag.DIAG_NAMES, self._diag.tolist(), strict=True)),
         )
 
-    def _step_raw(self, q: np.ndarray, twist_ee: np.ndarray, dt: float) -> tuple[np.ndarray, bool, float, int]:
+    def _step_raw(
+        self, q: np.ndarray, twist_ee: np.ndarray, dt: float
+    ) -> tuple[np.ndarray, bool, float, int]:
         """:meth:`step` without building its :class:`SlaveCommand` (the loop's fast path).
 
         Returns ``(u, base_moving, manipulability, active-limit bit mask)``; ``u`` is a new
