@@ -163,6 +163,19 @@ def pack_params(u_lim: np.ndarray, a_lim: np.ndarray, lo: np.ndarray, hi: np.nda
     return P
 
 
+def plant_params(robot, config) -> np.ndarray:  # type: ignore[no-untyped-def]
+    """``P`` of a plant: the robot's limits and the configured PI gains (one source for both)."""
+    return pack_params(
+        robot.u_limit,
+        robot.u_accel_limit,
+        robot.arm.position_lower,
+        robot.arm.position_upper,
+        np.asarray(config.kp, dtype=float),
+        np.asarray(config.ki, dtype=float),
+        robot.arm.effort_limit,
+    )
+
+
 def pack_scalars(dt: float, limit_gain: float, arm_acc: bool, gravcomp: bool, lag: float) -> np.ndarray:
     """Pack the scalars ``S`` (6,) of the kernels."""
     alpha = 1.0 if lag == 0.0 else -math.expm1(-dt / lag)

@@ -34,15 +34,7 @@ class KinematicPlant:
         self.robot = robot_model or load_robot()
         self.dt = self.config.dt
         r, c = self.robot, self.config
-        self._P = _kernels.pack_params(
-            r.u_limit,
-            r.u_accel_limit,
-            r.arm.position_lower,
-            r.arm.position_upper,
-            np.asarray(c.kp, dtype=float),
-            np.asarray(c.ki, dtype=float),
-            r.arm.effort_limit,
-        )
+        self._P = _kernels.plant_params(r, c)
         self._S = _kernels.pack_scalars(
             c.dt, c.joint_limit_gain, c.arm_acceleration_limited, False, c.kinematic_lag
         )
