@@ -100,6 +100,9 @@ class ClockSync:
             raise InvalidInputError("window", "a positive integer", repr(window))
         self._samples: deque[ClockSample] = deque(maxlen=window)
         self._best: ClockSample | None = None
+        # Cached from _best on each add: read per received message on the hot path.
+        self._offset = 0.0
+        self._rtt = math.inf
         self.rejected = 0  # exchanges refused (non-finite or negative round trip)
 
     def add(self, t0: float, t1: float, t2: float, t3: float) -> ClockSample | None:
@@ -115,7 +118,8 @@ class ClockSync:
             self.rejected += 1
             return None
         self._samples.append(s)
-        self._best = min(self._samples, key=lambda x: x.rtt)
+        best = min(self._samples, key=lambda x: x.rtt)
+        self._best, self._offset, self._rtt = best, best.offset, best.rtt
         return s
 
     @property
@@ -131,12 +135,12 @@ class ClockSync:
     @property
     def offset(self) -> float:
         """Remote minus local clock [s] (0 before the first exchange)."""
-        return self._best.offset if self._best is not None else 0.0
+        return self._offset
 
     @property
     def rtt(self) -> float:
         """Smallest round trip in the window [s] (``inf`` before the first exchange)."""
-        return self._best.rtt if self._best is not None else math.inf
+        return self._rtt
 
     @property
     def rtt_last(self) -> float:
@@ -146,12 +150,12 @@ class ClockSync:
     @property
     def uncertainty(self) -> float:
         """Bound on the error of :attr:`offset` [s]: half the smallest round trip."""
-        return 0.5 * self.rtt
+        return 0.5 * self._rtt
 
     def to_local(self, t_remote: float) -> float:
         """Put a remote-clock time [s] on the local clock."""
-        return t_remote - self.offset
+        return t_remote - self._offset
 
     def age(self, t_local: float, t_send_remote: float) -> float:
         """Estimate the age [s] at local ``t_local`` of a message stamped on the remote clock."""
-        return t_local - (t_send_remote - self.offset)
+        return t_local - (t_send_remote - self._offset)

@@ -31,6 +31,7 @@ receiver's guard (:mod:`mmteleop.channel.receiver_guard`) decides what is accept
 
 from __future__ import annotations
 
+import math
 import struct
 from typing import Any
 
@@ -38,7 +39,7 @@ import numpy as np
 
 from mmteleop.channel.clock_sync import Ping, Pong
 from mmteleop.channel.message import Message
-from mmteleop.channel.receiver_guard import Bye, Hello, HelloReply
+from mmteleop.channel.receiver_guard import Bye, Hello, HelloReply, payload_is_finite
 from mmteleop.control.messages import MasterCommand, SlaveFeedback
 from mmteleop.errors import InvalidInputError, MMTeleopError
 
@@ -250,6 +251,14 @@ def schema_of(data: bytes) -> int:
     return sid
 
 
+def _all_finite(values: tuple[float, ...]) -> bool:
+    # A sum of floats is finite only if every term is (an inf or a NaN propagates, and
+    # inf - inf is NaN): one C-level pass. A finite sum can still overflow to inf, so a
+    # non-finite sum is confirmed term by term.
+    s = sum(values)
+    return s - s == 0.0 or all(map(math.isfinite, values))
+
+
 def decode(data: bytes, expect: type | None = None) -> Message[Any]:
     """Decode the message in wire bytes ``data``.
 
@@ -262,6 +271,56 @@ def decode(data: bytes, expect: type | None = None) -> Message[Any]:
         DecodeError: The bytes are not a valid message (of type ``expect``): the error
             names the field.
     """
+    return decode_checked(data, expect)[0]
+
+
+def decode_checked(data: bytes, expect: type | None = None) -> tuple[Message[Any], bool]:
+    """Decode like :func:`decode` and say whether the message's numbers are acceptable.
+
+    The second value is what
+    :func:`~mmteleop.channel.receiver_guard.payload_is_finite` says of the payload, and
+    ``t_send`` finite, computed from the unpacked numbers while they are at hand (so the
+    receiver's guard need not walk the arrays again).
+
+    Raises:
+        DecodeError: As :func:`decode`.
+    """
+    n = len(data)
+    # The two data-path layouts first, checked byte for byte as schema_of and the
+    # general path below would; anything unusual takes the general path (same errors).
+    if n == _CMD.size and data[0] == 1 and data[1] == VERSION and expect in (MasterCommand, None):
+        v = _CMD.unpack(data)
+        if v[10] <= 1:
+            payload: Any = MasterCommand(
+                twist_ee=np.frombuffer(data, "<f8", 6, _HEAD.size).copy(), clutch=v[10] == 1, session=v[11]
+            )
+            return Message(seq=v[2], t_send=v[3], payload=payload), _all_finite(v[3:10])
+    elif (
+        n == _FB.size + 6
+        and data[0] == 2
+        and data[1] == VERSION
+        and expect in (SlaveFeedback, None)
+        and data[_FB.size :] == _OK_TAIL
+    ):
+        v = _FB.unpack_from(data)
+        if v[30] <= 1:
+            a = np.frombuffer(data, "<f8", 26, _HEAD.size).copy()  # q and T in one copy
+            payload = SlaveFeedback(
+                q=a[:10],
+                T_world_ee=a[10:].reshape(4, 4),
+                base_moving=v[30] == 1,
+                manipulability=v[31],
+                command_age=v[32],
+                status="ok",
+                extra={},
+            )
+            ok = _all_finite(v[3:30] + v[31:32]) and v[32] >= 0.0  # NaN fails >=
+            return Message(seq=v[2], t_send=v[3], payload=payload), ok
+    msg = _decode_general(data, expect)
+    return msg, math.isfinite(msg.t_send) and payload_is_finite(msg.payload)
+
+
+def _decode_general(data: bytes, expect: type | None) -> Message[Any]:
     sid = schema_of(data)
     if expect is not None and SCHEMA_IDS.get(expect) != sid:
         raise DecodeError(
@@ -274,7 +333,7 @@ def decode(data: bytes, expect: type | None = None) -> Message[Any]:
         _exact(data, _CMD.size, "command")
         v = _CMD.unpack(data)
         payload = MasterCommand(
-            twist_ee=np.array(v[4:10]), clutch=_bool(v[10], "command.clutch"), session=v[11]
+            twist_ee=np.frombuffer(data, "<f8", 6, _HEAD.size).copy(), clutch=_bool(v[10], "command.clutch"), session=v[11]
         )
     elif sid == 2:
         _at_least(data, _FB.size + 4, "feedback")

@@ -130,6 +130,7 @@ class ReceiverGuard:
         t_arrival: float,
         uncertainty: float = 0.0,
         holder: int | None = None,
+        finite: bool | None = None,
     ) -> DropReason | None:
         """Accept ``msg`` (return ``None``) or drop it (return why, and count it).
 
@@ -141,11 +142,17 @@ class ReceiverGuard:
                 tolerance of the future check.
             holder: For commands: the master session that holds the robot (``None``: no
                 master holds it, every command is refused).
+            finite: Whether ``msg.t_send`` and the payload are finite where they must be,
+                if the caller already knows (:func:`~mmteleop.channel.codec.decode_checked`
+                says so while decoding); ``None``: checked here
+                (:func:`payload_is_finite`).
 
         Returns:
             ``None`` if accepted, else the :class:`DropReason`.
         """
-        reason = self._reason(msg, t_send_local, t_arrival, uncertainty, holder)
+        if finite is None:
+            finite = math.isfinite(msg.t_send) and payload_is_finite(msg.payload)
+        reason = self._reason(msg, t_send_local, t_arrival, uncertainty, holder, finite)
         if reason is not None:
             self.dropped[reason.value] += 1
             return reason
@@ -162,8 +169,9 @@ class ReceiverGuard:
         t_arrival: float,
         uncertainty: float,
         holder: int | None,
+        finite: bool,
     ) -> DropReason | None:
-        if not math.isfinite(msg.t_send) or not payload_is_finite(msg.payload):
+        if not finite:
             return DropReason.NON_FINITE
         # Holder before replay: a refused master's numbers must not move last_seq.
         if isinstance(msg.payload, MasterCommand) and msg.payload.session != holder:

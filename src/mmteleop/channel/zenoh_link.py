@@ -56,7 +56,7 @@ from typing import Any, Generic, Literal, Self, TypeVar
 import numpy as np
 
 from mmteleop.channel.clock_sync import ClockSync, Ping, Pong
-from mmteleop.channel.codec import DecodeError, decode, encode
+from mmteleop.channel.codec import DecodeError, decode, decode_checked, encode
 from mmteleop.channel.config import ChannelConfig
 from mmteleop.channel.message import Delivery, Message
 from mmteleop.channel.receiver_guard import (
@@ -294,6 +294,8 @@ class _Endpoint(Generic[S, R]):
         self._inbox: deque[tuple[float, bytes]] = deque()
         self._data: Any = None
         self._waiting_until: float | None = None  # deadline of a wait() in progress
+        self._next_tick = 0.0  # when the ping thread wakes next (time.monotonic)
+        self._ping_soon = False  # ask the ping thread for a ping now
         self._rng = np.random.default_rng(self.config.inject.seed)
         self._flight: list[tuple[float, int, int, Message[R]]] = []
         self._current: Message[R] | None = None
@@ -402,13 +404,28 @@ class _Endpoint(Generic[S, R]):
         return True
 
     def _ping_loop(self) -> None:
+        # Pings go out every 10 ms until sync_min exchanges are in, then every
+        # ping_period; in between the thread sleeps, waking early only to end a wait()
+        # whose deadline has passed (no extra pings then: each exchange costs both
+        # processes a callback and a send, which would land on the data path).
+        next_ping = 0.0
         while not self._stop.is_set():
-            if self._ping_target():
-                self._ping_seq += 1
-                self._ping_pub.put(encode(Message(self._ping_seq, self.clock(), Ping(self.id))))
+            now = time.monotonic()
+            if self._ping_soon:
+                self._ping_soon, next_ping = False, now
+            if now >= next_ping:
+                if self._ping_target():
+                    self._ping_seq += 1
+                    self._ping_pub.put(encode(Message(self._ping_seq, self.clock(), Ping(self.id))))
+                fast = self._sync.count < self.config.sync_min
+                next_ping = now + (0.01 if fast else self.config.ping_period)
             self._end_wait()
-            fast = self._sync.count < self.config.sync_min or self._waiting_until is not None
-            self._wake.wait(0.01 if fast else self.config.ping_period)
+            tick = next_ping
+            until = self._waiting_until
+            if until is not None:
+                tick = min(tick, max(until, now + 0.001))
+            self._next_tick = tick
+            self._wake.wait(max(tick - time.monotonic(), 0.0))
             self._wake.clear()
 
     def _answer_ping(self, data: bytes, key: str, answerer: int) -> Ping | None:
@@ -436,13 +453,14 @@ class _Endpoint(Generic[S, R]):
 
     def _take_arrivals(self) -> None:
         # Stamped with the clock now, not the caller's t: a t read before a descheduled
-        # stretch would make fresh messages look as if they came from the future.
+        # stretch would make fresh messages look as if they came from the future. The
+        # clock is read once, after the ring is drained, so that no message (not even
+        # one that lands during the drain) is stamped earlier than it arrived.
         take = self._data.try_recv
-        inbox = self._inbox
-        t = self.clock()
-        while (sample := take()) is not None:
-            if sample.payload:  # empty: a wake-up of wait(), not a message
-                inbox.append((t, sample.payload.to_bytes()))
+        taken = [p.to_bytes() for s in iter(take, None) if (p := s.payload)]  # empty: a wake-up
+        if taken:
+            t = self.clock()
+            self._inbox.extend([(t, b) for b in taken])
 
     def wait(self, timeout: float) -> bool:
         """Block until something has arrived; whether something did within ``timeout`` [s].
@@ -460,6 +478,8 @@ class _Endpoint(Generic[S, R]):
             if time.monotonic() >= deadline:
                 return False
             self._waiting_until = deadline
+            if deadline < self._next_tick:
+                self._wake.set()  # the ping thread sleeps past this deadline: let it know
             try:
                 sample = self._data.recv()
             finally:
@@ -530,11 +550,11 @@ class _Endpoint(Generic[S, R]):
                 t_arr, data = inbox.popleft()
                 self._counts["received"] += 1
                 try:
-                    msg = decode(data, self._recv_type)
+                    msg, finite = decode_checked(data, self._recv_type)
                 except DecodeError:
                     guard.drop(DropReason.SCHEMA)
                     continue
-                if guard.check(msg, sync.to_local(msg.t_send), t_arr, sync.uncertainty, self._holder()):
+                if guard.check(msg, sync.to_local(msg.t_send), t_arr, sync.uncertainty, self._holder(), finite):
                     continue
                 self._accepted(msg, t_arr)
                 if inject:
@@ -807,6 +827,7 @@ class SlaveLink(_Endpoint[SlaveFeedback, MasterCommand]):
             if reply.accepted and before != p.session:
                 # A new master: its clock and its sequence numbers are new.
                 self._sync = ClockSync(self.config.sync_window)
+                self._ping_soon = True
                 self._wake.set()
         out = Message(msg.seq, self.clock(), reply)
         self._session.put(f"{self._prefix}/control/reply/{_hex(p.session)}", encode(out))
