@@ -110,6 +110,8 @@ def _string(value: Any, argument: str) -> bytes:
 
 
 def _uint64(value: Any, argument: str) -> int:
+    if type(value) is int and 0 <= value < 2**64:  # the common case, checked cheaply
+        return value
     if isinstance(value, bool) or not isinstance(value, int | np.integer) or not 0 <= value < 2**64:
         raise InvalidInputError(argument, "an integer in [0, 2**64)", repr(value))
     return int(value)
@@ -122,12 +124,33 @@ def encode(msg: Message[Any]) -> bytes:
         InvalidInputError: A payload of unknown type, an array of the wrong shape, a
             sequence number or session id out of ``[0, 2**64)``, a text too long.
     """
-    p = msg.payload
-    seq = _uint64(msg.seq, "message.seq")
-    t = float(msg.t_send)
+    return encode_fields(msg.seq, msg.t_send, msg.payload)
+
+
+def encode_fields(seq: int, t_send: float, payload: Any, session: int | None = None) -> bytes:
+    """Encode the message ``Message(seq, t_send, payload)`` without building it first.
+
+    What a sender uses to put the bytes on the wire before it spends time on the
+    envelope object it returns.
+
+    Args:
+        seq: Sequence number.
+        t_send: Send stamp [s].
+        payload: The payload.
+        session: For a :class:`MasterCommand`: the session id to encode in place of
+            ``payload.session`` (``None``: the payload's own).
+
+    Raises:
+        InvalidInputError: As :func:`encode`.
+    """
+    p = payload
+    seq = _uint64(seq, "message.seq")
+    t = float(t_send)
     kind = type(p)
     if kind is MasterCommand:
-        tw = _array(p.twist_ee, (6,), "command.twist_ee")
+        tw = p.twist_ee
+        if type(tw) is not np.ndarray or tw.dtype != np.float64 or tw.shape != (6,):
+            tw = _array(tw, (6,), "command.twist_ee")
         return _CMD.pack(
             1,
             VERSION,
@@ -135,7 +158,7 @@ def encode(msg: Message[Any]) -> bytes:
             t,
             *tw.tolist(),
             1 if p.clutch else 0,
-            _uint64(p.session, "command.session"),
+            _uint64(p.session if session is None else session, "command.session"),
         )
     if kind is SlaveFeedback:
         q = _array(p.q, (10,), "feedback.q")

@@ -56,7 +56,7 @@ from typing import Any, Generic, Literal, Self, TypeVar
 import numpy as np
 
 from mmteleop.channel.clock_sync import ClockSync, Ping, Pong
-from mmteleop.channel.codec import DecodeError, decode, decode_checked, encode
+from mmteleop.channel.codec import DecodeError, decode, decode_checked, encode, encode_fields
 from mmteleop.channel.config import ChannelConfig
 from mmteleop.channel.message import Delivery, Message
 from mmteleop.channel.receiver_guard import (
@@ -457,7 +457,14 @@ class _Endpoint(Generic[S, R]):
         # clock is read once, after the ring is drained, so that no message (not even
         # one that lands during the drain) is stamped earlier than it arrived.
         take = self._data.try_recv
-        taken = [p.to_bytes() for s in iter(take, None) if (p := s.payload)]  # empty: a wake-up
+        sample = take()
+        if sample is None:
+            return
+        taken = []
+        while sample is not None:
+            if p := sample.payload:  # empty: a wake-up of wait(), not a message
+                taken.append(p.to_bytes())
+            sample = take()
         if taken:
             t = self.clock()
             self._inbox.extend([(t, b) for b in taken])
@@ -511,18 +518,23 @@ class _Endpoint(Generic[S, R]):
         if type(payload) is not self._send_type:
             raise InvalidInputError("payload", f"a {self._send_type.__name__}", type(payload).__name__)
         t = _check_time(t, self._last_send, "send")
-        payload = self._prepare(payload)
+        session = self._prepare(payload)
         self._last_send = t
-        msg = Message(self._seq, t, payload)
-        data = encode(msg)
-        self._pub.put(data)
-        self._seq += 1
+        seq = self._seq
+        # The bytes go out first; the envelope returned to the caller is built after the
+        # put, off the path of the message.
+        self._pub.put(encode_fields(seq, t, payload, session))
+        self._seq = seq + 1
         self._counts["sent"] += 1
-        return msg
+        return Message(seq, t, self._stamped(payload, session))
 
-    def _prepare(self, payload: S) -> S:
+    def _prepare(self, payload: S) -> int | None:
+        # Checks before a send; returns the session id to stamp into the payload (None: as it is).
         if self._pub is None:
             raise TransportError("the link is not open: call open() or use it in a with block")
+        return None
+
+    def _stamped(self, payload: S, session: int | None) -> S:
         return payload
 
     def _holder(self) -> int | None:
@@ -544,25 +556,31 @@ class _Endpoint(Generic[S, R]):
         self._start_domain()
         self._take_arrivals()
         sync = self._sync
-        if sync.synced:
-            inbox, guard, inject = self._inbox, self._guard, self.config.inject.active
+        inbox, inject = self._inbox, self.config.inject.active
+        if inbox and sync.synced:
+            guard, recv_type = self._guard, self._recv_type
+            holder, offset, unc = self._holder(), sync.offset, sync.uncertainty
+            self._counts["received"] += len(inbox)
+            last: tuple[Message[R], float] | None = None
             while inbox:
                 t_arr, data = inbox.popleft()
-                self._counts["received"] += 1
                 try:
-                    msg, finite = decode_checked(data, self._recv_type)
+                    msg, finite = decode_checked(data, recv_type)
                 except DecodeError:
                     guard.drop(DropReason.SCHEMA)
                     continue
-                if guard.check(msg, sync.to_local(msg.t_send), t_arr, sync.uncertainty, self._holder(), finite):
+                if guard.check(msg, msg.t_send - offset, t_arr, unc, holder, finite):
                     continue
-                self._accepted(msg, t_arr)
+                last = (msg, t_arr)
                 if inject:
                     self._hold_back(t_arr, msg)
                 else:
                     self._offer(msg)
-            if inject:
-                self._release(t)
+            if last is not None:
+                # Stamps do not decrease along the inbox: the last accepted one says it all.
+                self._accepted(*last)
+        if inject and sync.synced:
+            self._release(t)
         cur = self._current
         if cur is None:
             return None
@@ -736,11 +754,15 @@ class MasterLink(_Endpoint[MasterCommand, SlaveFeedback]):
             self._current, self._returned = None, -1
             self._flight.clear()
 
-    def _prepare(self, payload: MasterCommand) -> MasterCommand:
-        payload = super()._prepare(payload)
+    def _prepare(self, payload: MasterCommand) -> int | None:
+        super()._prepare(payload)
         if not self.holds_robot:
             raise TransportError(MSG_NOT_CONNECTED.format(session=self.session, robot=self.config.robot))
-        if payload.session != self.session:
+        return self.session
+
+    def _stamped(self, payload: MasterCommand, session: int | None) -> MasterCommand:
+        # Every command sent carries this link's session id.
+        if payload.session != session:
             payload = MasterCommand(payload.twist_ee, payload.clutch, self.session)
         return payload
 
