@@ -69,6 +69,9 @@ _U16 = struct.Struct("<H")
 _U8 = struct.Struct("<B")
 _F64 = struct.Struct("<d")
 _OK_TAIL = b"\x02\x00ok\x00\x00"  # status "ok", no extra: the common case, prebuilt
+_HEAD_SIZE, _CMD_SIZE, _FB_SIZE = _HEAD.size, _CMD.size, _FB.size
+_FB_OK_SIZE = _FB.size + len(_OK_TAIL)
+_frombuffer = np.frombuffer
 
 
 class DecodeError(MMTeleopError, ValueError):
@@ -311,34 +314,25 @@ def decode_checked(data: bytes, expect: type | None = None) -> tuple[Message[Any
     n = len(data)
     # The two data-path layouts first, checked byte for byte as schema_of and the
     # general path below would; anything unusual takes the general path (same errors).
-    if n == _CMD.size and data[0] == 1 and data[1] == VERSION and expect in (MasterCommand, None):
+    # Positional constructor calls: this is the receive path of every message.
+    if n == _CMD_SIZE and data[0] == 1 and data[1] == VERSION and (expect is MasterCommand or expect is None):
         v = _CMD.unpack(data)
         if v[10] <= 1:
-            payload: Any = MasterCommand(
-                twist_ee=np.frombuffer(data, "<f8", 6, _HEAD.size).copy(), clutch=v[10] == 1, session=v[11]
-            )
-            return Message(seq=v[2], t_send=v[3], payload=payload), _all_finite(v[3:10])
+            tw = _frombuffer(data, "<f8", 6, _HEAD_SIZE).copy()
+            return Message(v[2], v[3], MasterCommand(tw, v[10] == 1, v[11])), _all_finite(v[3:10])
     elif (
-        n == _FB.size + 6
+        n == _FB_OK_SIZE
         and data[0] == 2
         and data[1] == VERSION
-        and expect in (SlaveFeedback, None)
-        and data[_FB.size :] == _OK_TAIL
+        and (expect is SlaveFeedback or expect is None)
+        and data[_FB_SIZE:] == _OK_TAIL
     ):
         v = _FB.unpack_from(data)
         if v[30] <= 1:
-            a = np.frombuffer(data, "<f8", 26, _HEAD.size).copy()  # q and T in one copy
-            payload = SlaveFeedback(
-                q=a[:10],
-                T_world_ee=a[10:].reshape(4, 4),
-                base_moving=v[30] == 1,
-                manipulability=v[31],
-                command_age=v[32],
-                status="ok",
-                extra={},
-            )
+            a = _frombuffer(data, "<f8", 26, _HEAD_SIZE).copy()  # q and T in one copy
+            payload = SlaveFeedback(a[:10], a[10:].reshape(4, 4), v[30] == 1, v[31], v[32], "ok", {})
             ok = _all_finite(v[3:30] + v[31:32]) and v[32] >= 0.0  # NaN fails >=
-            return Message(seq=v[2], t_send=v[3], payload=payload), ok
+            return Message(v[2], v[3], payload), ok
     msg = _decode_general(data, expect)
     return msg, math.isfinite(msg.t_send) and payload_is_finite(msg.payload)
 
