@@ -152,35 +152,24 @@ class ReceiverGuard:
         """
         if finite is None:
             finite = math.isfinite(msg.t_send) and payload_is_finite(msg.payload)
-        reason = self._reason(msg, t_send_local, t_arrival, uncertainty, holder, finite)
-        if reason is not None:
-            self.dropped[reason.value] += 1
-            return reason
-        if self.last_seq >= 0:
-            self.missing += msg.seq - self.last_seq - 1
-        self.last_seq = msg.seq
-        self.accepted += 1
-        return None
-
-    def _reason(
-        self,
-        msg: Message[Any],
-        t_send_local: float,
-        t_arrival: float,
-        uncertainty: float,
-        holder: int | None,
-        finite: bool,
-    ) -> DropReason | None:
+        # One body (no helper call): this runs for every received message.
         if not finite:
-            return DropReason.NON_FINITE
+            reason = DropReason.NON_FINITE
         # Holder before replay: a refused master's numbers must not move last_seq.
-        if isinstance(msg.payload, MasterCommand) and msg.payload.session != holder:
-            return DropReason.NOT_HOLDER
-        if msg.seq <= self.last_seq:
-            return DropReason.REPLAY
-        if t_send_local > t_arrival + self.config.future_tolerance + uncertainty:
-            return DropReason.FUTURE
-        return None
+        elif isinstance(msg.payload, MasterCommand) and msg.payload.session != holder:
+            reason = DropReason.NOT_HOLDER
+        elif msg.seq <= self.last_seq:
+            reason = DropReason.REPLAY
+        elif t_send_local > t_arrival + self.config.future_tolerance + uncertainty:
+            reason = DropReason.FUTURE
+        else:
+            if self.last_seq >= 0:
+                self.missing += msg.seq - self.last_seq - 1
+            self.last_seq = msg.seq
+            self.accepted += 1
+            return None
+        self.dropped[reason.value] += 1
+        return reason
 
 
 @dataclass(frozen=True)

@@ -517,7 +517,8 @@ class _Endpoint(Generic[S, R]):
         """
         if type(payload) is not self._send_type:
             raise InvalidInputError("payload", f"a {self._send_type.__name__}", type(payload).__name__)
-        t = _check_time(t, self._last_send, "send")
+        if type(t) is not float or not t >= self._last_send or t - t != 0.0:  # fast path first
+            t = _check_time(t, self._last_send, "send")
         session = self._prepare(payload)
         self._last_send = t
         seq = self._seq
@@ -551,7 +552,8 @@ class _Endpoint(Generic[S, R]):
         Raises:
             InvalidInputError: ``t`` not finite or earlier than the previous receive.
         """
-        t = _check_time(t, self._last_receive, "receive")
+        if type(t) is not float or not t >= self._last_receive or t - t != 0.0:  # fast path first
+            t = _check_time(t, self._last_receive, "receive")
         self._last_receive = t
         self._start_domain()
         self._take_arrivals()
@@ -587,7 +589,7 @@ class _Endpoint(Generic[S, R]):
         if cur.seq != self._returned:
             self._returned = cur.seq
             self._counts["delivered"] += 1
-        return Delivery(message=cur, age=sync.age(t, cur.t_send))
+        return Delivery(cur, sync.age(t, cur.t_send))
 
     def _start_domain(self) -> None:
         pass
