@@ -216,3 +216,50 @@ def test_encode_refuses_bad_payloads() -> None:
         encode(Message(-1, 0.0, MasterCommand(np.zeros(6), True)))
     with pytest.raises(InvalidInputError, match=r"'message\.payload': expected one of MasterCommand"):
         encode(Message(0, 0.0, "hello"))
+
+
+def _sparse_bad(draw_floats: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    # Mostly finite, sometimes a NaN/inf/huge value at a random place.
+    a = draw_floats.copy()
+    for _ in range(rng.integers(0, 3)):
+        a.flat[rng.integers(a.size)] = rng.choice([np.nan, np.inf, -np.inf, 1.7e308, -1.7e308])
+    return a
+
+
+def test_decode_checked_agrees_with_the_guard_finiteness_rule() -> None:
+    # The flag decode_checked computes on the fast layouts must be what the guard's own
+    # rule (t_send finite and payload_is_finite) says, including sums that overflow.
+    from mmteleop.channel.codec import decode_checked
+    from mmteleop.channel.receiver_guard import payload_is_finite
+
+    rng = np.random.default_rng(7)
+    flags = set()
+    for i in range(3000):
+        t_send = float(rng.choice([1.5, 1.5, 1.5, np.nan, np.inf, 1.7e308]))
+        if i % 2:
+            p: object = MasterCommand(_sparse_bad(rng.normal(size=6), rng), bool(i % 3), i)
+        else:
+            extra = {"k": float(rng.choice([0.1, np.nan]))} if i % 7 == 0 else {}
+            p = SlaveFeedback(
+                q=_sparse_bad(rng.normal(size=10), rng),
+                T_world_ee=_sparse_bad(rng.normal(size=(4, 4)), rng),
+                base_moving=bool(i % 3),
+                manipulability=float(rng.choice([0.3, 0.3, np.nan, np.inf, 1.7e308])),
+                command_age=float(rng.choice([0.001, np.inf, -0.001, np.nan, 0.0])),
+                status="ok" if i % 5 else "estop",
+                extra=extra,
+            )
+        data = encode(Message(i, t_send, p))
+        msg, finite = decode_checked(data, type(p))
+        assert finite == (math.isfinite(msg.t_send) and payload_is_finite(msg.payload))
+        plain = decode(data, type(p))
+        assert msg.seq == plain.seq and (msg.t_send == plain.t_send or math.isnan(msg.t_send))
+        flags.add(finite)
+    assert flags == {True, False}
+
+
+def test_decode_checked_overflowing_sum_of_finite_values_is_finite() -> None:
+    from mmteleop.channel.codec import decode_checked
+
+    cmd = MasterCommand(np.full(6, 1.7e308), True, 3)  # the sum overflows, every value is finite
+    assert decode_checked(encode(Message(0, 1.0, cmd)), MasterCommand)[1] is True

@@ -350,3 +350,44 @@ def test_wait_is_bounded_and_wakes_on_arrival(pair) -> None:  # type: ignore[no-
     d = slave.receive(slave.clock())
     assert d is not None and d.message.payload.twist_ee[0] == 3.0
     assert slave.stats.received == 1  # the wake-up samples of wait() are not messages
+
+
+class _Sample:
+    def __init__(self, data: bytes) -> None:
+        self.payload = _Payload(data)
+
+
+class _Payload:
+    def __init__(self, data: bytes) -> None:
+        self._data = data
+
+    def __bool__(self) -> bool:
+        return bool(self._data)
+
+    def to_bytes(self) -> bytes:
+        return self._data
+
+
+class _Ring:
+    """Stands in for Zenoh's ring: each take lets the clock run on, as if it arrived then."""
+
+    def __init__(self, clock: list[float], items: list[bytes]) -> None:
+        self.clock, self.items = clock, list(items)
+
+    def try_recv(self) -> _Sample | None:
+        if not self.items:
+            return None
+        self.clock[0] += 0.25  # this sample lands now, during the drain
+        return _Sample(self.items.pop(0))
+
+
+def test_arrivals_are_stamped_after_they_are_taken_never_before() -> None:
+    # A message that lands while the ring is drained must not get an arrival time
+    # earlier than its arrival (it would look as if it came from the future).
+    now = [10.0]
+    link = SlaveLink(ZenohLinkConfig(robot="stamp"), clock=lambda: now[0])
+    link._data = _Ring(now, [b"a", b"", b"b", b"c"])  # b"": a wake-up sample, not a message
+    link._take_arrivals()
+    stamps = [t for t, _ in link._inbox]
+    assert [d for _, d in link._inbox] == [b"a", b"b", b"c"]
+    assert min(stamps) >= 11.0  # the last take happened at 11.0
