@@ -350,7 +350,9 @@ def _decode_general(data: bytes, expect: type | None) -> Message[Any]:
         _exact(data, _CMD.size, "command")
         v = _CMD.unpack(data)
         payload = MasterCommand(
-            twist_ee=np.frombuffer(data, "<f8", 6, _HEAD.size).copy(), clutch=_bool(v[10], "command.clutch"), session=v[11]
+            twist_ee=np.frombuffer(data, "<f8", 6, _HEAD.size).copy(),
+            clutch=_bool(v[10], "command.clutch"),
+            session=v[11],
         )
     elif sid == 2:
         _at_least(data, _FB.size + 4, "feedback")
