@@ -31,6 +31,7 @@ receiver's guard (:mod:`mmteleop.channel.receiver_guard`) decides what is accept
 
 from __future__ import annotations
 
+import math
 import struct
 from typing import Any
 
@@ -38,7 +39,7 @@ import numpy as np
 
 from mmteleop.channel.clock_sync import Ping, Pong
 from mmteleop.channel.message import Message
-from mmteleop.channel.receiver_guard import Bye, Hello, HelloReply
+from mmteleop.channel.receiver_guard import Bye, Hello, HelloReply, payload_is_finite
 from mmteleop.control.messages import MasterCommand, SlaveFeedback
 from mmteleop.errors import InvalidInputError, MMTeleopError
 
@@ -68,6 +69,9 @@ _U16 = struct.Struct("<H")
 _U8 = struct.Struct("<B")
 _F64 = struct.Struct("<d")
 _OK_TAIL = b"\x02\x00ok\x00\x00"  # status "ok", no extra: the common case, prebuilt
+_HEAD_SIZE, _CMD_SIZE, _FB_SIZE = _HEAD.size, _CMD.size, _FB.size
+_FB_OK_SIZE = _FB.size + len(_OK_TAIL)
+_frombuffer = np.frombuffer
 
 
 class DecodeError(MMTeleopError, ValueError):
@@ -109,6 +113,8 @@ def _string(value: Any, argument: str) -> bytes:
 
 
 def _uint64(value: Any, argument: str) -> int:
+    if type(value) is int and 0 <= value < 2**64:  # the common case, checked cheaply
+        return value
     if isinstance(value, bool) or not isinstance(value, int | np.integer) or not 0 <= value < 2**64:
         raise InvalidInputError(argument, "an integer in [0, 2**64)", repr(value))
     return int(value)
@@ -121,12 +127,33 @@ def encode(msg: Message[Any]) -> bytes:
         InvalidInputError: A payload of unknown type, an array of the wrong shape, a
             sequence number or session id out of ``[0, 2**64)``, a text too long.
     """
-    p = msg.payload
-    seq = _uint64(msg.seq, "message.seq")
-    t = float(msg.t_send)
+    return encode_fields(msg.seq, msg.t_send, msg.payload)
+
+
+def encode_fields(seq: int, t_send: float, payload: Any, session: int | None = None) -> bytes:
+    """Encode the message ``Message(seq, t_send, payload)`` without building it first.
+
+    What a sender uses to put the bytes on the wire before it spends time on the
+    envelope object it returns.
+
+    Args:
+        seq: Sequence number.
+        t_send: Send stamp [s].
+        payload: The payload.
+        session: For a :class:`MasterCommand`: the session id to encode in place of
+            ``payload.session`` (``None``: the payload's own).
+
+    Raises:
+        InvalidInputError: As :func:`encode`.
+    """
+    p = payload
+    seq = _uint64(seq, "message.seq")
+    t = float(t_send)
     kind = type(p)
     if kind is MasterCommand:
-        tw = _array(p.twist_ee, (6,), "command.twist_ee")
+        tw = p.twist_ee
+        if type(tw) is not np.ndarray or tw.dtype != np.float64 or tw.shape != (6,):
+            tw = _array(tw, (6,), "command.twist_ee")
         return _CMD.pack(
             1,
             VERSION,
@@ -134,7 +161,7 @@ def encode(msg: Message[Any]) -> bytes:
             t,
             *tw.tolist(),
             1 if p.clutch else 0,
-            _uint64(p.session, "command.session"),
+            _uint64(p.session if session is None else session, "command.session"),
         )
     if kind is SlaveFeedback:
         q = _array(p.q, (10,), "feedback.q")
@@ -250,6 +277,14 @@ def schema_of(data: bytes) -> int:
     return sid
 
 
+def _all_finite(values: tuple[float, ...]) -> bool:
+    # A sum of floats is finite only if every term is (an inf or a NaN propagates, and
+    # inf - inf is NaN): one C-level pass. A finite sum can still overflow to inf, so a
+    # non-finite sum is confirmed term by term.
+    s = sum(values)
+    return s - s == 0.0 or all(map(math.isfinite, values))
+
+
 def decode(data: bytes, expect: type | None = None) -> Message[Any]:
     """Decode the message in wire bytes ``data``.
 
@@ -262,6 +297,47 @@ def decode(data: bytes, expect: type | None = None) -> Message[Any]:
         DecodeError: The bytes are not a valid message (of type ``expect``): the error
             names the field.
     """
+    return decode_checked(data, expect)[0]
+
+
+def decode_checked(data: bytes, expect: type | None = None) -> tuple[Message[Any], bool]:
+    """Decode like :func:`decode` and say whether the message's numbers are acceptable.
+
+    The second value is what
+    :func:`~mmteleop.channel.receiver_guard.payload_is_finite` says of the payload, and
+    ``t_send`` finite, computed from the unpacked numbers while they are at hand (so the
+    receiver's guard need not walk the arrays again).
+
+    Raises:
+        DecodeError: As :func:`decode`.
+    """
+    n = len(data)
+    # The two data-path layouts first, checked byte for byte as schema_of and the
+    # general path below would; anything unusual takes the general path (same errors).
+    # Positional constructor calls: this is the receive path of every message.
+    if n == _CMD_SIZE and data[0] == 1 and data[1] == VERSION and (expect is MasterCommand or expect is None):
+        v = _CMD.unpack(data)
+        if v[10] <= 1:
+            tw = _frombuffer(data, "<f8", 6, _HEAD_SIZE).copy()
+            return Message(v[2], v[3], MasterCommand(tw, v[10] == 1, v[11])), _all_finite(v[3:10])
+    elif (
+        n == _FB_OK_SIZE
+        and data[0] == 2
+        and data[1] == VERSION
+        and (expect is SlaveFeedback or expect is None)
+        and data[_FB_SIZE:] == _OK_TAIL
+    ):
+        v = _FB.unpack_from(data)
+        if v[30] <= 1:
+            a = _frombuffer(data, "<f8", 26, _HEAD_SIZE).copy()  # q and T in one copy
+            payload = SlaveFeedback(a[:10], a[10:].reshape(4, 4), v[30] == 1, v[31], v[32], "ok", {})
+            ok = _all_finite(v[3:30] + v[31:32]) and v[32] >= 0.0  # NaN fails >=
+            return Message(v[2], v[3], payload), ok
+    msg = _decode_general(data, expect)
+    return msg, math.isfinite(msg.t_send) and payload_is_finite(msg.payload)
+
+
+def _decode_general(data: bytes, expect: type | None) -> Message[Any]:
     sid = schema_of(data)
     if expect is not None and SCHEMA_IDS.get(expect) != sid:
         raise DecodeError(
@@ -274,7 +350,9 @@ def decode(data: bytes, expect: type | None = None) -> Message[Any]:
         _exact(data, _CMD.size, "command")
         v = _CMD.unpack(data)
         payload = MasterCommand(
-            twist_ee=np.array(v[4:10]), clutch=_bool(v[10], "command.clutch"), session=v[11]
+            twist_ee=np.frombuffer(data, "<f8", 6, _HEAD.size).copy(),
+            clutch=_bool(v[10], "command.clutch"),
+            session=v[11],
         )
     elif sid == 2:
         _at_least(data, _FB.size + 4, "feedback")

@@ -130,6 +130,7 @@ class ReceiverGuard:
         t_arrival: float,
         uncertainty: float = 0.0,
         holder: int | None = None,
+        finite: bool | None = None,
     ) -> DropReason | None:
         """Accept ``msg`` (return ``None``) or drop it (return why, and count it).
 
@@ -141,38 +142,34 @@ class ReceiverGuard:
                 tolerance of the future check.
             holder: For commands: the master session that holds the robot (``None``: no
                 master holds it, every command is refused).
+            finite: Whether ``msg.t_send`` and the payload are finite where they must be,
+                if the caller already knows (:func:`~mmteleop.channel.codec.decode_checked`
+                says so while decoding); ``None``: checked here
+                (:func:`payload_is_finite`).
 
         Returns:
             ``None`` if accepted, else the :class:`DropReason`.
         """
-        reason = self._reason(msg, t_send_local, t_arrival, uncertainty, holder)
-        if reason is not None:
-            self.dropped[reason.value] += 1
-            return reason
-        if self.last_seq >= 0:
-            self.missing += msg.seq - self.last_seq - 1
-        self.last_seq = msg.seq
-        self.accepted += 1
-        return None
-
-    def _reason(
-        self,
-        msg: Message[Any],
-        t_send_local: float,
-        t_arrival: float,
-        uncertainty: float,
-        holder: int | None,
-    ) -> DropReason | None:
-        if not math.isfinite(msg.t_send) or not payload_is_finite(msg.payload):
-            return DropReason.NON_FINITE
+        if finite is None:
+            finite = math.isfinite(msg.t_send) and payload_is_finite(msg.payload)
+        # One body (no helper call): this runs for every received message.
+        if not finite:
+            reason = DropReason.NON_FINITE
         # Holder before replay: a refused master's numbers must not move last_seq.
-        if isinstance(msg.payload, MasterCommand) and msg.payload.session != holder:
-            return DropReason.NOT_HOLDER
-        if msg.seq <= self.last_seq:
-            return DropReason.REPLAY
-        if t_send_local > t_arrival + self.config.future_tolerance + uncertainty:
-            return DropReason.FUTURE
-        return None
+        elif isinstance(msg.payload, MasterCommand) and msg.payload.session != holder:
+            reason = DropReason.NOT_HOLDER
+        elif msg.seq <= self.last_seq:
+            reason = DropReason.REPLAY
+        elif t_send_local > t_arrival + self.config.future_tolerance + uncertainty:
+            reason = DropReason.FUTURE
+        else:
+            if self.last_seq >= 0:
+                self.missing += msg.seq - self.last_seq - 1
+            self.last_seq = msg.seq
+            self.accepted += 1
+            return None
+        self.dropped[reason.value] += 1
+        return reason
 
 
 @dataclass(frozen=True)

@@ -56,7 +56,7 @@ from typing import Any, Generic, Literal, Self, TypeVar
 import numpy as np
 
 from mmteleop.channel.clock_sync import ClockSync, Ping, Pong
-from mmteleop.channel.codec import DecodeError, decode, encode
+from mmteleop.channel.codec import DecodeError, decode, decode_checked, encode, encode_fields
 from mmteleop.channel.config import ChannelConfig
 from mmteleop.channel.message import Delivery, Message
 from mmteleop.channel.receiver_guard import (
@@ -294,6 +294,8 @@ class _Endpoint(Generic[S, R]):
         self._inbox: deque[tuple[float, bytes]] = deque()
         self._data: Any = None
         self._waiting_until: float | None = None  # deadline of a wait() in progress
+        self._next_tick = 0.0  # when the ping thread wakes next (time.monotonic)
+        self._ping_soon = False  # ask the ping thread for a ping now
         self._rng = np.random.default_rng(self.config.inject.seed)
         self._flight: list[tuple[float, int, int, Message[R]]] = []
         self._current: Message[R] | None = None
@@ -402,13 +404,28 @@ class _Endpoint(Generic[S, R]):
         return True
 
     def _ping_loop(self) -> None:
+        # Pings go out every 10 ms until sync_min exchanges are in, then every
+        # ping_period; in between the thread sleeps, waking early only to end a wait()
+        # whose deadline has passed (no extra pings then: each exchange costs both
+        # processes a callback and a send, which would land on the data path).
+        next_ping = 0.0
         while not self._stop.is_set():
-            if self._ping_target():
-                self._ping_seq += 1
-                self._ping_pub.put(encode(Message(self._ping_seq, self.clock(), Ping(self.id))))
+            now = time.monotonic()
+            if self._ping_soon:
+                self._ping_soon, next_ping = False, now
+            if now >= next_ping:
+                if self._ping_target():
+                    self._ping_seq += 1
+                    self._ping_pub.put(encode(Message(self._ping_seq, self.clock(), Ping(self.id))))
+                fast = self._sync.count < self.config.sync_min
+                next_ping = now + (0.01 if fast else self.config.ping_period)
             self._end_wait()
-            fast = self._sync.count < self.config.sync_min or self._waiting_until is not None
-            self._wake.wait(0.01 if fast else self.config.ping_period)
+            tick = next_ping
+            until = self._waiting_until
+            if until is not None:
+                tick = min(tick, max(until, now + 0.001))
+            self._next_tick = tick
+            self._wake.wait(max(tick - time.monotonic(), 0.0))
             self._wake.clear()
 
     def _answer_ping(self, data: bytes, key: str, answerer: int) -> Ping | None:
@@ -436,13 +453,21 @@ class _Endpoint(Generic[S, R]):
 
     def _take_arrivals(self) -> None:
         # Stamped with the clock now, not the caller's t: a t read before a descheduled
-        # stretch would make fresh messages look as if they came from the future.
+        # stretch would make fresh messages look as if they came from the future. The
+        # clock is read once, after the ring is drained, so that no message (not even
+        # one that lands during the drain) is stamped earlier than it arrived.
         take = self._data.try_recv
-        inbox = self._inbox
-        t = self.clock()
-        while (sample := take()) is not None:
-            if sample.payload:  # empty: a wake-up of wait(), not a message
-                inbox.append((t, sample.payload.to_bytes()))
+        sample = take()
+        if sample is None:
+            return
+        taken = []
+        while sample is not None:
+            if p := sample.payload:  # empty: a wake-up of wait(), not a message
+                taken.append(p.to_bytes())
+            sample = take()
+        if taken:
+            t = self.clock()
+            self._inbox.extend([(t, b) for b in taken])
 
     def wait(self, timeout: float) -> bool:
         """Block until something has arrived; whether something did within ``timeout`` [s].
@@ -460,6 +485,8 @@ class _Endpoint(Generic[S, R]):
             if time.monotonic() >= deadline:
                 return False
             self._waiting_until = deadline
+            if deadline < self._next_tick:
+                self._wake.set()  # the ping thread sleeps past this deadline: let it know
             try:
                 sample = self._data.recv()
             finally:
@@ -490,19 +517,25 @@ class _Endpoint(Generic[S, R]):
         """
         if type(payload) is not self._send_type:
             raise InvalidInputError("payload", f"a {self._send_type.__name__}", type(payload).__name__)
-        t = _check_time(t, self._last_send, "send")
-        payload = self._prepare(payload)
+        if type(t) is not float or not t >= self._last_send or t - t != 0.0:  # fast path first
+            t = _check_time(t, self._last_send, "send")
+        session = self._prepare(payload)
         self._last_send = t
-        msg = Message(self._seq, t, payload)
-        data = encode(msg)
-        self._pub.put(data)
-        self._seq += 1
+        seq = self._seq
+        # The bytes go out first; the envelope returned to the caller is built after the
+        # put, off the path of the message.
+        self._pub.put(encode_fields(seq, t, payload, session))
+        self._seq = seq + 1
         self._counts["sent"] += 1
-        return msg
+        return Message(seq, t, self._stamped(payload, session))
 
-    def _prepare(self, payload: S) -> S:
+    def _prepare(self, payload: S) -> int | None:
+        # Checks before a send; returns the session id to stamp into the payload (None: as it is).
         if self._pub is None:
             raise TransportError("the link is not open: call open() or use it in a with block")
+        return None
+
+    def _stamped(self, payload: S, session: int | None) -> S:
         return payload
 
     def _holder(self) -> int | None:
@@ -519,37 +552,44 @@ class _Endpoint(Generic[S, R]):
         Raises:
             InvalidInputError: ``t`` not finite or earlier than the previous receive.
         """
-        t = _check_time(t, self._last_receive, "receive")
+        if type(t) is not float or not t >= self._last_receive or t - t != 0.0:  # fast path first
+            t = _check_time(t, self._last_receive, "receive")
         self._last_receive = t
         self._start_domain()
         self._take_arrivals()
         sync = self._sync
-        if sync.synced:
-            inbox, guard, inject = self._inbox, self._guard, self.config.inject.active
+        inbox, inject = self._inbox, self.config.inject.active
+        if inbox and sync.synced:
+            guard, recv_type = self._guard, self._recv_type
+            holder, offset, unc = self._holder(), sync.offset, sync.uncertainty
+            self._counts["received"] += len(inbox)
+            last: tuple[Message[R], float] | None = None
             while inbox:
                 t_arr, data = inbox.popleft()
-                self._counts["received"] += 1
                 try:
-                    msg = decode(data, self._recv_type)
+                    msg, finite = decode_checked(data, recv_type)
                 except DecodeError:
                     guard.drop(DropReason.SCHEMA)
                     continue
-                if guard.check(msg, sync.to_local(msg.t_send), t_arr, sync.uncertainty, self._holder()):
+                if guard.check(msg, msg.t_send - offset, t_arr, unc, holder, finite):
                     continue
-                self._accepted(msg, t_arr)
+                last = (msg, t_arr)
                 if inject:
                     self._hold_back(t_arr, msg)
                 else:
                     self._offer(msg)
-            if inject:
-                self._release(t)
+            if last is not None:
+                # Stamps do not decrease along the inbox: the last accepted one says it all.
+                self._accepted(*last)
+        if inject and sync.synced:
+            self._release(t)
         cur = self._current
         if cur is None:
             return None
         if cur.seq != self._returned:
             self._returned = cur.seq
             self._counts["delivered"] += 1
-        return Delivery(message=cur, age=sync.age(t, cur.t_send))
+        return Delivery(cur, sync.age(t, cur.t_send))
 
     def _start_domain(self) -> None:
         pass
@@ -716,11 +756,15 @@ class MasterLink(_Endpoint[MasterCommand, SlaveFeedback]):
             self._current, self._returned = None, -1
             self._flight.clear()
 
-    def _prepare(self, payload: MasterCommand) -> MasterCommand:
-        payload = super()._prepare(payload)
+    def _prepare(self, payload: MasterCommand) -> int | None:
+        super()._prepare(payload)
         if not self.holds_robot:
             raise TransportError(MSG_NOT_CONNECTED.format(session=self.session, robot=self.config.robot))
-        if payload.session != self.session:
+        return self.session
+
+    def _stamped(self, payload: MasterCommand, session: int | None) -> MasterCommand:
+        # Every command sent carries this link's session id.
+        if payload.session != session:
             payload = MasterCommand(payload.twist_ee, payload.clutch, self.session)
         return payload
 
@@ -807,6 +851,7 @@ class SlaveLink(_Endpoint[SlaveFeedback, MasterCommand]):
             if reply.accepted and before != p.session:
                 # A new master: its clock and its sequence numbers are new.
                 self._sync = ClockSync(self.config.sync_window)
+                self._ping_soon = True
                 self._wake.set()
         out = Message(msg.seq, self.clock(), reply)
         self._session.put(f"{self._prefix}/control/reply/{_hex(p.session)}", encode(out))
