@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from mmteleop._frozen import maker
-from mmteleop.channel import DelayLine
+from mmteleop.channel import DelayLine, Delivery
 from mmteleop.control.master import MasterController, MasterOutput
 from mmteleop.control.messages import MasterCommand, SlaveFeedback
 from mmteleop.control.slave import SlaveController
@@ -241,25 +241,8 @@ class Session:
 
         if k % self._k_slave == 0:
             d = self._fwd_receive(t)
-            wd = self.watchdog
-            if d is not None:
-                ok = wd.check(t, d.message.seq, d.age)
-                self._fwd_age = d.age
-            else:
-                ok = wd.check(t, None, np.inf)
-            twist = ZERO_TWIST
-            if ok:  # ok implies a delivery
-                cmd_msg: MasterCommand = d.message.payload  # type: ignore[union-attr]
-                if cmd_msg.clutch:
-                    twist = cmd_msg.twist_ee
-            self._watchdog_hold = not ok
-            self._twist_applied = twist
-            q = state.q
-            u, moving, pa, mask = self._slave_step(q, twist, self._slave_period)
-            self._u_cmd = u
-            self._slave_sc = (True, bool(moving), float(pa), _N_ACTIVE[mask])
-            T_ee = ee_pose(q, *self._fk_args)
-            self._bwd_send(t, _feedback(q, T_ee, moving, pa, self._fwd_age, "ok" if ok else wd.reason))
+            T_ee, feedback = self._slave_tick(t, d, state.q)
+            self._bwd_send(t, feedback)
 
         if k % self._k_log == 0:
             self._log(t, state, T_ee)
@@ -267,6 +250,31 @@ class Session:
         self._plant_step(self._u_cmd)
         self.timings.ticks += 1
         self.tick = k + 1
+
+    def _slave_tick(self, t: float, d: Delivery | None, q: np.ndarray) -> tuple[np.ndarray, SlaveFeedback]:
+        """Watchdog, slave step and feedback of one slave period (shared by both steps).
+
+        Returns the ee pose (4, 4) computed once for the feedback and the log, and the
+        feedback message to send.
+        """
+        wd = self.watchdog
+        if d is not None:
+            ok = wd.check(t, d.message.seq, d.age)
+            self._fwd_age = d.age
+        else:
+            ok = wd.check(t, None, np.inf)
+        twist = ZERO_TWIST
+        if ok:  # ok implies a delivery
+            cmd_msg: MasterCommand = d.message.payload  # type: ignore[union-attr]
+            if cmd_msg.clutch:
+                twist = cmd_msg.twist_ee
+        self._watchdog_hold = not ok
+        self._twist_applied = twist
+        u, moving, pa, mask = self._slave_step(q, twist, self._slave_period)
+        self._u_cmd = u
+        self._slave_sc = (True, bool(moving), float(pa), _N_ACTIVE[mask])
+        T_ee = ee_pose(q, *self._fk_args)
+        return T_ee, _feedback(q, T_ee, moving, pa, self._fwd_age, "ok" if ok else wd.reason)
 
     def _step_profiled(self) -> None:
         """:meth:`step` with each part timed into :attr:`timings`."""
@@ -302,26 +310,9 @@ class Session:
             t0 = clock()
             d = self._fwd_receive(t)
             t1 = clock()
-            wd = self.watchdog
-            if d is not None:
-                ok = wd.check(t, d.message.seq, d.age)
-                self._fwd_age = d.age
-            else:
-                ok = wd.check(t, None, np.inf)
-            twist = ZERO_TWIST
-            if ok:  # ok implies a delivery
-                cmd_msg: MasterCommand = d.message.payload  # type: ignore[union-attr]
-                if cmd_msg.clutch:
-                    twist = cmd_msg.twist_ee
-            self._watchdog_hold = not ok
-            self._twist_applied = twist
-            q = state.q
-            u, moving, pa, mask = self._slave_step(q, twist, self._slave_period)
-            self._u_cmd = u
-            self._slave_sc = (True, bool(moving), float(pa), _N_ACTIVE[mask])
-            T_ee = ee_pose(q, *self._fk_args)
+            T_ee, feedback = self._slave_tick(t, d, state.q)
             t2 = clock()
-            self._bwd_send(t, _feedback(q, T_ee, moving, pa, self._fwd_age, "ok" if ok else wd.reason))
+            self._bwd_send(t, feedback)
             t3 = clock()
             tm.channel += (t1 - t0) + (t3 - t2)
             tm.slave += t2 - t1
