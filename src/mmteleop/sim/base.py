@@ -22,6 +22,7 @@ import numpy as np
 
 from mmteleop._frozen import maker
 from mmteleop.errors import InvalidInputError, MMTeleopError
+from mmteleop.kinematics import check_vector
 from mmteleop.model import RobotModel
 from mmteleop.sim._kernels import all_finite
 
@@ -118,23 +119,8 @@ def check_u_cmd(u_cmd: object) -> np.ndarray:
 
 
 def _check_finite(value: object, n: int, argument: str, form: str) -> np.ndarray:
-    """``value`` as a finite float array (n,), or :class:`InvalidInputError`.
-
-    The same wording as :func:`mmteleop.kinematics.check_vector`, with a bad entry shown
-    as a plain float (``nan``, ``inf``).
-    """
-    expected = f"a finite array of shape ({n},) {form}"
-    try:
-        arr = np.asarray(value, dtype=float)
-    except (TypeError, ValueError):
-        raise InvalidInputError(argument, expected, repr(value)) from None
-    if arr.shape != (n,):
-        raise InvalidInputError(argument, expected, f"shape {arr.shape}")
-    bad = np.nonzero(~np.isfinite(arr))[0]
-    if bad.size:
-        i = int(bad[0])
-        raise InvalidInputError(argument, expected, f"{float(arr[i])!r} at index {i}")
-    return arr
+    """``value`` as a finite float array (n,), or :class:`InvalidInputError` (the shared check)."""
+    return check_vector(value, n, argument, form)
 
 
 def check_n(n: object) -> int:

@@ -23,7 +23,7 @@ from mmteleop.control.slave._fast import OK, checked_step
 from mmteleop.control.slave._step import METHOD_SMOOTH, METHOD_THESIS
 from mmteleop.control.slave.config import SlaveConfig
 from mmteleop.errors import InvalidInputError
-from mmteleop.kinematics import MobileManipulator
+from mmteleop.kinematics import MobileManipulator, check_vector
 
 MSG_DT = "a finite period > 0 in seconds"
 
@@ -56,17 +56,7 @@ def _vector(x: object, n: int, name: str, meaning: str) -> np.ndarray:
     if type(x) is np.ndarray and x.dtype == np.float64 and x.shape == (n,):
         if math.isfinite(float(x.dot(x))):
             return x
-    expected = f"a finite array of shape ({n},) {meaning}"
-    try:
-        arr = np.asarray(x, dtype=float)
-    except (TypeError, ValueError):
-        raise InvalidInputError(name, expected, repr(x)) from None
-    if arr.shape != (n,):
-        raise InvalidInputError(name, expected, f"shape {arr.shape}")
-    bad = np.nonzero(~np.isfinite(arr))[0]
-    if bad.size:
-        raise InvalidInputError(name, expected, f"{float(arr[bad[0]])!r} at index {bad[0]}")
-    return arr
+    return check_vector(x, n, name, meaning)
 
 
 class SlaveController:
