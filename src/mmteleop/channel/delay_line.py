@@ -35,12 +35,14 @@ from __future__ import annotations
 import bisect
 import heapq
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Generic, TypeVar
+from typing import Generic, NamedTuple, TypeVar
 
 import numpy as np
 
 from mmteleop._frozen import maker
+from mmteleop.channel import _line_kernel as _lk
 from mmteleop.channel.config import ChannelConfig
 from mmteleop.channel.message import Delivery, Message
 from mmteleop.errors import InvalidInputError
@@ -81,6 +83,22 @@ class ChannelStats:
     reordered: int = 0
 
 
+class LineArrays(NamedTuple):
+    """A delay line's state as the arrays of :mod:`mmteleop.channel._line_kernel`."""
+
+    lf: np.ndarray
+    li: np.ndarray
+    times: np.ndarray
+    seqs: np.ndarray
+    rows: np.ndarray
+    used: np.ndarray
+    ha: np.ndarray
+    hs: np.ndarray
+    hc: np.ndarray
+    uniforms: np.ndarray
+    cur_row: np.ndarray
+
+
 _message = maker(Message)
 _delivery = maker(Delivery)
 
@@ -117,6 +135,7 @@ class DelayLine(Generic[P]):
         self._last_receive = -math.inf
         self._current: Message[P] | None = None
         self._used: set[int] = set()  # seqs used at least once (for "delivered")
+        self._delivered_before = 0  # delivered, not in _used (a compiled run's, see to_arrays)
         # "thesis": history, sorted by t_send; entries before _start are pruned lazily.
         self._times: list[float] = []
         self._history: list[Message[P]] = []
@@ -132,7 +151,7 @@ class DelayLine(Generic[P]):
             sent=self._sent,
             lost=self._lost,
             duplicated=self._duplicated,
-            delivered=len(self._used),
+            delivered=self._delivered_before + len(self._used),
             dropped_old=self._dropped_old,
             reordered=self._reordered,
         )
@@ -244,6 +263,120 @@ class DelayLine(Generic[P]):
                     self._dropped_old += 1
                 newest = msg
         return newest
+
+    # ------------------------------------------------------------ compiled runs
+
+    def to_arrays(
+        self, width: int, row_of: Callable[[P], np.ndarray], cap: int, n_uniforms: int
+    ) -> LineArrays:
+        """The line's state in the array form of :mod:`mmteleop.channel._line_kernel`.
+
+        Args:
+            width: Floats per payload row.
+            row_of: Payload -> row (width,).
+            cap: Ring slots, a power of two larger than the live messages.
+            n_uniforms: Uniforms to make available (drawn from the line's own stream).
+        """
+        K = _lk
+        if cap & (cap - 1) or cap < 1:
+            raise ValueError(f"cap must be a power of two, got {cap}")
+        c = self.config
+        lf = np.zeros(K.N_LF)
+        li = np.zeros(K.N_LI, dtype=np.int64)
+        lf[K.F_DELAY], lf[K.F_JITTER], lf[K.F_LOSS], lf[K.F_DUP] = c.delay, c.jitter, c.loss, c.duplicate
+        lf[K.F_LAST_SEND], lf[K.F_LAST_RECEIVE] = self._last_send, self._last_receive
+        lf[K.F_MAX_DELAY] = self._max_delay
+        li[K.I_ORDERED], li[K.I_PLAIN], li[K.I_SEQ] = (not self._thesis), self._plain, self._seq
+        li[K.I_CAP] = cap
+        for name, v in (("SENT", self._sent), ("LOST", self._lost), ("DUPLICATED", self._duplicated),
+                        ("DROPPED_OLD", self._dropped_old), ("REORDERED", self._reordered)):  # fmt: skip
+            li[getattr(K, "I_" + name)] = v
+        li[K.I_DELIVERED] = self.stats.delivered
+        mask = cap - 1
+        times, seqs = np.zeros(cap), np.full(cap, -1, dtype=np.int64)
+        rows, used = np.zeros((cap, width)), np.zeros(cap, dtype=np.int8)
+        ha, hs, hc = np.zeros(2 * cap), np.zeros(2 * cap, dtype=np.int64), np.zeros(2 * cap, dtype=np.int64)
+        cur_row = np.zeros(width)
+        cur = self._current
+        li[K.I_CUR_SEQ] = -1 if cur is None else cur.seq
+        if cur is not None:
+            lf[K.F_CUR_TSEND] = cur.t_send
+            cur_row[:] = row_of(cur.payload)
+        if self._thesis:
+            live = self._history[self._start :]
+            if len(live) > cap:
+                raise ValueError(f"cap {cap} < {len(live)} live messages")
+            for i, m in enumerate(live):
+                times[i], seqs[i], rows[i] = m.t_send, m.seq, row_of(m.payload)
+                used[i] = m.seq in self._used
+            li[K.I_START], li[K.I_N] = 0, len(live)
+        else:
+            if len(self._flight) > 2 * cap:
+                raise ValueError(f"cap {cap} too small for {len(self._flight)} in flight")
+            for k, (arrival, seq, copy, m) in enumerate(self._flight):  # a heap stays a heap
+                ha[k], hs[k], hc[k] = arrival, seq, copy
+                s = seq & mask
+                times[s], seqs[s], rows[s] = m.t_send, seq, row_of(m.payload)
+            li[K.I_HEAP] = len(self._flight)
+        need = n_uniforms - (len(self._uniforms) - self._u_next)
+        if need > 0:
+            self._refill(need)
+        uniforms = np.array(self._uniforms[self._u_next :])
+        return LineArrays(lf, li, times, seqs, rows, used, ha, hs, hc, uniforms, cur_row)
+
+    def from_arrays(self, a: LineArrays, payload_of: Callable[[int, np.ndarray], P]) -> None:
+        """Take over the state of :meth:`to_arrays`' arrays after a compiled run on them.
+
+        ``payload_of(seq, row)`` turns a payload row back into a payload.
+        """
+        K = _lk
+        lf, li = a.lf, a.li
+        self._last_send, self._last_receive = float(lf[K.F_LAST_SEND]), float(lf[K.F_LAST_RECEIVE])
+        self._seq = int(li[K.I_SEQ])
+        self._sent, self._lost, self._duplicated = (
+            int(li[K.I_SENT]),
+            int(li[K.I_LOST]),
+            int(li[K.I_DUPLICATED]),
+        )
+        self._dropped_old, self._reordered = int(li[K.I_DROPPED_OLD]), int(li[K.I_REORDERED])
+        mask = int(li[K.I_CAP]) - 1
+        cur_seq = int(li[K.I_CUR_SEQ])
+        cur = (
+            None
+            if cur_seq < 0
+            else _message(cur_seq, float(lf[K.F_CUR_TSEND]), payload_of(cur_seq, a.cur_row.copy()))
+        )
+        self._used = set()
+        if self._thesis:
+            times: list[float] = []
+            history: list[Message[P]] = []
+            for i in range(int(li[K.I_START]), int(li[K.I_N])):
+                s = i & mask
+                seq = int(a.seqs[s])
+                msg = (
+                    cur
+                    if cur is not None and seq == cur.seq
+                    else _message(seq, float(a.times[s]), payload_of(seq, a.rows[s].copy()))
+                )
+                times.append(msg.t_send)
+                history.append(msg)
+                if a.used[s]:
+                    self._used.add(seq)
+            self._times, self._history, self._start = times, history, 0
+        else:
+            flight = []
+            for k in range(int(li[K.I_HEAP])):
+                seq = int(a.hs[k])
+                s = seq & mask
+                m = _message(seq, float(a.times[s]), payload_of(seq, a.rows[s].copy()))
+                flight.append((float(a.ha[k]), seq, int(a.hc[k]), m))
+            self._flight = flight  # the kernel keeps the heap invariant
+        if cur is not None:
+            self._used.add(cur.seq)
+        self._delivered_before = int(li[K.I_DELIVERED]) - len(self._used)
+        self._current = cur
+        self._uniforms = a.uniforms[int(li[K.I_UNEXT]) :].tolist()
+        self._u_next = 0
 
     @staticmethod
     def _check_time(t: float, last: float, what: str, argument: str) -> float:

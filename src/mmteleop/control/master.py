@@ -303,7 +303,6 @@ class MasterController:
         Returns:
             The command, the force and the terms of (4.13)-(4.18).
         """
-        cfg = self.config
         if not math.isfinite(t):
             return self._output(HOLD_TIME)
         # Conversions here, checks in the kernel, in the order of the module docstring.
@@ -354,9 +353,17 @@ class MasterController:
         code = _K.master_step(
             float(t), p, R, flags, T, q, self._frame, self._P, self._S, self._I, self._window, res
         )
+        if code != _K.OK and late is not None and code == late[0]:
+            raise late[1]
+        return self._finish(t, code, res, age)
+
+    def _finish(self, t: float, code: int, res: np.ndarray, age: float) -> MasterOutput:
+        """The :class:`MasterOutput` of a kernel step at ``t`` (its ``code`` and ``res``).
+
+        ``age`` is the age [s] of the feedback used. Also used after a compiled run.
+        """
+        cfg = self.config
         if code != _K.OK:
-            if late is not None and code == late[0]:
-                raise late[1]
             if code == _K.JUMP:
                 status = HOLD_JUMP.format(jump=float(res[_K.O_JUMP]), limit=cfg.max_jump)
                 return self._output(status)

@@ -64,6 +64,14 @@ def _piecewise_sample(t, h, a0, a1, a2, p_home, R_home, position, velocity):  # 
 
 
 @njit(cache=True)
+def _piecewise_samples(ts, h, a0, a1, a2, p_home, R_home, positions):  # type: ignore[no-untyped-def]
+    """:func:`_piecewise_sample`'s position at each of ``ts`` into ``positions`` (n, 3)."""
+    velocity = np.empty(3)
+    for k in range(ts.shape[0]):
+        _piecewise_sample(ts[k], h, a0, a1, a2, p_home, R_home, positions[k], velocity)
+
+
+@njit(cache=True)
 def _clip_into(force, max_force, out):  # type: ignore[no-untyped-def]
     """:func:`~mmteleop.devices.state.clip_force` of a float (3,) array, into ``out``."""
     for i in range(3):
@@ -195,6 +203,31 @@ class ScriptedDevice:
             velocity=velocity,
             joint_angles=None,
         )
+
+    def samples(self, times: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The pen at many times [s] at once: what :meth:`read` gives at each of them.
+
+        Returns:
+            Positions (n, 3) [m] and rotations (n, 3, 3) in the joystick frame, and the
+            clutch (n,) as 0/1 (int8).
+        """
+        ts = np.asarray(times, dtype=float).reshape(-1)
+        n = ts.shape[0]
+        clutch = np.ones(n, dtype=np.int8)
+        if self._clutch is not None:
+            clutch[:] = [bool(self._clutch(float(t))) for t in ts]
+        amps = self._closed_form
+        if amps is not None:
+            positions = np.empty((n, 3))
+            _piecewise_samples(ts, VELOCITY_STEP, amps[0], amps[1], amps[2], self._p_home_c,
+                               self._R_home_c, positions)  # fmt: skip
+            rotations = np.broadcast_to(self.R_home, (n, 3, 3))
+            return positions, np.ascontiguousarray(rotations, dtype=float), clutch
+        positions, rotations = np.empty((n, 3)), np.empty((n, 3, 3))
+        for i, t in enumerate(ts):
+            st = self.read(float(t))
+            positions[i], rotations[i] = st.position, st.rotation
+        return positions, rotations, clutch
 
     def write_force(self, t: float, force: np.ndarray) -> None:
         """Record ``force`` [N], clipped to :attr:`max_force` (it does not move the pen)."""

@@ -77,6 +77,13 @@ class Recorder:
             self.capacity = self.buffer.shape[0]
         return self.n
 
+    def reserve(self, n_more: int) -> None:
+        """Make room for ``n_more`` rows after the :attr:`n` written (grows the store)."""
+        if self.n + n_more > self.capacity:
+            more = np.full((self.n + n_more - self.capacity, ROW_WIDTH), np.nan)
+            self._set_buffer(np.concatenate([self.buffer, more]))
+            self.capacity = self.buffer.shape[0]
+
     def commit(self) -> None:
         """Finish the row returned by :meth:`row`."""
         self.n += 1

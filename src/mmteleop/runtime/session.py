@@ -38,6 +38,7 @@ from mmteleop.devices import (
 from mmteleop.kinematics import MobileManipulator
 from mmteleop.model import load_robot
 from mmteleop.model.layout import quat_wxyz
+from mmteleop.runtime._fused import fused_unsupported, run_fused
 from mmteleop.runtime._loop_kernels import LOG_ORDER, ee_pose, log_row
 from mmteleop.runtime.config import RunConfig
 from mmteleop.runtime.recorder import OFFSETS, Recorder
@@ -128,6 +129,10 @@ class Session:
         profile: Time each part of every step into :attr:`timings` (bench_loop's cost
             split). The timers cost a few microseconds a tick, so by default a step
             times nothing and :attr:`timings` counts only ticks and the total.
+        compiled: Let :meth:`run` use the compiled loop (:mod:`mmteleop.runtime._fused`:
+            the same numbers, 2-3 times faster) when the parts allow it;
+            :attr:`compiled_unsupported` says why not otherwise. False always runs
+            :meth:`step` tick by tick.
     """
 
     def __init__(
@@ -136,8 +141,10 @@ class Session:
         device: Device | None = None,
         plant: Plant | None = None,
         profile: bool = False,
+        compiled: bool = True,
     ) -> None:
         self.config = config
+        self._compiled = bool(compiled)
         model = load_robot(config.robot_model or None)
         self.robot = MobileManipulator(model)
         self.plant = plant or make_plant(config.plant, model)
@@ -204,6 +211,13 @@ class Session:
         self.backward.send(
             t_pre, SlaveFeedback(q=q0.copy(), T_world_ee=T, base_moving=False, manipulability=pa)
         )
+
+    @property
+    def compiled_unsupported(self) -> str | None:
+        """Why :meth:`run` steps tick by tick in Python (None: it runs compiled)."""
+        if not self._compiled:
+            return "compiled=False"
+        return fused_unsupported(self)
 
     @property
     def n_ticks(self) -> int:
@@ -340,6 +354,12 @@ class Session:
             should_stop: Polled every 1000 ticks; True ends the run early (data kept).
         """
         t_start = time.perf_counter()
+        if self.tick < self._n_ticks and self.compiled_unsupported is None:
+            try:
+                run_fused(self, progress, should_stop)
+            finally:
+                self.timings.total += time.perf_counter() - t_start
+            return self.recorder
         while self.tick < self._n_ticks:
             self.step()
             if self.tick % 1000 == 0:
