@@ -27,9 +27,17 @@ from __future__ import annotations
 import argparse
 import time
 
+import numpy as np
+from numba import njit
+
+from mmteleop.control._master_kernel import master_step
+from mmteleop.control.slave._fast import checked_step
 from mmteleop.experiments.cases import case_names, case_tables
+from mmteleop.runtime._loop_kernels import ee_pose, log_row
 from mmteleop.runtime.config import run_config_from_dict
 from mmteleop.runtime.session import Session
+from mmteleop.sim._kernels import mujoco_control
+from mmteleop.sim._mj_native import mj_step1, mj_step2
 
 PARTS = ("device", "master", "channel", "slave", "physics", "logging")
 
@@ -46,6 +54,78 @@ def _best_run(config, repeat: int, **kwargs) -> tuple[float, float, Session]:  #
             best = (wall, cpu, s)
     assert best is not None
     return best
+
+
+@njit(cache=True)
+def _time_slave(n, q, tw, dt, SL, out):  # type: ignore[no-untyped-def]
+    (R_pe, rotate, allow, method, p, dh, jt, qi, tg, lo, hi, vm, am, u, act, diag, u_prev) = SL
+    for _ in range(n):
+        checked_step(q, tw, dt, R_pe, rotate, allow, u_prev, False, method, p, dh, jt, qi, tg, lo, hi, vm, am,
+                     u, act, diag, out)  # fmt: skip
+
+
+@njit(cache=True)
+def _time_master(n, t0, p, R, T, q, frame, P, st_f, st_i, window, res):  # type: ignore[no-untyped-def]
+    for k in range(n):  # a clutched step with feedback (flags 36), the pen still
+        master_step(t0 + k * 1e-3, p, R, 36, T, q, frame, P, st_f, st_i, window, res)
+
+
+@njit(cache=True)
+def _time_pose_log(n, q, FK, buf, off):  # type: ignore[no-untyped-def]
+    z3, z6, z9, e3 = np.zeros(3), np.zeros(6), np.zeros(9), np.eye(3)
+    for k in range(n):
+        T = ee_pose(q, *FK)
+        log_row(buf, k % buf.shape[0], off, 0.0, q, z9, z9, z6, T, True, z6, z3, z3, z3, z3, True,
+                False, True, z3, e3, True, False, 0.02, 0, 1.0, 1.0, False)  # fmt: skip
+
+
+@njit(cache=True)
+def _time_mujoco(n, m, d, u, ref, integ, tau, P, S, qpos, qvel, bias, ctrl):  # type: ignore[no-untyped-def]
+    for _ in range(n):
+        mj_step1(m, d)
+        mujoco_control(u, ref, integ, tau, P, S, qpos, qvel, bias, ctrl)
+        mj_step2(m, d)
+
+
+def compiled_split(n: int = 5000) -> dict[str, float]:
+    """Each part of a compiled tick alone, in a compiled loop: us per call."""
+    config = run_config_from_dict(case_tables("case2"), ["plant.kind=mujoco", "duration=4"])
+    s = Session(config)
+    s.run()  # a state in the middle of a case: moving, with feedback, clutched
+    q = s.plant.state().q
+    sl = s.slave
+    SL = (sl._R_pe, sl._rotate, False, sl._method, sl._p, sl._dh, sl._jtype, sl._qidx, sl._target,
+          sl._q_lo, sl._q_hi, sl._vmax, sl._amax, sl._u, sl._active, sl._diag, sl._u_prev.copy())  # fmt: skip
+    tw = np.array([0.05, -0.02, 0.01, 0.0, 0.0, 0.0])
+    out = np.empty(9)
+    m = s.master
+    pen = s._pen
+    T = s.ee_pose(q)
+    buf = np.zeros((64, s.recorder.buffer.shape[1]))
+    plant = s.plant
+    qpos, qvel, bias, ctrl = plant._views
+    mj_args = (plant.mj_model._address, plant.mj_data._address, np.array(s._u_cmd), plant._ref,
+               plant._integ, plant._tau, plant._P, plant._S, qpos, qvel, bias, ctrl)  # fmt: skip
+    runs = {
+        "slave": lambda k: _time_slave(k, q, tw, 1e-3, SL, out),
+        "master": lambda k: _time_master(
+            k, pen.position, pen.rotation, T, q, m._frame, m._P, m._S, m._I, m._window, np.empty(29)
+        ),  # fmt: skip
+        "pose+log": lambda k: _time_pose_log(k, q, s._fk_args, buf, s._log_off),
+        "physics": lambda k: _time_mujoco(k, *mj_args),
+    }
+    result = {}
+    for name, f in runs.items():
+        f(10)
+        best = min(_timed(f, n) for _ in range(3))
+        result[name] = best / n * 1e6
+    return result
+
+
+def _timed(f, n: int) -> float:  # type: ignore[no-untyped-def]
+    t0 = time.perf_counter()
+    f(n)
+    return time.perf_counter() - t0
 
 
 def main() -> None:
@@ -84,6 +164,9 @@ def main() -> None:
     print(f"{'plant':<10s} " + " ".join(f"{p:>8s}" for p in (*PARTS, "other", "total")))
     for plant, per_tick, total in splits:
         print(f"{plant:<10s} " + " ".join(f"{v:8.2f}" for v in (*per_tick, total - sum(per_tick), total)))
+    parts = compiled_split()
+    print("\nparts of a compiled tick (MuJoCo), each alone in a compiled loop, us per call:")
+    print("  " + "  ".join(f"{k} {v:.2f}" for k, v in parts.items()) + f"  (sum {sum(parts.values()):.2f})")
 
 
 if __name__ == "__main__":

@@ -195,3 +195,31 @@ def test_parts_it_does_not_know_run_tick_by_tick() -> None:
     assert s.tick == 200
     p = Session(_config("case1", ["duration=0.01"]), profile=True)
     assert p.compiled_unsupported == "profiling times each part per tick"
+
+
+def test_a_diverging_plant_raises_the_same_error_at_the_same_tick(
+    tmp_path: pytest.TempPathFactory, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import dataclasses
+
+    from mmteleop.model import load_robot
+    from mmteleop.sim import PlantConfig
+    from mmteleop.sim.base import PlantDivergedError
+    from mmteleop.sim.mujoco_plant import MujocoPlant
+
+    monkeypatch.chdir(tmp_path)  # MuJoCo writes MUJOCO_LOG.TXT into the cwd
+    robot = load_robot()
+    # unstable drives (as tests/test_sim.py): Kp dt / I far beyond the explicit bound
+    robot = dataclasses.replace(robot, arm=dataclasses.replace(robot.arm, effort_limit=np.full(7, 1e12)))
+    config = _config("case1", ["plant.kind=mujoco", "duration=2"])
+    sessions = []
+    for compiled in (True, False):
+        plant = MujocoPlant(PlantConfig(kp=(1e5,) * 7, arm_acceleration_limited=False), robot)
+        s = Session(config, plant=plant, compiled=compiled)
+        with pytest.raises(PlantDivergedError, match="BADQACC") as err:
+            s.run()
+        sessions.append((s, str(err.value)))
+    (a, msg_a), (b, msg_b) = sessions
+    assert msg_a == msg_b
+    assert 0 < a.tick < 2000
+    _assert_same_session(a, b)
