@@ -94,6 +94,39 @@ def test_whole_body_gradients_match_finite_differences() -> None:
         np.testing.assert_allclose(g5, MM.manipulability_gradient(q, "P_ba")[3:], atol=1e-9)
 
 
+def _svd_inputs(rng: np.random.Generator) -> list[np.ndarray]:
+    out = []
+    for i in range(400):
+        n = (7, 9)[i % 2]
+        A = rng.standard_normal((6, n)) * rng.uniform(1e-3, 3.0)
+        if i % 5 == 0:
+            A[:, :2] = 0.0  # Jbar with the base columns zeroed
+        if i % 7 == 0:
+            A[5] = A[4] * (1 + 1e-10)  # near rank deficiency
+        if i % 11 == 0:
+            A[:, 6:] = 0.0
+            A[:, :6] = np.linalg.qr(rng.standard_normal((6, 6)))[0]  # six equal singular values
+        out.append(A)
+    rng_q = np.random.default_rng(5)
+    for _ in range(100):  # the arm Jacobians the slave really decomposes
+        J, _, _ = geometry(random_q(rng_q), "ee")
+        out.append(np.ascontiguousarray(J[:, 3:]))
+    return out
+
+
+def test_jacobi_svd_matches_lapack_and_is_a_decomposition() -> None:
+    for A in _svd_inputs(np.random.default_rng(11)):
+        U, s, Vt = L.svd(A)
+        ref = np.linalg.svd(A, compute_uv=False)
+        scale = ref[0]
+        np.testing.assert_allclose(s, ref, rtol=0, atol=1e-13 * scale)
+        assert np.all(np.diff(s) <= 0.0)  # decreasing, as LAPACK
+        np.testing.assert_allclose(U @ np.diag(s) @ Vt, A, rtol=0, atol=1e-13 * scale)
+        np.testing.assert_allclose(U.T @ U, np.eye(6), atol=1e-13)
+        keep = s > 1e-9 * scale
+        np.testing.assert_allclose(Vt[keep] @ Vt[keep].T, np.eye(int(keep.sum())), atol=1e-9)
+
+
 def test_solve_with_null_is_pinv_and_projector() -> None:
     rng = np.random.default_rng(5)
     for _ in range(20):

@@ -27,6 +27,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from mmteleop.kinematics._svd import svd
+
 
 @njit(cache=True)
 def singular_values_and_gradient(Jm, dJm):  # type: ignore[no-untyped-def]
@@ -36,7 +38,7 @@ def singular_values_and_gradient(Jm, dJm):  # type: ignore[no-untyped-def]
         Jm: The Jacobian, m <= n.
         dJm: ``dJm[k] = dJm/dq_k``, shape (nq, m, n).
     """
-    U, s, Vt = np.linalg.svd(Jm, full_matrices=False)
+    U, s, Vt = svd(Jm)
     nq = dJm.shape[0]
     m = s.shape[0]
     ds = np.zeros((nq, m))

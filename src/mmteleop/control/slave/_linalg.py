@@ -5,11 +5,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-
-@njit(cache=True)
-def svd(A):  # type: ignore[no-untyped-def]
-    """Thin SVD ``A = U diag(s) Vt`` of a (6, n) matrix, n >= 6."""
-    return np.linalg.svd(A, full_matrices=False)
+from mmteleop.kinematics._svd import svd  # noqa: F401  (the slave's SVD, re-exported)
 
 
 @njit(cache=True)

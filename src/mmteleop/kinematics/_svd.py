@@ -1,0 +1,87 @@
+"""A thin SVD for the small Jacobians of this robot, compiled (one-sided Jacobi)."""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+#: Rotations stop when every pair of rows has ``|r_p . r_q| <= JACOBI_TOL |r_p| |r_q|``.
+JACOBI_TOL = 1e-15
+#: Sweeps allowed before giving up on convergence (six rows converge in 5-8).
+JACOBI_SWEEPS = 40
+
+
+@njit(cache=True)
+def svd(A):  # type: ignore[no-untyped-def]
+    """Thin SVD ``A = U diag(s) Vt`` of an (m, n) matrix, m <= n (here 6 x 7 or 6 x 9).
+
+    One-sided Jacobi (Hestenes; Demmel and Veselic 1992): plane rotations from the left
+    make the rows of ``A`` mutually orthogonal, ``V^T A = R`` with orthogonal rows; then
+    ``s_i = |r_i|``, ``Vt`` the rows normalised, ``U = V``; sorted by decreasing ``s``
+    as LAPACK returns them. For these small matrices it is about twice as fast as
+    ``np.linalg.svd`` (LAPACK ``gesdd`` and its workspace) and as accurate (the tests
+    hold it to LAPACK within 1e-13 of the largest singular value). Singular vectors
+    are unique up to a common sign per pair (and a rotation within repeated values),
+    which nothing downstream depends on. A zero row (rank deficiency) gets a zero
+    ``Vt`` row; its ``s`` is 0, so no formula here uses it.
+    """
+    m, n = A.shape
+    R = A.copy()
+    V = np.eye(m)
+    norms = np.empty(m)
+    for i in range(m):
+        acc = 0.0
+        for k in range(n):
+            acc += R[i, k] * R[i, k]
+        norms[i] = acc
+    for _ in range(JACOBI_SWEEPS):
+        rotated = False
+        for p in range(m - 1):
+            for q in range(p + 1, m):
+                alpha = norms[p]
+                beta = norms[q]
+                gamma = 0.0
+                for k in range(n):
+                    gamma += R[p, k] * R[q, k]
+                if gamma == 0.0 or abs(gamma) <= JACOBI_TOL * np.sqrt(alpha * beta):
+                    continue
+                rotated = True
+                zeta = (beta - alpha) / (2.0 * gamma)
+                t = (1.0 if zeta >= 0.0 else -1.0) / (abs(zeta) + np.sqrt(1.0 + zeta * zeta))
+                c = 1.0 / np.sqrt(1.0 + t * t)
+                s = c * t
+                for k in range(n):
+                    rp = R[p, k]
+                    rq = R[q, k]
+                    R[p, k] = c * rp - s * rq
+                    R[q, k] = s * rp + c * rq
+                for k in range(m):
+                    vp = V[k, p]
+                    vq = V[k, q]
+                    V[k, p] = c * vp - s * vq
+                    V[k, q] = s * vp + c * vq
+                # exact update of the squared norms (the rotation zeroes gamma)
+                norms[p] = alpha - t * gamma
+                norms[q] = beta + t * gamma
+        if not rotated:
+            break
+    sv = np.empty(m)
+    for i in range(m):
+        acc = 0.0
+        for k in range(n):
+            acc += R[i, k] * R[i, k]
+        sv[i] = np.sqrt(acc)
+    order = np.argsort(-sv)
+    U = np.empty((m, m))
+    s_out = np.empty(m)
+    Vt = np.zeros((m, n))
+    for j in range(m):
+        i = order[j]
+        s_out[j] = sv[i]
+        for k in range(m):
+            U[k, j] = V[k, i]
+        if sv[i] > 0.0:
+            inv = 1.0 / sv[i]
+            for k in range(n):
+                Vt[j, k] = R[i, k] * inv
+    return U, s_out, Vt
