@@ -21,6 +21,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
+import mujoco
 import numpy as np
 
 from mmteleop.channel import DelayLine
@@ -128,7 +129,7 @@ def run_fused(
         wd.max_age,
     )
     sf[FK.SF_SLAVE_PERIOD], sf[FK.SF_DT] = s._slave_period, dt
-    has_cmd, moving_sc, pa, n_active = s._slave_sc
+    has_cmd, _, pa, n_active = s._slave_sc  # (its base mode is the slave's own)
     sf[FK.SF_PA] = pa
     si[FK.SI_TICK], si[FK.SI_WD_LAST_SEQ], si[FK.SI_WD_HOLD] = s.tick, wd.last_seq, s._watchdog_hold
     si[FK.SI_MOVING] = s.slave._moving
@@ -161,9 +162,7 @@ def run_fused(
     plant: Any = s.plant  # one of the two stock plants (fused_unsupported)
     if type(plant) is MujocoPlant:
         qpos, qvel, bias, ctrl = plant._views
-        warn = plant.mj_data.warning.number
-        import mujoco
-
+        warn = plant.mj_data.warning.number  # a view: MuJoCo's warning counters
         PL = (FK.PLANT_MUJOCO, plant.mj_model._address, plant.mj_data._address, qpos, qvel, bias, ctrl,
               warn, int(mujoco.mjtWarning.mjWARN_BADQACC), int(plant._bad0), plant._ref, plant._integ,
               plant._tau, plant._P, plant._S, _DUMMY10, _DUMMY10, _DUMMY9)  # fmt: skip
