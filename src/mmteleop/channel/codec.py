@@ -38,6 +38,9 @@ from typing import Any
 import numpy as np
 
 from mmteleop.channel.clock_sync import Ping, Pong
+from mmteleop.channel.fastbuild import command as _command
+from mmteleop.channel.fastbuild import feedback as _feedback
+from mmteleop.channel.fastbuild import message as _message
 from mmteleop.channel.message import Message
 from mmteleop.channel.receiver_guard import Bye, Hello, HelloReply, payload_is_finite
 from mmteleop.control.messages import MasterCommand, SlaveFeedback
@@ -71,7 +74,15 @@ _F64 = struct.Struct("<d")
 _OK_TAIL = b"\x02\x00ok\x00\x00"  # status "ok", no extra: the common case, prebuilt
 _HEAD_SIZE, _CMD_SIZE, _FB_SIZE = _HEAD.size, _CMD.size, _FB.size
 _FB_OK_SIZE = _FB.size + len(_OK_TAIL)
+_CMD_TAIL = struct.Struct("<BQ")  # clutch, session
+_FB_TAIL = struct.Struct("<Bdd")  # base_moving, manipulability, command_age
+# From offset 2, the fields that are not arrays (the arrays are skipped, "x" padding).
+_CMD_FIELDS = struct.Struct("<Qd48xBQ")  # seq, t_send, clutch, session
+_FB_FIELDS = struct.Struct("<Qd208xBdd")  # seq, t_send, base_moving, manipulability, command_age
 _frombuffer = np.frombuffer
+_ndarray = np.ndarray
+_LE_F8 = np.dtype("<f8")
+_U64_END = 2**64
 
 
 class DecodeError(MMTeleopError, ValueError):
@@ -92,7 +103,7 @@ class DecodeError(MMTeleopError, ValueError):
 
 
 def _array(value: Any, shape: tuple[int, ...], argument: str) -> np.ndarray:
-    a = np.asarray(value, dtype=np.float64)
+    a = np.asarray(value, dtype=_LE_F8)  # little-endian: its tobytes() is the wire form
     if a.shape != shape:
         raise InvalidInputError(argument, f"an array of shape {shape}", f"shape {a.shape}")
     return a
@@ -147,35 +158,34 @@ def encode_fields(seq: int, t_send: float, payload: Any, session: int | None = N
         InvalidInputError: As :func:`encode`.
     """
     p = payload
-    seq = _uint64(seq, "message.seq")
+    if type(seq) is not int or not 0 <= seq < _U64_END:  # the common case, checked cheaply
+        seq = _uint64(seq, "message.seq")
     t = float(t_send)
     kind = type(p)
+    # Arrays go on the wire as their little-endian float64 bytes (tobytes, C order:
+    # row-major for T_world_ee), next to the fields struct packs: a third of the cost
+    # of packing them number by number.
     if kind is MasterCommand:
         tw = p.twist_ee
-        if type(tw) is not np.ndarray or tw.dtype != np.float64 or tw.shape != (6,):
+        if type(tw) is not _ndarray or tw.dtype is not _LE_F8 or tw.shape != (6,):
             tw = _array(tw, (6,), "command.twist_ee")
-        return _CMD.pack(
-            1,
-            VERSION,
-            seq,
-            t,
-            *tw.tolist(),
-            1 if p.clutch else 0,
-            _uint64(p.session if session is None else session, "command.session"),
-        )
+        sess = p.session if session is None else session
+        if type(sess) is not int or not 0 <= sess < _U64_END:
+            sess = _uint64(sess, "command.session")
+        return _HEAD.pack(1, VERSION, seq, t) + tw.tobytes() + _CMD_TAIL.pack(1 if p.clutch else 0, sess)
     if kind is SlaveFeedback:
-        q = _array(p.q, (10,), "feedback.q")
-        T = _array(p.T_world_ee, (4, 4), "feedback.T_world_ee")
-        head = _FB.pack(
-            2,
-            VERSION,
-            seq,
-            t,
-            *q.tolist(),
-            *T.ravel().tolist(),
-            1 if p.base_moving else 0,
-            float(p.manipulability),
-            float(p.command_age),
+        q, T = p.q, p.T_world_ee
+        if type(q) is not _ndarray or q.dtype is not _LE_F8 or q.shape != (10,):
+            q = _array(q, (10,), "feedback.q")
+        if type(T) is not _ndarray or T.dtype is not _LE_F8 or T.shape != (4, 4):
+            T = _array(T, (4, 4), "feedback.T_world_ee")
+        head = b"".join(
+            (
+                _HEAD.pack(2, VERSION, seq, t),
+                q.tobytes(),
+                T.tobytes(),
+                _FB_TAIL.pack(1 if p.base_moving else 0, float(p.manipulability), float(p.command_age)),
+            )
         )
         if p.status == "ok" and not p.extra:
             return head + _OK_TAIL
@@ -311,30 +321,69 @@ def decode_checked(data: bytes, expect: type | None = None) -> tuple[Message[Any
     Raises:
         DecodeError: As :func:`decode`.
     """
-    n = len(data)
-    # The two data-path layouts first, checked byte for byte as schema_of and the
-    # general path below would; anything unusual takes the general path (same errors).
-    # Positional constructor calls: this is the receive path of every message.
-    if n == _CMD_SIZE and data[0] == 1 and data[1] == VERSION and (expect is MasterCommand or expect is None):
-        v = _CMD.unpack(data)
-        if v[10] <= 1:
-            tw = _frombuffer(data, "<f8", 6, _HEAD_SIZE).copy()
-            return Message(v[2], v[3], MasterCommand(tw, v[10] == 1, v[11])), _all_finite(v[3:10])
-    elif (
-        n == _FB_OK_SIZE
-        and data[0] == 2
-        and data[1] == VERSION
-        and (expect is SlaveFeedback or expect is None)
-        and data[_FB_SIZE:] == _OK_TAIL
-    ):
-        v = _FB.unpack_from(data)
-        if v[30] <= 1:
-            a = _frombuffer(data, "<f8", 26, _HEAD_SIZE).copy()  # q and T in one copy
-            payload = SlaveFeedback(a[:10], a[10:].reshape(4, 4), v[30] == 1, v[31], v[32], "ok", {})
-            ok = _all_finite(v[3:30] + v[31:32]) and v[32] >= 0.0  # NaN fails >=
-            return Message(v[2], v[3], payload), ok
+    # The two data-path layouts first (scan, then build: the receiver's own route);
+    # anything unusual takes the general path (same errors).
+    if expect is MasterCommand or expect is None:
+        h = scan_command(data)
+        if h is not None:
+            return build_command(data), h[2]
+    if expect is SlaveFeedback or expect is None:
+        h = scan_feedback(data)
+        if h is not None:
+            return build_feedback(data), h[2]
     msg = _decode_general(data, expect)
     return msg, math.isfinite(msg.t_send) and payload_is_finite(msg.payload)
+
+
+def scan_command(data: bytes) -> tuple[int, float, bool, int] | None:
+    """What a receiver checks of a command, read without building it.
+
+    Checks the bytes byte for byte as :func:`decode` would for the common layout (the
+    only layout of a command: schema 1, this version, 75 bytes, a clutch byte 0 or 1).
+
+    Returns:
+        ``(seq, t_send, finite, session)``, ``finite`` as :func:`decode_checked` says
+        it; ``None`` if the bytes are not a valid command (:func:`decode` says why).
+    """
+    if len(data) == _CMD_SIZE and data[0] == 1 and data[1] == VERSION:
+        v = _CMD.unpack(data)
+        if v[10] <= 1:
+            s = sum(v[3:10])  # t_send and the twist: see _all_finite
+            return v[2], v[3], s - s == 0.0 or _all_finite(v[3:10]), v[11]
+    return None
+
+
+def scan_feedback(data: bytes) -> tuple[int, float, bool, int] | None:
+    """What a receiver checks of a feedback in the common layout, read without building it.
+
+    The common layout: status ``"ok"``, no extra entries, a base_moving byte 0 or 1.
+
+    Returns:
+        ``(seq, t_send, finite, 0)`` (a feedback carries no session), ``finite`` as
+        :func:`decode_checked` says it; ``None`` for any other bytes, valid or not
+        (:func:`decode_checked` decides).
+    """
+    if len(data) == _FB_OK_SIZE and data[0] == 2 and data[1] == VERSION and data[_FB_SIZE:] == _OK_TAIL:
+        v = _FB.unpack_from(data)
+        if v[30] <= 1:
+            s = sum(v[3:30]) + v[31]  # t_send, q, T, manipulability
+            finite = (s - s == 0.0 or _all_finite(v[3:30] + v[31:32])) and v[32] >= 0.0  # NaN fails >=
+            return v[2], v[3], finite, 0
+    return None
+
+
+def build_command(data: bytes) -> Message[MasterCommand]:
+    """The command message of bytes :func:`scan_command` accepted (not checked again)."""
+    seq, t_send, clutch, session = _CMD_FIELDS.unpack_from(data, 2)
+    tw = _frombuffer(data, "<f8", 6, _HEAD_SIZE).copy()
+    return _message(seq, t_send, _command(tw, clutch == 1, session))
+
+
+def build_feedback(data: bytes) -> Message[SlaveFeedback]:
+    """The feedback message of bytes :func:`scan_feedback` accepted (not checked again)."""
+    seq, t_send, moving, manip, age = _FB_FIELDS.unpack_from(data, 2)
+    a = _frombuffer(data, "<f8", 26, _HEAD_SIZE).copy()  # q and T in one copy
+    return _message(seq, t_send, _feedback(a[:10], a[10:].reshape(4, 4), moving == 1, manip, age, "ok", {}))
 
 
 def _decode_general(data: bytes, expect: type | None) -> Message[Any]:

@@ -110,6 +110,7 @@ class ReceiverGuard:
     def __init__(self, config: GuardConfig | None = None) -> None:
         self.config = config or GuardConfig()
         self.config.validate()
+        self._tolerance = self.config.future_tolerance  # the config is frozen
         self.last_seq = -1
         self.accepted = 0
         self.missing = 0  # seq numbers skipped between accepted messages (network loss)
@@ -152,20 +153,54 @@ class ReceiverGuard:
         """
         if finite is None:
             finite = math.isfinite(msg.t_send) and payload_is_finite(msg.payload)
-        # One body (no helper call): this runs for every received message.
+        p = msg.payload
+        return self.check_fields(
+            msg.seq,
+            t_send_local,
+            t_arrival,
+            uncertainty,
+            finite,
+            isinstance(p, MasterCommand) and p.session != holder,
+        )
+
+    def check_fields(
+        self,
+        seq: int,
+        t_send_local: float,
+        t_arrival: float,
+        uncertainty: float,
+        finite: bool,
+        other_master: bool,
+    ) -> DropReason | None:
+        """:meth:`check` on the fields it looks at, for a receiver that has not built the message.
+
+        The one body of the checks (:meth:`check` comes here too).
+
+        Args:
+            seq: The message's sequence number.
+            t_send_local: Its send stamp on the local clock [s] (offset taken off).
+            t_arrival: When it arrived [s], local clock.
+            uncertainty: Bound [s] on the error of the clock offset.
+            finite: Whether its send stamp and payload are finite where they must be.
+            other_master: Whether it is a command from a session other than the holder
+                (or any command while no master holds the robot).
+
+        Returns:
+            ``None`` if accepted, else the :class:`DropReason`.
+        """
         if not finite:
             reason = DropReason.NON_FINITE
         # Holder before replay: a refused master's numbers must not move last_seq.
-        elif isinstance(msg.payload, MasterCommand) and msg.payload.session != holder:
+        elif other_master:
             reason = DropReason.NOT_HOLDER
-        elif msg.seq <= self.last_seq:
+        elif seq <= self.last_seq:
             reason = DropReason.REPLAY
-        elif t_send_local > t_arrival + self.config.future_tolerance + uncertainty:
+        elif t_send_local > t_arrival + self._tolerance + uncertainty:
             reason = DropReason.FUTURE
         else:
             if self.last_seq >= 0:
-                self.missing += msg.seq - self.last_seq - 1
-            self.last_seq = msg.seq
+                self.missing += seq - self.last_seq - 1
+            self.last_seq = seq
             self.accepted += 1
             return None
         self.dropped[reason.value] += 1

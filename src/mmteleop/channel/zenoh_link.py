@@ -56,12 +56,15 @@ from typing import Any, Generic, Literal, Self, TypeVar
 import numpy as np
 
 from mmteleop.channel.clock_sync import ClockSync, Ping, Pong
-from mmteleop.channel.codec import DecodeError, decode, decode_checked, encode, encode_fields
+from mmteleop.channel.codec import DecodeError, decode, encode, encode_fields
 from mmteleop.channel.config import ChannelConfig
+from mmteleop.channel.fastbuild import command as _command
+from mmteleop.channel.fastbuild import delivery as _delivery
+from mmteleop.channel.fastbuild import message as _message
+from mmteleop.channel.intake import Intake
 from mmteleop.channel.message import Delivery, Message
 from mmteleop.channel.receiver_guard import (
     Bye,
-    DropReason,
     GuardConfig,
     Hello,
     HelloReply,
@@ -290,6 +293,8 @@ class _Endpoint(Generic[S, R]):
         self.id = _new_id()
         self._prefix = f"mmteleop/{self.config.robot}"
         self._guard = ReceiverGuard(self.config.guard)
+        self._intake = Intake(self._guard, self._recv_type)
+        self._inject = self.config.inject.active  # the config is frozen
         self._sync = ClockSync(self.config.sync_window)
         self._inbox: deque[tuple[float, bytes]] = deque()
         self._data: Any = None
@@ -527,7 +532,7 @@ class _Endpoint(Generic[S, R]):
         self._pub.put(encode_fields(seq, t, payload, session))
         self._seq = seq + 1
         self._counts["sent"] += 1
-        return Message(seq, t, self._stamped(payload, session))
+        return _message(seq, t, self._stamped(payload, session))
 
     def _prepare(self, payload: S) -> int | None:
         # Checks before a send; returns the session id to stamp into the payload (None: as it is).
@@ -558,29 +563,21 @@ class _Endpoint(Generic[S, R]):
         self._start_domain()
         self._take_arrivals()
         sync = self._sync
-        inbox, inject = self._inbox, self.config.inject.active
+        inbox, inject = self._inbox, self._inject
         if inbox and sync.synced:
-            guard, recv_type = self._guard, self._recv_type
-            holder, offset, unc = self._holder(), sync.offset, sync.uncertainty
             self._counts["received"] += len(inbox)
-            last: tuple[Message[R], float] | None = None
-            while inbox:
-                t_arr, data = inbox.popleft()
-                try:
-                    msg, finite = decode_checked(data, recv_type)
-                except DecodeError:
-                    guard.drop(DropReason.SCHEMA)
-                    continue
-                if guard.check(msg, msg.t_send - offset, t_arr, unc, holder, finite):
-                    continue
-                last = (msg, t_arr)
-                if inject:
-                    self._hold_back(t_arr, msg)
-                else:
-                    self._offer(msg)
-            if last is not None:
+            # Only what the guard checks is read of each arrival; the newest accepted
+            # one is built (with injection every accepted one: each gets its own delay).
+            newest, t_arr, accepted = self._intake.drain(
+                inbox, sync.offset, sync.uncertainty, self._holder(), self._hold_back if inject else None
+            )
+            if newest is not None:
                 # Stamps do not decrease along the inbox: the last accepted one says it all.
-                self._accepted(*last)
+                self._accepted(newest, t_arr)
+                if not inject:
+                    # Each accepted arrival would have replaced the one before it.
+                    self._counts["dropped_old"] += accepted - 1
+                    self._offer(newest)
         if inject and sync.synced:
             self._release(t)
         cur = self._current
@@ -589,7 +586,7 @@ class _Endpoint(Generic[S, R]):
         if cur.seq != self._returned:
             self._returned = cur.seq
             self._counts["delivered"] += 1
-        return Delivery(cur, sync.age(t, cur.t_send))
+        return _delivery(cur, sync.age(t, cur.t_send))
 
     def _start_domain(self) -> None:
         pass
@@ -765,7 +762,7 @@ class MasterLink(_Endpoint[MasterCommand, SlaveFeedback]):
     def _stamped(self, payload: MasterCommand, session: int | None) -> MasterCommand:
         # Every command sent carries this link's session id.
         if payload.session != session:
-            payload = MasterCommand(payload.twist_ee, payload.clutch, self.session)
+            payload = _command(payload.twist_ee, payload.clutch, self.session)
         return payload
 
     def _before_close(self) -> None:
