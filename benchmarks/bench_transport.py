@@ -13,9 +13,13 @@ interleaved in blocks so that drift of the machine's load hits both alike:
   parent's ``MasterLink.wait(); receive(t)``: encode, Zenoh, decode, guard, clock
   correction, both ways.
 
-Also prints the codec's cost per message (encode + decode). Run:
+Also prints, first, the codec's cost per message (encode + decode) and the hot path of
+the links in one process (``send`` and ``receive`` of one message, no network: the
+Python work of the transport per call). ``--low-latency`` runs both modes on Zenoh's
+low-latency transport (``ZenohLinkConfig.low_latency`` for both sessions; the raw mode
+uses the same sessions, so it gets it too). Run:
 
-    PYTHONPATH=src python benchmarks/bench_transport.py [--n 4000] [--block 200]
+    PYTHONPATH=src python benchmarks/bench_transport.py [--n 4000] [--block 200] [--low-latency]
 """
 
 from __future__ import annotations
@@ -68,9 +72,9 @@ def _wait_matching(pub, timeout: float = 5.0) -> None:  # type: ignore[no-untype
         time.sleep(0.005)
 
 
-def echo(endpoint: str, robot: str, n: int, block: int) -> None:
+def echo(endpoint: str, robot: str, n: int, block: int, low_latency: bool) -> None:
     """The answering process: raw echo and mmteleop echo, block by block."""
-    cfg = ZenohLinkConfig(robot=robot, endpoint=endpoint, sync_timeout=10.0)
+    cfg = ZenohLinkConfig(robot=robot, endpoint=endpoint, sync_timeout=10.0, low_latency=low_latency)
     # Bounded: whatever happens to the parent, this process ends.
     threading.Timer(150.0, os._exit, (2,)).start()
     with SlaveLink(cfg) as slave:
@@ -97,15 +101,85 @@ def echo(endpoint: str, robot: str, n: int, block: int) -> None:
     os._exit(0)  # the watchdog timer would otherwise keep the process alive
 
 
+class _NoNetwork:
+    """In place of Zenoh's ring and publisher for the hot-path table: nothing arrives
+    through it and what is put goes nowhere, so the table shows the link's own Python
+    work per call and nothing of Zenoh's."""
+
+    def try_recv(self) -> None:
+        return None
+
+    def put(self, data: bytes) -> None:
+        pass
+
+
+def hot_path(n: int) -> None:
+    """Time send() and receive() of unopened links, the Zenoh calls left out.
+
+    Each receive finds one fresh arrival in the inbox (as after a wait()); the stream
+    restarts every 1024 messages so that the bytes stay few and cached.
+    """
+    master, slave = MasterLink(ZenohLinkConfig()), SlaveLink(ZenohLinkConfig())
+    for link in (master, slave):
+        link._data = link._pub = _NoNetwork()
+        link._sync.add(0.0, 0.0, 0.0, 1e-5)  # one exchange: synced, offset 0
+    master.holds_robot = True
+    slave.lock.holder = master.session
+    k = 1024
+    arrivals = {
+        master: [encode(Message(i, 1.0, FB)) for i in range(k)],
+        slave: [encode(Message(i, 1.0, MasterCommand(CMD.twist_ee, True, master.session))) for i in range(k)],
+    }
+
+    def receiving(link: MasterLink | SlaveLink):  # type: ignore[no-untyped-def]
+        state = [0, 10.0]
+        data = arrivals[link]
+
+        def one() -> None:
+            i = state[0]
+            state[0] = (i + 1) % k
+            state[1] += 1e-6
+            if i == 0:  # the stream starts again
+                link._guard.last_seq, link._current = -1, None
+            link._inbox.append((state[1], data[i]))
+            link.receive(state[1])
+
+        return one
+
+    def sending(link: MasterLink | SlaveLink, payload: object):  # type: ignore[no-untyped-def]
+        state = [10.0]
+
+        def one() -> None:
+            state[0] += 1e-6
+            link.send(state[0], payload)  # type: ignore[arg-type]
+
+        return one
+
+    print("\nhot path per call (one process, links not opened, the Zenoh calls left out)")
+    print(header())
+    for name, fn in [
+        ("MasterLink.send(MasterCommand)", sending(master, CMD)),
+        ("SlaveLink.send(SlaveFeedback)", sending(slave, FB)),
+        ("MasterLink.receive (1 feedback)", receiving(master)),
+        ("SlaveLink.receive (1 command)", receiving(slave)),
+    ]:
+        print(row(name, time_calls(fn, n=n)))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, default=4000, help="round trips per mode")
     ap.add_argument("--block", type=int, default=200, help="round trips per block")
+    ap.add_argument(
+        "--low-latency",
+        action="store_true",
+        help="Zenoh's low-latency transport on both sessions (both modes use it)",
+    )
     ap.add_argument("--echo", nargs=2, metavar=("ENDPOINT", "ROBOT"), help=argparse.SUPPRESS)
     args = ap.parse_args()
     n = args.n - args.n % args.block
     if args.echo:
-        echo(args.echo[0], args.echo[1], n, args.block)
+        echo(args.echo[0], args.echo[1], n, args.block, args.low_latency)
         return
 
     print("codec (one process)")
@@ -119,6 +193,7 @@ def main() -> None:
         ("encode+decode MasterCommand", lambda: decode(encode(mcmd), MasterCommand)),
     ]:
         print(row(name, time_calls(fn, n=20000)))
+    hot_path(20000)
 
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(1))  # so that the echo is killed
     with socket.socket() as s:
@@ -137,11 +212,14 @@ def main() -> None:
             endpoint,
             robot,
         ]
+        + (["--low-latency"] if args.low_latency else [])
     )
     raw_us: list[float] = []
     mm_us: list[float] = []
     try:
-        with MasterLink(ZenohLinkConfig(robot=robot, endpoint=endpoint, hello_timeout=15.0)) as master:
+        ll = args.low_latency
+        mcfg = ZenohLinkConfig(robot=robot, endpoint=endpoint, hello_timeout=15.0, low_latency=ll)
+        with MasterLink(mcfg) as master:
             master.connect()
             raw = master.zenoh_session  # peers do not relay: use the link's own session
             sub = raw.declare_subscriber(f"bench/{robot}/rep")
@@ -178,7 +256,8 @@ def main() -> None:
     raw_a, mm_a = np.array(raw_us[args.block :]), np.array(mm_us[args.block :])
     print(
         f"\none-way latency on loopback, two processes, {raw_a.size} round trips per mode "
-        f"(half the round trip; {CMD_BYTES} B out, {FB_BYTES} B back)"
+        f"(half the round trip; {CMD_BYTES} B out, {FB_BYTES} B back"
+        f"{'; Zenoh low-latency transport' if args.low_latency else ''})"
     )
     print(header())
     print(row("raw zenoh put/subscribe", raw_a))

@@ -391,3 +391,35 @@ def test_arrivals_are_stamped_after_they_are_taken_never_before() -> None:
     stamps = [t for t, _ in link._inbox]
     assert [d for _, d in link._inbox] == [b"a", b"b", b"c"]
     assert min(stamps) >= 11.0  # the last take happened at 11.0
+
+
+@pytest.mark.parametrize("master_low_latency", [True, False])
+def test_low_latency_transport_delivers_both_ways(cfg: ZenohLinkConfig, master_low_latency: bool) -> None:
+    # Both ends low-latency, and a slave that enables it with a master that does not
+    # (Zenoh then falls back to its usual transport): the link works the same either way.
+    slave_cfg = replace(cfg, low_latency=True)
+    with SlaveLink(slave_cfg) as slave, MasterLink(replace(cfg, low_latency=master_low_latency)) as master:
+        master.connect()
+        slave.wait_synced()
+        for i in range(50):
+            master.send(master.clock(), cmd(float(i)))
+            slave.send(slave.clock(), replace(FB, manipulability=float(i)))
+            time.sleep(0.001)
+        d = poll(slave, lambda d: d.message.seq == 49)
+        e = poll(master, lambda d: d.message.seq == 49)
+        assert d is not None and d.message.payload.twist_ee[0] == 49.0
+        assert e is not None and e.message.payload.manipulability == 49.0
+        for link in (slave, master):
+            s = link.stats
+            assert (s.accepted, s.missing, s.received, sum(s.dropped.values())) == (50, 0, 50, 0)
+
+
+def test_low_latency_config_turns_qos_off_as_zenoh_requires(cfg: ZenohLinkConfig) -> None:
+    on = zenoh_config(listen=("tcp/127.0.0.1:0",), low_latency=True)
+    off = zenoh_config(listen=("tcp/127.0.0.1:0",))
+    assert json.loads(on.get_json("transport/unicast/lowlatency")) is True
+    assert json.loads(on.get_json("transport/unicast/qos/enabled")) is False
+    assert json.loads(off.get_json("transport/unicast/lowlatency")) is False
+    assert json.loads(off.get_json("transport/unicast/qos/enabled")) is True
+    with pytest.raises(ConfigError, match="'low_latency': expected a bool, got 'yes'"):
+        replace(cfg, low_latency="yes").validate()  # type: ignore[arg-type]

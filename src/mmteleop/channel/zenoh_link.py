@@ -24,10 +24,11 @@ nowhere else (two machines: give the slave's address).
 
 Receiving. Zenoh keeps arrivals in a ring of ``max_inbox`` samples (in Rust: no Python
 thread on the data path). :meth:`receive` (the caller's thread) takes them, stamped with
-the link's clock as arrival time, decodes them (:mod:`~mmteleop.channel.codec`), passes them
-through the :class:`ReceiverGuard` (bad schema, non-finite values, a command from a master
-that does not hold the robot, an old or replayed sequence number, a stamp later than
-the arrival after offset correction: dropped and counted), then through the optional delay
+the link's clock as arrival time, passes them through the :class:`ReceiverGuard` (bad
+schema, non-finite values, a command from a master that does not hold the robot, an old
+or replayed sequence number, a stamp later than the arrival after offset correction:
+dropped and counted; :mod:`~mmteleop.channel.intake` reads of each arrival only what
+the guard checks and decodes in full only the newest accepted one), then through the optional delay
 injection (a hold-back queue: a message becomes visible at its arrival plus ``delay +
 U(0, jitter)``, redrawn per message, with loss and duplication, seedable), and keeps the
 newest. The age it reports is ``t - (t_send - offset)`` with the clock offset measured
@@ -168,6 +169,13 @@ class ZenohLinkConfig:
             receiver counts the gap as ``missing``).
         max_inbox: Arrivals the Zenoh ring keeps between two :meth:`receive` calls; beyond
             it the oldest are lost (counted as ``missing``).
+        low_latency: Use Zenoh's low-latency unicast transport: no transmit queue and no
+            transmit thread, a send writes to the socket in the caller's thread. Zenoh
+            requires QoS off for it, so the REAL_TIME priority is not kept and
+            ``congestion = "drop"`` has no queue to drop from (a send waits for the
+            socket); a message must fit one batch (64 KiB: only a feedback with a huge
+            ``extra`` would not). Used only where both ends enable it (else Zenoh falls
+            back to its usual transport).
         guard: Receiver checks.
         inject: Delay injection on top of the network.
     """
@@ -183,6 +191,7 @@ class ZenohLinkConfig:
     lock_timeout: float = 1.0
     congestion: Congestion = "block"
     max_inbox: int = 100_000
+    low_latency: bool = False
     guard: GuardConfig = field(default_factory=GuardConfig)
     inject: InjectionConfig = field(default_factory=InjectionConfig)
 
@@ -219,15 +228,22 @@ class ZenohLinkConfig:
             f"expected one of ['block', 'drop'], got {self.congestion!r}",
         )
         require(self.max_inbox >= 1, "max_inbox", f"expected >= 1, got {self.max_inbox!r}")
+        require(
+            isinstance(self.low_latency, bool), "low_latency", f"expected a bool, got {self.low_latency!r}"
+        )
         self.guard.validate()
         self.inject.validate()
 
 
-def zenoh_config(listen: tuple[str, ...] = (), connect: tuple[str, ...] = ()) -> Any:
+def zenoh_config(
+    listen: tuple[str, ...] = (), connect: tuple[str, ...] = (), low_latency: bool = False
+) -> Any:
     """Build a peer-mode Zenoh configuration that listens and connects exactly where told.
 
     Multicast and gossip scouting are off, and the default listener (every interface)
-    is replaced by ``listen``, so no traffic goes anywhere else.
+    is replaced by ``listen``, so no traffic goes anywhere else. ``low_latency``: Zenoh's
+    low-latency unicast transport, with QoS off as it requires
+    (:attr:`ZenohLinkConfig.low_latency`).
     """
     import zenoh
 
@@ -237,6 +253,9 @@ def zenoh_config(listen: tuple[str, ...] = (), connect: tuple[str, ...] = ()) ->
     c.insert_json5("scouting/gossip/enabled", "false")
     c.insert_json5("listen/endpoints", json.dumps(list(listen)))
     c.insert_json5("connect/endpoints", json.dumps(list(connect)))
+    if low_latency:
+        c.insert_json5("transport/unicast/lowlatency", "true")
+        c.insert_json5("transport/unicast/qos/enabled", "false")
     return c
 
 
@@ -677,7 +696,7 @@ class MasterLink(_Endpoint[MasterCommand, SlaveFeedback]):
         self._control_seq = 0
 
     def _zenoh_config(self) -> Any:
-        return zenoh_config(connect=(self.config.endpoint,))
+        return zenoh_config(connect=(self.config.endpoint,), low_latency=self.config.low_latency)
 
     def _pong_key(self) -> str:
         return f"pong/{_hex(self.session)}"
@@ -801,7 +820,7 @@ class SlaveLink(_Endpoint[SlaveFeedback, MasterCommand]):
         self._grants_seen = 0
 
     def _zenoh_config(self) -> Any:
-        return zenoh_config(listen=(self.config.endpoint,))
+        return zenoh_config(listen=(self.config.endpoint,), low_latency=self.config.low_latency)
 
     def _pong_key(self) -> str:
         return "pong/slave"
