@@ -24,10 +24,11 @@ nowhere else (two machines: give the slave's address).
 
 Receiving. Zenoh keeps arrivals in a ring of ``max_inbox`` samples (in Rust: no Python
 thread on the data path). :meth:`receive` (the caller's thread) takes them, stamped with
-the link's clock as arrival time, decodes them (:mod:`~mmteleop.channel.codec`), passes them
-through the :class:`ReceiverGuard` (bad schema, non-finite values, a command from a master
-that does not hold the robot, an old or replayed sequence number, a stamp later than
-the arrival after offset correction: dropped and counted), then through the optional delay
+the link's clock as arrival time, passes them through the :class:`ReceiverGuard` (bad
+schema, non-finite values, a command from a master that does not hold the robot, an old
+or replayed sequence number, a stamp later than the arrival after offset correction:
+dropped and counted; :mod:`~mmteleop.channel.intake` reads of each arrival only what
+the guard checks and decodes in full only the newest accepted one), then through the optional delay
 injection (a hold-back queue: a message becomes visible at its arrival plus ``delay +
 U(0, jitter)``, redrawn per message, with loss and duplication, seedable), and keeps the
 newest. The age it reports is ``t - (t_send - offset)`` with the clock offset measured
@@ -56,12 +57,15 @@ from typing import Any, Generic, Literal, Self, TypeVar
 import numpy as np
 
 from mmteleop.channel.clock_sync import ClockSync, Ping, Pong
-from mmteleop.channel.codec import DecodeError, decode, decode_checked, encode, encode_fields
+from mmteleop.channel.codec import DecodeError, decode, encode, encode_fields
 from mmteleop.channel.config import ChannelConfig
+from mmteleop.channel.fastbuild import command as _command
+from mmteleop.channel.fastbuild import delivery as _delivery
+from mmteleop.channel.fastbuild import message as _message
+from mmteleop.channel.intake import Intake
 from mmteleop.channel.message import Delivery, Message
 from mmteleop.channel.receiver_guard import (
     Bye,
-    DropReason,
     GuardConfig,
     Hello,
     HelloReply,
@@ -165,6 +169,13 @@ class ZenohLinkConfig:
             receiver counts the gap as ``missing``).
         max_inbox: Arrivals the Zenoh ring keeps between two :meth:`receive` calls; beyond
             it the oldest are lost (counted as ``missing``).
+        low_latency: Use Zenoh's low-latency unicast transport: no transmit queue and no
+            transmit thread, a send writes to the socket in the caller's thread. Zenoh
+            requires QoS off for it, so the REAL_TIME priority is not kept and
+            ``congestion = "drop"`` has no queue to drop from (a send waits for the
+            socket); a message must fit one batch (64 KiB: only a feedback with a huge
+            ``extra`` would not). Used only where both ends enable it (else Zenoh falls
+            back to its usual transport).
         guard: Receiver checks.
         inject: Delay injection on top of the network.
     """
@@ -180,6 +191,7 @@ class ZenohLinkConfig:
     lock_timeout: float = 1.0
     congestion: Congestion = "block"
     max_inbox: int = 100_000
+    low_latency: bool = False
     guard: GuardConfig = field(default_factory=GuardConfig)
     inject: InjectionConfig = field(default_factory=InjectionConfig)
 
@@ -216,15 +228,22 @@ class ZenohLinkConfig:
             f"expected one of ['block', 'drop'], got {self.congestion!r}",
         )
         require(self.max_inbox >= 1, "max_inbox", f"expected >= 1, got {self.max_inbox!r}")
+        require(
+            isinstance(self.low_latency, bool), "low_latency", f"expected a bool, got {self.low_latency!r}"
+        )
         self.guard.validate()
         self.inject.validate()
 
 
-def zenoh_config(listen: tuple[str, ...] = (), connect: tuple[str, ...] = ()) -> Any:
+def zenoh_config(
+    listen: tuple[str, ...] = (), connect: tuple[str, ...] = (), low_latency: bool = False
+) -> Any:
     """Build a peer-mode Zenoh configuration that listens and connects exactly where told.
 
     Multicast and gossip scouting are off, and the default listener (every interface)
-    is replaced by ``listen``, so no traffic goes anywhere else.
+    is replaced by ``listen``, so no traffic goes anywhere else. ``low_latency``: Zenoh's
+    low-latency unicast transport, with QoS off as it requires
+    (:attr:`ZenohLinkConfig.low_latency`).
     """
     import zenoh
 
@@ -234,6 +253,9 @@ def zenoh_config(listen: tuple[str, ...] = (), connect: tuple[str, ...] = ()) ->
     c.insert_json5("scouting/gossip/enabled", "false")
     c.insert_json5("listen/endpoints", json.dumps(list(listen)))
     c.insert_json5("connect/endpoints", json.dumps(list(connect)))
+    if low_latency:
+        c.insert_json5("transport/unicast/lowlatency", "true")
+        c.insert_json5("transport/unicast/qos/enabled", "false")
     return c
 
 
@@ -290,6 +312,8 @@ class _Endpoint(Generic[S, R]):
         self.id = _new_id()
         self._prefix = f"mmteleop/{self.config.robot}"
         self._guard = ReceiverGuard(self.config.guard)
+        self._intake = Intake(self._guard, self._recv_type)
+        self._inject = self.config.inject.active  # the config is frozen
         self._sync = ClockSync(self.config.sync_window)
         self._inbox: deque[tuple[float, bytes]] = deque()
         self._data: Any = None
@@ -527,7 +551,7 @@ class _Endpoint(Generic[S, R]):
         self._pub.put(encode_fields(seq, t, payload, session))
         self._seq = seq + 1
         self._counts["sent"] += 1
-        return Message(seq, t, self._stamped(payload, session))
+        return _message(seq, t, self._stamped(payload, session))
 
     def _prepare(self, payload: S) -> int | None:
         # Checks before a send; returns the session id to stamp into the payload (None: as it is).
@@ -558,29 +582,21 @@ class _Endpoint(Generic[S, R]):
         self._start_domain()
         self._take_arrivals()
         sync = self._sync
-        inbox, inject = self._inbox, self.config.inject.active
+        inbox, inject = self._inbox, self._inject
         if inbox and sync.synced:
-            guard, recv_type = self._guard, self._recv_type
-            holder, offset, unc = self._holder(), sync.offset, sync.uncertainty
             self._counts["received"] += len(inbox)
-            last: tuple[Message[R], float] | None = None
-            while inbox:
-                t_arr, data = inbox.popleft()
-                try:
-                    msg, finite = decode_checked(data, recv_type)
-                except DecodeError:
-                    guard.drop(DropReason.SCHEMA)
-                    continue
-                if guard.check(msg, msg.t_send - offset, t_arr, unc, holder, finite):
-                    continue
-                last = (msg, t_arr)
-                if inject:
-                    self._hold_back(t_arr, msg)
-                else:
-                    self._offer(msg)
-            if last is not None:
+            # Only what the guard checks is read of each arrival; the newest accepted
+            # one is built (with injection every accepted one: each gets its own delay).
+            newest, t_arr, accepted = self._intake.drain(
+                inbox, sync.offset, sync.uncertainty, self._holder(), self._hold_back if inject else None
+            )
+            if newest is not None:
                 # Stamps do not decrease along the inbox: the last accepted one says it all.
-                self._accepted(*last)
+                self._accepted(newest, t_arr)
+                if not inject:
+                    # Each accepted arrival would have replaced the one before it.
+                    self._counts["dropped_old"] += accepted - 1
+                    self._offer(newest)
         if inject and sync.synced:
             self._release(t)
         cur = self._current
@@ -589,7 +605,7 @@ class _Endpoint(Generic[S, R]):
         if cur.seq != self._returned:
             self._returned = cur.seq
             self._counts["delivered"] += 1
-        return Delivery(cur, sync.age(t, cur.t_send))
+        return _delivery(cur, sync.age(t, cur.t_send))
 
     def _start_domain(self) -> None:
         pass
@@ -680,7 +696,7 @@ class MasterLink(_Endpoint[MasterCommand, SlaveFeedback]):
         self._control_seq = 0
 
     def _zenoh_config(self) -> Any:
-        return zenoh_config(connect=(self.config.endpoint,))
+        return zenoh_config(connect=(self.config.endpoint,), low_latency=self.config.low_latency)
 
     def _pong_key(self) -> str:
         return f"pong/{_hex(self.session)}"
@@ -765,7 +781,7 @@ class MasterLink(_Endpoint[MasterCommand, SlaveFeedback]):
     def _stamped(self, payload: MasterCommand, session: int | None) -> MasterCommand:
         # Every command sent carries this link's session id.
         if payload.session != session:
-            payload = MasterCommand(payload.twist_ee, payload.clutch, self.session)
+            payload = _command(payload.twist_ee, payload.clutch, self.session)
         return payload
 
     def _before_close(self) -> None:
@@ -804,7 +820,7 @@ class SlaveLink(_Endpoint[SlaveFeedback, MasterCommand]):
         self._grants_seen = 0
 
     def _zenoh_config(self) -> Any:
-        return zenoh_config(listen=(self.config.endpoint,))
+        return zenoh_config(listen=(self.config.endpoint,), low_latency=self.config.low_latency)
 
     def _pong_key(self) -> str:
         return "pong/slave"
