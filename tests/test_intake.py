@@ -1,4 +1,4 @@
-"""The receive path that reads only what the guard checks (channel/intake.py, fastbuild.py).
+"""The receive path that reads only what the guard checks (channel/intake.py).
 
 Reference for every test: decoding each arrival in full (codec.decode) and passing it to
 ReceiverGuard.check, which then judges finiteness itself (payload_is_finite) rather than
@@ -7,7 +7,6 @@ from the flag the codec computes.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import struct
 from collections import deque
@@ -16,11 +15,10 @@ from typing import Any
 import numpy as np
 import pytest
 
-from mmteleop.channel import fastbuild
 from mmteleop.channel.clock_sync import Ping
 from mmteleop.channel.codec import DecodeError, decode, encode, encode_fields
 from mmteleop.channel.intake import Intake
-from mmteleop.channel.message import Delivery, Message
+from mmteleop.channel.message import Message
 from mmteleop.channel.receiver_guard import DropReason, ReceiverGuard
 from mmteleop.control.messages import MasterCommand, SlaveFeedback
 from mmteleop.errors import InvalidInputError
@@ -189,53 +187,6 @@ def test_built_messages_own_their_arrays() -> None:
 def test_intake_refuses_other_stream_types() -> None:
     with pytest.raises(InvalidInputError, match="expected MasterCommand or SlaveFeedback; got Ping"):
         Intake(ReceiverGuard(), Ping)
-
-
-# --------------------------------------------------------------------- fastbuild
-
-
-def test_fast_makers_build_what_the_constructors_build() -> None:
-    tw, m, extra = np.arange(6.0), Message(1, 2.0, None), {"u": 1.0}
-    built = [
-        (fastbuild.message(3, 1.5, "p"), Message(3, 1.5, "p")),
-        (fastbuild.delivery(m, 0.25), Delivery(m, 0.25)),
-        (fastbuild.command(tw, True, 9), MasterCommand(tw, True, 9)),
-        (
-            fastbuild.feedback(tw, tw, False, 0.5, math.inf, "ok", extra),
-            SlaveFeedback(tw, tw, False, 0.5, math.inf, "ok", extra),
-        ),
-    ]
-    for fast, plain in built:
-        assert type(fast) is type(plain)
-        for f in dataclasses.fields(plain):
-            assert getattr(fast, f.name) is getattr(plain, f.name)
-        assert repr(fast) == repr(plain)
-        with pytest.raises(dataclasses.FrozenInstanceError):
-            fast.__setattr__(dataclasses.fields(plain)[0].name, 0)
-    assert fastbuild.message(3, 1.5, "p") == Message(3, 1.5, "p")
-    assert hash(fastbuild.message(3, 1.5, "p")) == hash(Message(3, 1.5, "p"))
-
-
-def test_fast_makers_fall_back_to_the_constructor_when_fields_differ() -> None:
-    @dataclasses.dataclass(frozen=True)
-    class Checked:
-        a: int
-
-        def __post_init__(self) -> None:
-            if self.a < 0:
-                raise ValueError("a")
-
-    @dataclasses.dataclass(frozen=True, slots=True)
-    class Slotted:
-        a: int
-
-    def never(*args: Any) -> Any:
-        raise AssertionError("the fast maker must not be picked")
-
-    assert fastbuild._pick(Checked, ("a",), never) is Checked
-    assert fastbuild._pick(Slotted, ("a",), never) is Slotted
-    assert fastbuild._pick(Message, ("seq", "payload", "t_send"), never) is Message  # order differs
-    assert fastbuild._pick(Message, ("seq", "t_send", "payload"), fastbuild._message) is fastbuild._message
 
 
 # --------------------------------------------------------------------- encoding

@@ -37,10 +37,8 @@ from typing import Any
 
 import numpy as np
 
+from mmteleop._frozen import maker
 from mmteleop.channel.clock_sync import Ping, Pong
-from mmteleop.channel.fastbuild import command as _command
-from mmteleop.channel.fastbuild import feedback as _feedback
-from mmteleop.channel.fastbuild import message as _message
 from mmteleop.channel.message import Message
 from mmteleop.channel.receiver_guard import Bye, Hello, HelloReply, payload_is_finite
 from mmteleop.control.messages import MasterCommand, SlaveFeedback
@@ -80,6 +78,8 @@ _FB_TAIL = struct.Struct("<Bdd")  # base_moving, manipulability, command_age
 _CMD_FIELDS = struct.Struct("<Qd48xBQ")  # seq, t_send, clutch, session
 _FB_FIELDS = struct.Struct("<Qd208xBdd")  # seq, t_send, base_moving, manipulability, command_age
 _frombuffer = np.frombuffer
+# the receive path builds these for every message it hands out (see _frozen)
+_message, _command, _feedback = maker(Message), maker(MasterCommand), maker(SlaveFeedback)
 _ndarray = np.ndarray
 _LE_F8 = np.dtype("<f8")
 _U64_END = 2**64

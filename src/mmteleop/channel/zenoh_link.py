@@ -56,12 +56,10 @@ from typing import Any, Generic, Literal, Self, TypeVar
 
 import numpy as np
 
+from mmteleop._frozen import maker
 from mmteleop.channel.clock_sync import ClockSync, Ping, Pong
 from mmteleop.channel.codec import DecodeError, decode, encode, encode_fields
 from mmteleop.channel.config import ChannelConfig
-from mmteleop.channel.fastbuild import command as _command
-from mmteleop.channel.fastbuild import delivery as _delivery
-from mmteleop.channel.fastbuild import message as _message
 from mmteleop.channel.intake import Intake
 from mmteleop.channel.message import Delivery, Message
 from mmteleop.channel.receiver_guard import (
@@ -90,6 +88,9 @@ MSG_NOT_SYNCED = (
 MSG_NOT_CONNECTED = "master session {session:#018x} does not hold robot '{robot}': call connect() first"
 MSG_TIME_BACKWARDS = "a finite time [s] not earlier than the previous {what} at {last!r} s"
 _BAD_KEY_CHARS = set("/*$?#")
+
+
+_message, _delivery, _command = maker(Message), maker(Delivery), maker(MasterCommand)
 
 
 class TransportError(MMTeleopError, RuntimeError):
