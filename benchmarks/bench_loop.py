@@ -109,7 +109,7 @@ def compiled_split(n: int = 5000) -> dict[str, float]:
     runs = {
         "slave": lambda k: _time_slave(k, q, tw, 1e-3, SL, out),
         "master": lambda k: _time_master(
-            k, pen.position, pen.rotation, T, q, m._frame, m._P, m._S, m._I, m._window, np.empty(29)
+            k, 4.0, pen.position, pen.rotation, T, q, m._frame, m._P, m._S, m._I, m._window, np.empty(29)
         ),  # fmt: skip
         "pose+log": lambda k: _time_pose_log(k, q, s._fk_args, buf, s._log_off),
         "physics": lambda k: _time_mujoco(k, *mj_args),
