@@ -23,7 +23,7 @@ import pytest
 zenoh = pytest.importorskip("zenoh")
 
 from mmteleop.channel.codec import encode  # noqa: E402
-from mmteleop.channel.message import Message  # noqa: E402
+from mmteleop.channel.message import Delivery, Message  # noqa: E402
 from mmteleop.channel.receiver_guard import MSG_MASTER_REFUSED  # noqa: E402
 from mmteleop.channel.zenoh_link import (  # noqa: E402
     MSG_NO_SLAVE,
@@ -78,8 +78,8 @@ def poll(link: MasterLink | SlaveLink, until, timeout: float = 2.0):  # type: ig
     return d
 
 
-def test_both_channels_deliver_the_newest_message_with_its_age(pair) -> None:  # type: ignore[no-untyped-def]
-    master, slave = pair
+def exchange_50(master: MasterLink, slave: SlaveLink) -> tuple[Delivery, Delivery]:
+    """Send 50 messages each way, 1 ms apart; the deliveries of the last at each end."""
     for i in range(50):
         master.send(master.clock(), cmd(float(i)))
         slave.send(slave.clock(), replace(FB, manipulability=float(i)))
@@ -87,6 +87,12 @@ def test_both_channels_deliver_the_newest_message_with_its_age(pair) -> None:  #
     d = poll(slave, lambda d: d.message.seq == 49)
     e = poll(master, lambda d: d.message.seq == 49)
     assert d is not None and e is not None
+    return d, e
+
+
+def test_both_channels_deliver_the_newest_message_with_its_age(pair) -> None:  # type: ignore[no-untyped-def]
+    master, slave = pair
+    d, e = exchange_50(master, slave)
     assert d.message.payload.twist_ee[0] == 49.0 and d.message.payload.session == master.session
     assert e.message.payload.manipulability == 49.0
     for link, dl in ((slave, d), (master, e)):
@@ -401,14 +407,9 @@ def test_low_latency_transport_delivers_both_ways(cfg: ZenohLinkConfig, master_l
     with SlaveLink(slave_cfg) as slave, MasterLink(replace(cfg, low_latency=master_low_latency)) as master:
         master.connect()
         slave.wait_synced()
-        for i in range(50):
-            master.send(master.clock(), cmd(float(i)))
-            slave.send(slave.clock(), replace(FB, manipulability=float(i)))
-            time.sleep(0.001)
-        d = poll(slave, lambda d: d.message.seq == 49)
-        e = poll(master, lambda d: d.message.seq == 49)
-        assert d is not None and d.message.payload.twist_ee[0] == 49.0
-        assert e is not None and e.message.payload.manipulability == 49.0
+        d, e = exchange_50(master, slave)
+        assert d.message.payload.twist_ee[0] == 49.0
+        assert e.message.payload.manipulability == 49.0
         for link in (slave, master):
             s = link.stats
             assert (s.accepted, s.missing, s.received, sum(s.dropped.values())) == (50, 0, 50, 0)
