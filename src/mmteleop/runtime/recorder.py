@@ -72,15 +72,17 @@ class Recorder:
     def row(self) -> int:
         """Index of the next row (grows the store if full); call :meth:`commit` after."""
         if self.n >= self.capacity:
-            more = np.full((max(self.capacity, 1), ROW_WIDTH), np.nan)
-            self._set_buffer(np.concatenate([self.buffer, more]))
-            self.capacity = self.buffer.shape[0]
+            self.reserve(1)
         return self.n
 
     def reserve(self, n_more: int) -> None:
-        """Make room for ``n_more`` rows after the :attr:`n` written (grows the store)."""
-        if self.n + n_more > self.capacity:
-            more = np.full((self.n + n_more - self.capacity, ROW_WIDTH), np.nan)
+        """Make room for ``n_more`` rows after the :attr:`n` written.
+
+        A full store grows by at least its size (amortised doubling).
+        """
+        short = self.n + n_more - self.capacity
+        if short > 0:
+            more = np.full((max(short, self.capacity, 1), ROW_WIDTH), np.nan)
             self._set_buffer(np.concatenate([self.buffer, more]))
             self.capacity = self.buffer.shape[0]
 
