@@ -377,7 +377,7 @@ class MasterController:
         if s is None:
             S = self._S
             s = self._start = _Start(
-                t,
+                float(S[_K.S_T0]),  # t at the step that pressed the clutch
                 S[_K.S_PPEN : _K.S_PPEN + 3].copy(),
                 S[_K.S_RPEN : _K.S_RPEN + 9].reshape(3, 3).copy(),
                 S[_K.S_PEE : _K.S_PEE + 3].copy(),

@@ -33,6 +33,7 @@ from mmteleop.control.messages import MasterCommand, SlaveFeedback
 from mmteleop.control.slave import SlaveController
 from mmteleop.devices.scripted import ScriptedDevice
 from mmteleop.runtime import _fused_kernel as FK
+from mmteleop.runtime.watchdog import WD_OK, reason_text
 from mmteleop.sim import _mj_native
 from mmteleop.sim.base import PlantDivergedError
 from mmteleop.sim.kinematic_plant import KinematicPlant
@@ -89,19 +90,8 @@ def _fb_row(f: SlaveFeedback) -> np.ndarray:
     r[FK.BW_PA] = f.manipulability
     r[FK.BW_CMD_AGE] = f.command_age
     # (the status string is not carried: the object itself comes back, see _payloads)
-    r[FK.BW_REASON] = FK.WD_OK
+    r[FK.BW_REASON] = WD_OK
     return r
-
-
-def _reason(code: int, value: float, max_age: float) -> str:
-    """``Watchdog.reason`` of a code of the kernel."""
-    if code == FK.WD_OK:
-        return "ok"
-    if code == FK.WD_NONE:
-        return "no command yet"
-    if code == FK.WD_SILENT:
-        return f"no fresh command for {value:.3f} s"
-    return f"command {value:.3f} s old (max {max_age:.3f} s)"
 
 
 def run_fused(
@@ -253,7 +243,7 @@ def _write_back(s: Session, sf, si, res, u_cmd, u_prev, tw_applied, FW, BW, k_st
     wd.last_seq, wd.last_arrival = int(si[FK.SI_WD_LAST_SEQ]), float(sf[FK.SF_WD_LAST_ARRIVAL])
     ks = s._k_slave
     if -(-k_start // ks) * ks < int(si[FK.SI_TICK]) or code == FK.DIVERGED:  # a slave tick ran
-        wd.reason = _reason(int(si[FK.SI_WD_CODE]), float(sf[FK.SF_WD_VALUE]), wd.max_age)
+        wd.reason = reason_text(int(si[FK.SI_WD_CODE]), float(sf[FK.SF_WD_VALUE]), wd.max_age)
     sl = s.slave
     sl._moving = bool(si[FK.SI_MOVING])
     sl._u_prev = u_prev.copy()
@@ -270,7 +260,7 @@ def _write_back(s: Session, sf, si, res, u_cmd, u_prev, tw_applied, FW, BW, k_st
             base_moving=bool(r[FK.BW_MOVING]),
             manipulability=float(r[FK.BW_PA]),
             command_age=float(r[FK.BW_CMD_AGE]),
-            status=_reason(code_r, float(r[FK.BW_REASON_VALUE]), max_age),
+            status=reason_text(code_r, float(r[FK.BW_REASON_VALUE]), max_age),
         )
 
     def cmd_of(seq: int, r: np.ndarray) -> MasterCommand:
@@ -285,20 +275,7 @@ def _write_back(s: Session, sf, si, res, u_cmd, u_prev, tw_applied, FW, BW, k_st
         k_last = int(si[FK.SI_FAIL_TICK]) // km * km
     if k_last >= k_start:
         t_last = k_last * s._dt
-        S = mk._S
-        from mmteleop.control.master import _Start
-
-        mk._start = (
-            _Start(
-                float(S[MK.S_T0]),
-                S[MK.S_PPEN : MK.S_PPEN + 3].copy(),
-                S[MK.S_RPEN : MK.S_RPEN + 9].reshape(3, 3).copy(),
-                S[MK.S_PEE : MK.S_PEE + 3].copy(),
-                S[MK.S_REE : MK.S_REE + 9].reshape(3, 3).copy(),
-            )  # fmt: skip
-            if mk._I[0]
-            else None
-        )
+        mk._start = None  # _finish builds it again from the kernel state if a session runs
         cur = s.backward._current
         pen = s.device.read(t_last)
         age = float("inf")

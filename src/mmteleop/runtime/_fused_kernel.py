@@ -24,6 +24,7 @@ from mmteleop.channel._line_kernel import F_CUR_TSEND, FULL, NONE, line_receive,
 from mmteleop.control import _master_kernel as MK
 from mmteleop.control.slave._fast import checked_step
 from mmteleop.runtime._loop_kernels import ee_pose, log_row
+from mmteleop.runtime.watchdog import WD_NONE, WD_OK, WD_OLD, WD_SILENT
 from mmteleop.sim._kernels import kinematic_steps, measured_u, mujoco_control
 from mmteleop.sim._mj_native import mj_step1, mj_step2
 
@@ -35,9 +36,6 @@ BW_Q, BW_T, BW_MOVING, BW_PA, BW_CMD_AGE, BW_REASON, BW_REASON_VALUE, BW_WIDTH =
     0, 10, 26, 27, 28, 29, 30, 31,
 )  # fmt: skip
 
-#: Watchdog reason codes (``Watchdog.reason``: "ok", "no command yet", "no fresh command
-#: for X s", "command X s old (max Y s)").
-WD_OK, WD_NONE, WD_SILENT, WD_OLD = 0, 1, 2, 3
 
 # session floats
 (SF_FWD_AGE, SF_BWD_AGE, SF_WD_LAST_ARRIVAL, SF_WD_TIMEOUT, SF_WD_MAX_AGE, SF_SLAVE_PERIOD,

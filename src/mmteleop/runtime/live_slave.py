@@ -2,7 +2,7 @@
 
 One :class:`SlaveProcess` holds the simulated robot (``make_plant(config.plant)``), the
 :class:`~mmteleop.control.slave.SlaveController` and the command
-:class:`~mmteleop.runtime.session.Watchdog`, and listens on a
+:class:`~mmteleop.runtime.watchdog.Watchdog`, and listens on a
 :class:`~mmteleop.channel.zenoh_link.SlaveLink`. It runs in real time at
 ``rates.slave_period`` on a :class:`~mmteleop.runtime.clock.WallClock`. One tick:
 
@@ -48,7 +48,7 @@ from mmteleop.model import load_robot
 from mmteleop.runtime.clock import WallClock
 from mmteleop.runtime.config import RunConfig
 from mmteleop.runtime.realtime import FixedRateLoop, StopFlag, received_stats, write_stats
-from mmteleop.runtime.session import Watchdog
+from mmteleop.runtime.watchdog import Watchdog
 from mmteleop.sim import make_plant
 
 ZERO_TWIST = np.zeros(6)

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -42,6 +42,7 @@ from mmteleop.runtime._fused import fused_unsupported, run_fused
 from mmteleop.runtime._loop_kernels import LOG_ORDER, ee_pose, log_row
 from mmteleop.runtime.config import RunConfig
 from mmteleop.runtime.recorder import OFFSETS, Recorder
+from mmteleop.runtime.watchdog import Watchdog
 from mmteleop.sim import Plant, make_plant
 
 ZERO_TWIST = np.zeros(6)
@@ -84,39 +85,6 @@ class SessionTimings:
     def as_dict(self) -> dict[str, float]:
         """The split as plain numbers."""
         return {k: float(v) for k, v in self.__dict__.items()}
-
-
-@dataclass
-class Watchdog:
-    """Slave-side command watchdog: no fresh or only stale commands -> hold still.
-
-    Attributes:
-        timeout: Longest silence [s] (no new sequence number) before holding.
-        max_age: Oldest command [s] the slave still applies.
-    """
-
-    timeout: float
-    max_age: float
-    last_seq: int = -1
-    last_arrival: float = -np.inf
-    reason: str = field(default="no command yet")
-
-    def check(self, t: float, seq: int | None, age: float) -> bool:
-        """True if the command may be applied at time ``t``; else :attr:`reason` says why."""
-        if seq is None:
-            self.reason = "no command yet"
-            return False
-        if seq != self.last_seq:
-            self.last_seq = seq
-            self.last_arrival = t
-        if t - self.last_arrival > self.timeout:
-            self.reason = f"no fresh command for {t - self.last_arrival:.3f} s"
-            return False
-        if age > self.max_age:
-            self.reason = f"command {age:.3f} s old (max {self.max_age:.3f} s)"
-            return False
-        self.reason = "ok"
-        return True
 
 
 class Session:
