@@ -41,7 +41,6 @@ import json
 import os
 import signal
 import socket
-import struct
 import subprocess
 import sys
 import threading
@@ -52,6 +51,7 @@ import numpy as np
 sys.path.insert(0, os.path.dirname(__file__))
 from _timing import header, row, time_calls  # noqa: E402
 
+from mmteleop.channel.codec import _HEAD as HEAD  # noqa: E402  (schema, version, seq, t_send)
 from mmteleop.channel.codec import decode, encode  # noqa: E402
 from mmteleop.channel.message import Message  # noqa: E402
 from mmteleop.channel.zenoh_link import MasterLink, SlaveLink, ZenohLinkConfig  # noqa: E402
@@ -67,7 +67,6 @@ FB = SlaveFeedback(
 CMD = MasterCommand(twist_ee=np.full(6, 0.1), clutch=True)
 CMD_BYTES = len(encode(Message(0, 0.0, CMD)))
 FB_BYTES = len(encode(Message(0, 0.0, FB)))
-HEAD = struct.Struct("<BBQd")  # schema, version, seq, t_send: the header of every message
 MODES = ("raw", "floor", "mmteleop")
 PLACEMENTS = ("split", "same", "free")
 
