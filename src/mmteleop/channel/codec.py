@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import math
 import struct
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -459,3 +460,43 @@ def _decode_general(data: bytes, expect: type | None) -> Message[Any]:
         v = _BYE.unpack(data)
         payload = Bye(session=v[4])
     return Message(seq=v[2], t_send=v[3], payload=payload)
+
+
+# --------------------------------------------------------------------------- the C layer
+
+#: The Python functions of the receive and send path, by name: the reference for their C
+#: versions (``tests/test_wire.py``) and what serves where those were not built.
+PYTHON_HOT_PATH: dict[str, Callable[..., Any]] = {
+    "scan_command": scan_command,
+    "scan_feedback": scan_feedback,
+    "build_command": build_command,
+    "build_feedback": build_feedback,
+    "encode_fields": encode_fields,
+}
+
+# As heapq with _heapq: where the extension was built (setup.py; it is optional), the
+# names above are rebound to its C versions, which hand any case but the common layout
+# to these Python functions, so results, errors and messages stay theirs.
+try:
+    from mmteleop.channel import _wire
+except ImportError:  # no C compiler at install, or a numpy it was not built for
+    _wire = None  # type: ignore[assignment]
+else:
+    _wire.setup(
+        Message,
+        MasterCommand,
+        SlaveFeedback,
+        scan_command,
+        scan_feedback,
+        build_command,
+        build_feedback,
+        encode_fields,
+    )
+    scan_command = _wire.scan_command  # type: ignore[assignment]
+    scan_feedback = _wire.scan_feedback  # type: ignore[assignment]
+    build_command = _wire.build_command  # type: ignore[assignment]
+    build_feedback = _wire.build_feedback  # type: ignore[assignment]
+    encode_fields = _wire.encode_fields  # type: ignore[assignment]
+
+#: Whether the C versions serve (False: the Python functions of this module).
+COMPILED = _wire is not None
