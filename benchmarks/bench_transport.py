@@ -28,10 +28,12 @@ Also prints, first, the codec's cost per message (encode + decode) and the hot p
 the links in one process (``send`` and ``receive`` of one message, no network: the
 Python work of the transport per call). ``--low-latency`` runs every mode on Zenoh's
 low-latency transport (``ZenohLinkConfig.low_latency`` for both sessions; raw and floor
-use the same sessions, so they get it too). Run:
+use the same sessions, so they get it too). ``--python-codec`` runs everything on
+codec's Python functions in place of their C versions (``mmteleop.channel._wire``), for
+the figures before and after it. Run:
 
     PYTHONPATH=src python benchmarks/bench_transport.py [--n 4000] [--block 200]
-        [--placement all|split|same|free] [--low-latency]
+        [--placement all|split|same|free] [--low-latency] [--python-codec]
 """
 
 from __future__ import annotations
@@ -51,6 +53,7 @@ import numpy as np
 sys.path.insert(0, os.path.dirname(__file__))
 from _timing import header, row, time_calls  # noqa: E402
 
+from mmteleop.channel import codec, intake, zenoh_link  # noqa: E402
 from mmteleop.channel.codec import _HEAD as HEAD  # noqa: E402  (schema, version, seq, t_send)
 from mmteleop.channel.codec import decode, encode  # noqa: E402
 from mmteleop.channel.message import Message  # noqa: E402
@@ -69,6 +72,14 @@ CMD_BYTES = len(encode(Message(0, 0.0, CMD)))
 FB_BYTES = len(encode(Message(0, 0.0, FB)))
 MODES = ("raw", "floor", "mmteleop")
 PLACEMENTS = ("split", "same", "free")
+
+
+def use_python_codec() -> None:
+    """Put codec's Python functions back where the C versions were bound (this process)."""
+    for module in (codec, intake, zenoh_link):
+        for name, fn in codec.PYTHON_HOT_PATH.items():
+            if hasattr(module, name):
+                setattr(module, name, fn)
 
 
 def placement_cpus(placement: str, cpus: list[int]) -> tuple[set[int], set[int]]:
@@ -198,7 +209,9 @@ def hot_path(n: int) -> None:
         print(row(name, time_calls(fn, n=n)))
 
 
-def measure(placement: str, n: int, block: int, low_latency: bool) -> dict[str, list[float]]:
+def measure(
+    placement: str, n: int, block: int, low_latency: bool, python_codec: bool
+) -> dict[str, list[float]]:
     """One-way latencies [us] of every mode, the echo started here, both pinned."""
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(1))  # so that the echo is killed
     with socket.socket() as s:
@@ -209,6 +222,7 @@ def measure(placement: str, n: int, block: int, low_latency: bool) -> dict[str, 
         [sys.executable, __file__, "--n", str(n), "--block", str(block), "--placement", placement]
         + ["--echo", endpoint, robot]
         + (["--low-latency"] if low_latency else [])
+        + (["--python-codec"] if python_codec else [])
     )
     out: dict[str, list[float]] = {m: [] for m in MODES}
     raw_us, floor_us, mm_us = out["raw"], out["floor"], out["mmteleop"]
@@ -302,11 +316,18 @@ def main() -> None:
         action="store_true",
         help="Zenoh's low-latency transport on both sessions (every mode uses it)",
     )
+    ap.add_argument(
+        "--python-codec",
+        action="store_true",
+        help="codec's Python functions in place of their C versions (the figures before them)",
+    )
     ap.add_argument("--echo", nargs=2, metavar=("ENDPOINT", "ROBOT"), help=argparse.SUPPRESS)
     ap.add_argument("--measure", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args()
     n = args.n - args.n % args.block
     cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
+    if args.python_codec:
+        use_python_codec()
     if args.echo or args.measure:
         if args.placement != "free":
             # The pinning of this pair was checked by the parent (it needs two CPUs for split).
@@ -315,9 +336,11 @@ def main() -> None:
         if args.echo:
             echo(args.echo[0], args.echo[1], n, args.block, args.low_latency)
         else:
-            print(json.dumps(measure(args.placement, n, args.block, args.low_latency)))
+            print(json.dumps(measure(args.placement, n, args.block, args.low_latency, args.python_codec)))
         return
 
+    compiled = codec.COMPILED and not args.python_codec
+    print(f"byte layer: {'C (mmteleop.channel._wire)' if compiled else 'Python (codec.py)'}\n")
     print("codec (one process)")
     print(header())
     mfb, mcmd = Message(1, 1.0, FB), Message(1, 1.0, CMD)
@@ -343,6 +366,7 @@ def main() -> None:
         # started, keep the CPUs they started on.
         cmd = [sys.executable, __file__, "--measure", "--n", str(n), "--block", str(args.block)]
         cmd += ["--placement", placement] + (["--low-latency"] if args.low_latency else [])
+        cmd += ["--python-codec"] if args.python_codec else []
         env = dict(os.environ, BENCH_CPUS=json.dumps(cpus))
         done = subprocess.run(cmd, env=env, stdout=subprocess.PIPE, text=True, check=True, timeout=300)
         res = {m: np.array(v) for m, v in json.loads(done.stdout.strip().splitlines()[-1]).items()}
