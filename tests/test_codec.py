@@ -3,13 +3,16 @@
 from __future__ import annotations
 
 import math
+import shutil
 import struct
+import sysconfig
 
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from mmteleop.channel import codec
 from mmteleop.channel.clock_sync import Ping, Pong
 from mmteleop.channel.codec import VERSION, DecodeError, decode, encode
 from mmteleop.channel.message import Message
@@ -263,3 +266,12 @@ def test_decode_checked_overflowing_sum_of_finite_values_is_finite() -> None:
 
     cmd = MasterCommand(np.full(6, 1.7e308), True, 3)  # the sum overflows, every value is finite
     assert decode_checked(encode(Message(0, 1.0, cmd)), MasterCommand)[1] is True
+
+
+def test_c_byte_layer_built_where_a_compiler_is() -> None:
+    # The extension is optional at install (setup.py) so that the package installs
+    # anywhere; where a compiler is at hand, a missing one means a broken build.
+    cc = (sysconfig.get_config_var("CC") or "cc").split()[0]
+    if shutil.which(cc) is None:
+        pytest.skip(f"no C compiler ({cc}): the Python byte layer serves")
+    assert codec.COMPILED, f"{cc} is here but mmteleop.channel._wire did not build: reinstall, see setup.py"
