@@ -149,6 +149,8 @@ class _Sub(np.ndarray):
         "T shape",
         "feedback with session",
         "too few args",
+        "session keyword",
+        "unknown keyword",
     ],
 )
 def test_uncommon_inputs_give_what_python_gives(case: str) -> None:
@@ -159,6 +161,12 @@ def test_uncommon_inputs_give_what_python_gives(case: str) -> None:
     fb: object = SlaveFeedback(q, T, True, 0.3, 0.001)
     args: tuple = (seq, t, cmd)
     big = np.arange(12.0)
+    if case.endswith("keyword"):
+        kw = {"session": 4} if case == "session keyword" else {"sesion": 4}
+        c = _outcome(lambda: codec.encode_fields(seq, t, cmd, **kw))
+        assert c == _outcome(lambda: PY["encode_fields"](seq, t, cmd, **kw))
+        assert (c[0] == "ok") is (case == "session keyword")
+        return
     if case.startswith("seq"):
         args = (
             {"seq bool": True, "seq negative": -1, "seq 2**64": 2**64, "seq numpy": np.uint64(7)}[case],

@@ -248,9 +248,10 @@ done:
     return r;
 }
 
-static PyObject *encode_fields(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+static PyObject *encode_fields(PyObject *self, PyObject *const *args, Py_ssize_t nargs, PyObject *kwnames) {
     if (not_ready()) return NULL;
-    if (nargs < 3 || nargs > 4) return PyObject_Vectorcall(py_encode_fields, args, nargs, NULL);
+    if (kwnames != NULL || nargs < 3 || nargs > 4) /* keywords, or a wrong call: Python's */
+        return PyObject_Vectorcall(py_encode_fields, args, nargs, kwnames);
     PyObject *p = args[2], *session = nargs == 4 ? args[3] : Py_None;
     uint64_t seq;
     if (!as_u64(args[0], &seq) || !PyFloat_Check(args[1]))
@@ -300,7 +301,7 @@ static PyMethodDef methods[] = {
     {"scan_feedback", scan_feedback, METH_O, "C version of mmteleop.channel.codec.scan_feedback."},
     {"build_command", build_command, METH_O, "C version of mmteleop.channel.codec.build_command."},
     {"build_feedback", build_feedback, METH_O, "C version of mmteleop.channel.codec.build_feedback."},
-    {"encode_fields", (PyCFunction)(void (*)(void))encode_fields, METH_FASTCALL,
+    {"encode_fields", (PyCFunction)(void (*)(void))encode_fields, METH_FASTCALL | METH_KEYWORDS,
      "C version of mmteleop.channel.codec.encode_fields."},
     {NULL, NULL, 0, NULL}};
 
