@@ -27,6 +27,11 @@ Decoding is strict: a wrong length, an unknown schema or version, a bool byte ot
 0 or 1, invalid UTF-8 or trailing bytes raise :class:`DecodeError` naming the field.
 Non-finite floats are carried as they are (``command_age`` is legitimately ``inf``); the
 receiver's guard (:mod:`mmteleop.channel.receiver_guard`) decides what is acceptable.
+
+The functions of the hot path (:func:`scan_command`, :func:`scan_feedback`,
+:func:`build_command`, :func:`build_feedback`, :func:`encode_fields`) have C versions in
+``mmteleop.channel._wire``, which serve where it was built (:data:`COMPILED`); the Python
+functions here stay the reference and take every case but the common layout.
 """
 
 from __future__ import annotations
