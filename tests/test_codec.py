@@ -274,4 +274,4 @@ def test_c_byte_layer_built_where_a_compiler_is() -> None:
     cc = (sysconfig.get_config_var("CC") or "cc").split()[0]
     if shutil.which(cc) is None:
         pytest.skip(f"no C compiler ({cc}): the Python byte layer serves")
-    assert codec.COMPILED, f"{cc} is here but mmteleop.channel._wire did not build: reinstall, see setup.py"
+    assert codec.COMPILED, f"{cc} is here but mmteleop.channel._wire did not build or is stale: reinstall"

@@ -325,3 +325,20 @@ def test_no_references_leak() -> None:
 def test_setup_refuses_what_is_not_a_class() -> None:
     with pytest.raises(TypeError, match="argument 1 must be a class"):
         _wire.setup(*([len] * 8))
+
+
+def test_a_build_for_another_layout_is_not_used() -> None:
+    # A stale extension (built for another version or size) must never encode: codec
+    # checks the layout the C file was written for against its own and falls back.
+    import subprocess
+    import sys
+
+    code = (
+        "import importlib\n"
+        "from mmteleop.channel import _wire, codec\n"
+        "assert codec.COMPILED\n"
+        "_wire.VERSION = 2\n"
+        "importlib.reload(codec)\n"
+        "assert not codec.COMPILED and codec.encode_fields is codec.PYTHON_HOT_PATH['encode_fields']\n"
+    )
+    subprocess.run([sys.executable, "-c", code], check=True)

@@ -322,5 +322,13 @@ PyMODINIT_FUNC PyInit__wire(void) {
     for (size_t i = 0; i < sizeof names / sizeof names[0]; i++)
         if ((*names[i].slot = PyUnicode_InternFromString(names[i].text)) == NULL) return NULL;
     if ((empty_tuple = PyTuple_New(0)) == NULL) return NULL;
-    return PyModule_Create(&module);
+    PyObject *m = PyModule_Create(&module);
+    /* The layout this file was written for: codec.py uses it only if its own agrees. */
+    if (m == NULL || PyModule_AddIntConstant(m, "VERSION", VERSION) < 0 ||
+        PyModule_AddIntConstant(m, "CMD_SIZE", CMD_SIZE) < 0 || PyModule_AddIntConstant(m, "FB_OK_SIZE", FB_OK_SIZE) < 0 ||
+        PyModule_AddObject(m, "OK_TAIL", PyBytes_FromStringAndSize((const char *)OK_TAIL, sizeof OK_TAIL)) < 0) {
+        Py_XDECREF(m);
+        return NULL;
+    }
+    return m;
 }

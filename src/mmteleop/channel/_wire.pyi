@@ -5,6 +5,11 @@ from typing import Any
 from mmteleop.channel.message import Message
 from mmteleop.control.messages import MasterCommand, SlaveFeedback
 
+VERSION: int
+CMD_SIZE: int
+FB_OK_SIZE: int
+OK_TAIL: bytes
+
 def setup(
     message: type,
     command: type,

@@ -486,7 +486,11 @@ try:
     from mmteleop.channel import _wire
 except ImportError:  # no C compiler at install, or a numpy it was not built for
     _wire = None  # type: ignore[assignment]
-else:
+_LAYOUT = (VERSION, _CMD_SIZE, _FB_OK_SIZE, _OK_TAIL)
+if _wire is not None and (_wire.VERSION, _wire.CMD_SIZE, _wire.FB_OK_SIZE, _wire.OK_TAIL) != _LAYOUT:
+    # A build for another layout than this module's (stale): it must never encode.
+    _wire = None  # type: ignore[assignment]
+if _wire is not None:
     _wire.setup(
         Message,
         MasterCommand,
