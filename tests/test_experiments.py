@@ -30,6 +30,7 @@ def runs(suite_dir):
     jobs += [Job("case3_ordered", "case3", (PLANT, "link.channel.policy=ordered"))]
     jobs += [Job("case6_ordered", "case6", (PLANT, "link.channel.policy=ordered"))]
     jobs += [Job("case7_op3", "case7_op3", (PLANT,))]
+    jobs += [Job("case4_thesis", "case4", (PLANT, "slave.method=thesis"))]
     return {j.name: run_job(j, suite_dir) for j in jobs}
 
 
@@ -106,6 +107,21 @@ def test_mcap_of_a_real_run_decodes_into_ros2_types(runs, suite_dir):
     assert types["/master/force"] == "geometry_msgs/msg/WrenchStamped"
     assert types["/master/twist"] == "geometry_msgs/msg/TwistStamped"
     assert counts["/arm/joint_states"] == n and counts["/ee/pose"] == n
+
+
+def test_report_puts_the_two_methods_side_by_side_and_names_each_setup(runs, suite_dir):
+    from mmteleop.experiments.report import method_rows, summary_rows, write_report
+
+    rows = method_rows(runs)
+    assert [r[:2] for r in rows] == [["case4", "smooth / thesis"]]
+    smooth, thesis = _saved(suite_dir, "case4"), _saved(suite_dir, "case4_thesis")
+    assert rows[0][2] == f"{smooth['stability']['label']} / {thesis['stability']['label']}"
+    summary = {r[0]: r for r in summary_rows(runs)}
+    assert summary["case2"][1:5] == ["smooth", "1", "thesis", "0.5 / 0.75"]
+    assert summary["case3_ordered"][1:5] == ["smooth", "0.5+U(0,0.5)", "ordered", "0.5 / 0.75"]
+    assert summary["case4_thesis"][1] == "thesis"
+    report = write_report(suite_dir, runs, 1.0, "kinematic").read_text()
+    assert "Slave methods side by side" in report
 
 
 def test_parse_cases():

@@ -8,7 +8,15 @@ import sys
 from pathlib import Path
 
 from mmteleop.cli.run_cmd import add_overrides_argument, prepare_out_dir
-from mmteleop.experiments.report import SUMMARY_HEAD, TASK_HEAD, markdown_table, summary_rows, task_rows
+from mmteleop.experiments.report import (
+    METHOD_HEAD,
+    SUMMARY_HEAD,
+    TASK_HEAD,
+    markdown_table,
+    method_rows,
+    summary_rows,
+    task_rows,
+)
 
 
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
@@ -21,6 +29,12 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p.add_argument("--out", type=Path, default=Path("runs/experiments"), help="output folder")
     p.add_argument("--plant", choices=("mujoco", "kinematic"), default="mujoco", help="plant")
     p.add_argument("--workers", type=int, default=None, help="parallel processes (default: CPUs)")
+    p.add_argument(
+        "--methods",
+        default=None,
+        help="slave methods to run every case with, side by side in the report, e.g. smooth,thesis "
+        "(default: the configured one)",
+    )
     add_overrides_argument(p, every_run=True)
     p.set_defaults(func=cmd_experiments)
 
@@ -30,6 +44,10 @@ def print_summary(result) -> None:  # type: ignore[no-untyped-def]
     rows = summary_rows(result.metrics)
     if rows:
         print(markdown_table(SUMMARY_HEAD[:-1], [r[:-1] for r in rows]))
+    pairs = method_rows(result.metrics)
+    if pairs:
+        print()
+        print(markdown_table(METHOD_HEAD, pairs))
     task = task_rows(result.metrics)
     if task:
         print()
@@ -38,15 +56,18 @@ def print_summary(result) -> None:  # type: ignore[no-untyped-def]
 
 def cmd_experiments(args: argparse.Namespace) -> int:
     """Run the suite; print the summary table, the wall time and the report path."""
-    from mmteleop.experiments.suite import parse_cases, run_suite
+    from mmteleop.experiments.suite import parse_cases, parse_methods, run_suite
     from mmteleop.runtime.config import run_config_from_dict
 
     cases = parse_cases(args.cases)
+    methods = parse_methods(args.methods)
     # refuse bad overrides and an unwritable folder before anything runs
     run_config_from_dict({}, [*args.overrides, f"plant.kind={args.plant}"])
     out = prepare_out_dir(args.out)
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
-    result = run_suite(cases, out, plant=args.plant, overrides=args.overrides, workers=args.workers)
+    result = run_suite(
+        cases, out, plant=args.plant, overrides=args.overrides, workers=args.workers, methods=methods
+    )
     print_summary(result)
     print(f"\nsuite wall time: {result.wall:.1f} s for {len(result.metrics)} runs")
     print(f"report: {result.report} (and {out / 'report.html'})")

@@ -4,12 +4,11 @@ from __future__ import annotations
 
 import argparse
 import signal
-import time
 from pathlib import Path
 
 from mmteleop.errors import ConfigError
 from mmteleop.experiments.cases import CASES, case_tables
-from mmteleop.runtime.config import RunConfig, dump_run_config, load_run_config, run_config_from_dict
+from mmteleop.runtime.config import RunConfig, load_run_config, run_config_from_dict
 
 
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
@@ -69,19 +68,16 @@ def prepare_out_dir(out: Path) -> Path:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    """Run the session; write ``config.toml``, ``timeseries.npz`` and ``run.mcap``.
+    """Run the session and write every file of a run (experiments/run_folder.py).
 
-    Ctrl-C or SIGTERM stops the run early: what was recorded so far is saved and logged
-    as a complete, readable MCAP file, and the command says where.
+    Prints the verdict line. Ctrl-C or SIGTERM stops the run early: what was recorded so
+    far is saved and logged as a complete, readable MCAP file, and the command says where.
     """
     from mmteleop.experiments.report_data import MCAP_FILE
-    from mmteleop.runtime.mcap_log import write_mcap
-    from mmteleop.runtime.session import Session
+    from mmteleop.experiments.run_folder import run_into, verdict_line
 
     config = resolve_config(args.target, args.overrides)
     out = prepare_out_dir(args.out or Path("runs") / config.name)
-    (out / "config.toml").write_text(dump_run_config(config))
-    session = Session(config)
     stop = {"signal": None}
 
     def _on_signal(signum, _frame):  # type: ignore[no-untyped-def]
@@ -89,25 +85,22 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     old = {s: signal.signal(s, _on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
-        t0 = time.perf_counter()
-        recorder = session.run(should_stop=lambda: stop["signal"] is not None)
-        wall = time.perf_counter() - t0
+        outcome = run_into(config, out, should_stop=lambda: stop["signal"] is not None)
     finally:
         for s, h in old.items():
             signal.signal(s, h)
-    path = recorder.save(out)
-    data = recorder.arrays()
-    write_mcap(out / MCAP_FILE, data, metadata={"name": config.name, "config.toml": dump_run_config(config)})
-    simulated = float(data["t"][-1]) if len(data["t"]) else 0.0
-    if stop["signal"] is not None:
+    if outcome.stopped:
         print(
-            f"{config.name}: stopped by {stop['signal']} at t = {simulated:.2f} s "
-            f"of {config.duration:.1f} s; saved what ran to {path} and the log {out / MCAP_FILE}"
+            f"{config.name}: stopped by {stop['signal']} at t = {outcome.simulated:.2f} s "
+            f"of {config.duration:.1f} s; saved what ran to {out / 'timeseries.npz'} and the log "
+            f"{out / MCAP_FILE} (`mmteleop report {out}` analyses it)"
         )
         return 130 if stop["signal"] == "SIGINT" else 143
+    assert outcome.metrics is not None
+    print(verdict_line(config.name, outcome.metrics))
     print(
-        f"{config.name}: {config.duration:.1f} s simulated in {wall:.2f} s "
-        f"({config.duration / wall:.1f}x real time); wrote {path}, {out / MCAP_FILE} "
-        f"and {out / 'config.toml'}"
+        f"{config.duration:.1f} s simulated in {outcome.wall:.2f} s "
+        f"({outcome.real_time_factor:.1f}x real time); wrote {out} (config.toml, timeseries.npz, "
+        f"{MCAP_FILE}, metrics.json, figures)"
     )
     return 0

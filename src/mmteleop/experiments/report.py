@@ -42,16 +42,40 @@ def _max_axis(d: Mapping[str, Any] | None) -> float | None:
     return max(vals) if vals else None
 
 
+def case_of(name: str, m: Mapping[str, Any]) -> str:
+    """The thesis case a run belongs to: its recorded ``case``, else its name's prefix."""
+    case = m["run"].get("case")
+    if case:
+        return str(case)
+    known = [c for c in (*THESIS, "case7") if name.startswith(c)]
+    return max(known, key=len) if known else name
+
+
+def setup_cells(m: Mapping[str, Any]) -> list[str]:
+    """Method, delay, policy and gains of a run (``metrics.json`` ``run.setup``)."""
+    st = m["run"].get("setup")
+    if not st:
+        return ["-"] * 4
+    delay = f"{st['delay']:g}" + (f"+U(0,{st['jitter']:g})" if st.get("jitter") else "")
+    if st.get("delay_mode") == "both":
+        delay += " both ways"
+    return [str(st["method"]), delay, str(st["policy"]), f"{st['k3']:g} / {st['k4']:g}"]
+
+
+SETUP_HEAD = ["method", "delay [s]", "policy", "k3 / k4"]
+
+
 def summary_rows(metrics: Mapping[str, Mapping[str, Any]]) -> list[list[str]]:
     """One row per predefined-input run: the main table."""
     rows = []
     for name, m in metrics.items():
         if "task" in m:
             continue
-        case = m["run"].get("case", name)
+        case = case_of(name, m)
         rows.append(
             [
                 name,
+                *setup_cells(m),
                 m["stability"]["label"],
                 _num(m["rmse"]["norm"]),
                 _num(m["lag"]["combined"], "{:.2f}"),
@@ -72,6 +96,7 @@ def summary_rows(metrics: Mapping[str, Mapping[str, Any]]) -> list[list[str]]:
 
 SUMMARY_HEAD = [
     "run",
+    *SETUP_HEAD,
     "verdict",
     "RMSE [m]",
     "lag [s]",
@@ -132,10 +157,12 @@ def task_rows(metrics: Mapping[str, Mapping[str, Any]]) -> list[list[str]]:
         if not task:
             continue
         op = task.get("operator")
+        done = task.get("completed", task["completion_time"] is not None)
         rows.append(
             [
                 name,
-                _num(task["completion_time"], "{:.1f}"),
+                *setup_cells(m),
+                _num(task["completion_time"], "{:.1f}") if done else "not completed",
                 _num(THESIS_TIMES.get(op) if op else None, "{:.0f}"),
                 _num(task["path_ratio"], "{:.2f}"),
                 str(task["reclutches"]),
@@ -149,6 +176,7 @@ def task_rows(metrics: Mapping[str, Mapping[str, Any]]) -> list[list[str]]:
 
 TASK_HEAD = [
     "run",
+    *SETUP_HEAD,
     "completion [s]",
     "thesis [s]",
     "path / straight",
@@ -156,6 +184,46 @@ TASK_HEAD = [
     "final distance [m]",
     "base travel [m]",
     "verdict",
+]
+
+
+def method_rows(metrics: Mapping[str, Mapping[str, Any]]) -> list[list[str]]:
+    """The same case under two slave methods, side by side (``experiments --methods``).
+
+    A pair is two runs of one case that differ in ``run.setup.method``; the first method
+    run under the case's own name is the left column.
+    """
+    rows = []
+    for name, a in metrics.items():
+        sa = a["run"].get("setup") or {}
+        for other, b in metrics.items():
+            sb = b["run"].get("setup") or {}
+            if other != f"{name}_{sb.get('method')}" or sb.get("method") == sa.get("method"):
+                continue
+            pair = []
+            for m in (a, b):
+                pair.append(
+                    [
+                        m["stability"]["label"],
+                        _num(_max_axis(m.get("peak_overshoot")), "{:.3f}"),
+                        _num(m["rmse"]["norm"]),
+                        _num(m["manipulability"]["min"], "{:.4f}"),
+                        _num(m["manipulability"]["time_below_delta_l"], "{:.2f}"),
+                    ]
+                )
+            cells = [f"{x} / {y}" for x, y in zip(*pair, strict=True)]
+            rows.append([name, f"{sa.get('method')} / {sb.get('method')}", *cells])
+    return rows
+
+
+METHOD_HEAD = [
+    "case",
+    "methods",
+    "verdict",
+    "peak overshoot [m]",
+    "RMSE [m]",
+    "min P_a",
+    "P_a<δl [s]",
 ]
 
 
@@ -177,6 +245,7 @@ def write_report(out: Path, metrics: Mapping[str, Mapping[str, Any]], wall: floa
     )
     sections: list[tuple[str, list[str], list[list[str]]]] = [
         ("Cases 1-6: predefined inputs (thesis 7.3.1, 7.3.2)", SUMMARY_HEAD, summary_rows(metrics)),
+        ("Slave methods side by side (experiments --methods)", METHOD_HEAD, method_rows(metrics)),
         (
             "Channel policy: thesis look-up vs ordered delivery (the ripple of 7.3.1)",
             POLICY_HEAD,

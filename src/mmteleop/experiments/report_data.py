@@ -32,6 +32,7 @@ import numpy as np
 
 from mmteleop.configtools import from_dict
 from mmteleop.errors import ConfigError, InvalidInputError
+from mmteleop.experiments.case7 import read_operator
 from mmteleop.experiments.metrics import MetricsConfig, compute_metrics
 from mmteleop.runtime.recorder import load_timeseries
 
@@ -99,11 +100,80 @@ def cylinder_of(cfg: Mapping[str, Any]) -> tuple[float, float, float] | None:
     return float(v[0]), float(v[1]), float(v[2])
 
 
+def run_setup(cfg: Mapping[str, Any]) -> dict[str, Any]:
+    """What a reader needs to know of a run's setup: method, gains, delay, plant.
+
+    Taken from the run's ``config.toml``; a key it lacks has the default of
+    :class:`~mmteleop.runtime.config.RunConfig` (which is what the run used, since a
+    saved configuration leaves nothing out). Delay and jitter are those of the impaired
+    path(s): ``delay_mode`` says whether only feedback (thesis) or both directions.
+    """
+    from mmteleop.runtime.config import RunConfig
+
+    d = RunConfig()
+    master, slave, plant = _table(cfg, "master"), _table(cfg, "slave"), _table(cfg, "plant")
+    link = _table(cfg, "link")
+    ch = dict(link.get("channel", {})) if isinstance(link.get("channel"), Mapping) else {}
+    device = _table(cfg, "device")
+    setup: dict[str, Any] = {
+        "method": slave.get("method", d.slave.method),
+        "allow_base_motion": slave.get("allow_base_motion", d.slave.allow_base_motion),
+        "k1": master.get("k1", d.master.k1),
+        "k3": master.get("k3", d.master.k3),
+        "k4": master.get("k4", d.master.k4),
+        "frame": master.get("frame", d.master.frame),
+        "delay": ch.get("delay", d.link.channel.delay),
+        "jitter": ch.get("jitter", d.link.channel.jitter),
+        "loss": ch.get("loss", d.link.channel.loss),
+        "policy": ch.get("policy", d.link.channel.policy),
+        "delay_mode": link.get("mode", d.link.mode),
+        "plant": plant.get("kind", d.plant.kind),
+        "device": device.get("kind", d.device.kind),
+        "duration": cfg.get("duration", d.duration),
+    }
+    if setup["device"] == "operator":
+        setup["operator"] = device.get("operator", d.device.operator)
+        setup["seed"] = device.get("seed", d.device.seed)
+    return setup
+
+
 def is_human_operated(cfg: Mapping[str, Any]) -> bool:
     """Tell whether a run is human-operated, case 7 style (see the module docstring)."""
     name = str(cfg.get("name", ""))
     kind = _table(cfg, "device").get("kind", "scripted")
     return name.startswith("case7") or kind != "scripted"
+
+
+def build_figures(
+    data: Mapping[str, Any],
+    mcfg: MetricsConfig,
+    title: str = "",
+    human: bool = False,
+    cylinder: tuple[float, float, float] | None = None,
+    base_may_move: bool = True,
+) -> dict[str, Any]:
+    """The run's figures (matplotlib ``Figure`` by name), not yet saved.
+
+    Every run gets tracking, deviation/force and manipulability figures; a human-operated
+    run (or one with a cylinder) also the path and pen-vs-ee figures. Markers appear only
+    where they mean something: the dotted "input stops" line belongs to the scripted
+    inputs of section 7.3 (a human-operated run has no such moment), and the base rule's
+    thresholds to a run whose base may move.
+    """
+    from mmteleop.viz import figures as fg
+
+    stop = None if human else mcfg.input_stop
+    figs = {
+        "tracking": fg.tracking_figure(data, title, stop),
+        "deviation_force": fg.deviation_force_figure(data, title, stop),
+        "manipulability": fg.manipulability_figure(
+            data, mcfg.delta_l, mcfg.delta_h, title, thresholds=base_may_move
+        ),
+    }
+    if human or cylinder is not None:
+        figs["path"] = fg.path_figure(data, cylinder, title)
+        figs["pen_vs_ee"] = fg.pen_vs_ee_figure(data, title)
+    return figs
 
 
 def draw_figures(
@@ -113,24 +183,35 @@ def draw_figures(
     title: str = "",
     human: bool = False,
     cylinder: tuple[float, float, float] | None = None,
+    base_may_move: bool = True,
 ) -> dict[str, Path]:
-    """Draw the run's figures into ``out_dir``; returns figure name -> file.
-
-    Every run gets tracking, deviation/force and manipulability figures; a human-operated
-    run (or one with a cylinder) also the path and pen-vs-ee figures.
-    """
+    """Draw the run's figures (:func:`build_figures`) into ``out_dir``; name -> file."""
     from mmteleop.viz import figures as fg
 
-    out = Path(out_dir)
-    figs = {
-        "tracking": fg.tracking_figure(data, title, mcfg.input_stop),
-        "deviation_force": fg.deviation_force_figure(data, title, mcfg.input_stop),
-        "manipulability": fg.manipulability_figure(data, mcfg.delta_l, mcfg.delta_h, title),
-    }
-    if human or cylinder is not None:
-        figs["path"] = fg.path_figure(data, cylinder, title)
-        figs["pen_vs_ee"] = fg.pen_vs_ee_figure(data, title)
-    return {k: fg.save(f, out / FIGURES[k]) for k, f in figs.items()}
+    figs = build_figures(data, mcfg, title, human, cylinder, base_may_move)
+    return {k: fg.save(f, Path(out_dir) / FIGURES[k]) for k, f in figs.items()}
+
+
+def _operator_stop(
+    cfg: Mapping[str, Any], data: Mapping[str, np.ndarray], op: Mapping[str, Any] | None
+) -> dict[str, float]:
+    """The ``input_stop`` of a human-operated run: when the operator stopped commanding.
+
+    The 12 s default belongs to the scripted inputs of section 7.3. An operator stops
+    when it lets go for good: its reported ``done_time``, else the last clutch release,
+    else never (the end of the run, so the verdict says it cannot tell). A ``[metrics]
+    input_stop`` in the configuration wins.
+    """
+    if not is_human_operated(cfg) or "input_stop" in _table(cfg, "metrics"):
+        return {}
+    t = np.asarray(data["t"], dtype=float)
+    if op is not None and op.get("done_time") is not None:
+        return {"input_stop": float(op["done_time"])}
+    clutch = np.nan_to_num(np.asarray(data["clutch"], dtype=float).reshape(-1))
+    if clutch.size and clutch[-1] < 0.5 and (clutch > 0.5).any():
+        last_held = int(np.nonzero(clutch > 0.5)[0][-1])
+        return {"input_stop": float(t[min(last_held + 1, t.size - 1)])}
+    return {"input_stop": float(t[-1])}
 
 
 def analyse_run(
@@ -162,12 +243,15 @@ def analyse_run(
         raise InvalidInputError("run_dir", "a run folder with timeseries.npz", f"'{folder}'")
     data = load_timeseries(ts)
     cfg = read_run_config(folder)
-    mcfg = metrics_config(cfg, overrides)
+    op = read_operator(folder)
+    mcfg = metrics_config(cfg, {**_operator_stop(cfg, data, op), **(overrides or {})})
     metrics = compute_metrics(data, mcfg)
     name = str(cfg.get("name", folder.name))
+    setup = run_setup(cfg)
     files: dict[str, str] = {}
     if figures:
-        drawn = draw_figures(data, folder, mcfg, name, is_human_operated(cfg), cylinder_of(cfg))
+        human, cylinder, base = is_human_operated(cfg), cylinder_of(cfg), bool(setup["allow_base_motion"])
+        drawn = draw_figures(data, folder, mcfg, name, human, cylinder, base)
         files.update({k: p.name for k, p in drawn.items()})
     if mcap:
         from mmteleop.runtime.mcap_log import write_mcap
@@ -181,19 +265,19 @@ def analyse_run(
         files["mcap"] = MCAP_FILE
     scene = _table(cfg, "scene")
     if scene.get("cylinder"):
-        from mmteleop.experiments.case7 import read_operator, task_metrics
+        from mmteleop.experiments.case7 import task_metrics
 
         x, y, _ = cylinder_of(cfg)  # type: ignore[misc]
         goal = np.array(
             [x, y, float(scene.get("cylinder_height", 0.45)) + float(scene.get("clearance", 0.05))]
         )
-        op = read_operator(folder) or {}
-        metrics["task"] = task_metrics(data, goal, op.get("done_time"))
-        metrics["task"]["operator"] = op.get("operator")
+        metrics["task"] = task_metrics(data, goal, (op or {}).get("done_time"))
+        metrics["task"]["operator"] = (op or {}).get("operator")
     metrics["run"] = {
         "name": name,
         "thresholds": {"delta_l": mcfg.delta_l, "delta_h": mcfg.delta_h},
         "thresholds_from_config": all(k in _table(cfg, "slave") for k in ("delta_l", "delta_h")),
+        "setup": setup,
         "files": files,
     }
     (folder / METRICS_FILE).write_text(json.dumps(metrics, indent=2, allow_nan=False) + "\n")

@@ -77,38 +77,64 @@ def parse_cases(text: str | None) -> list[str]:
     return list(dict.fromkeys(names))
 
 
-def plan_jobs(cases: Sequence[str], plant: str = "mujoco", overrides: Sequence[str] = ()) -> list[Job]:
-    """The jobs for ``cases``, plus the ``ordered``-policy twins of cases 3 and 6."""
+def plan_jobs(
+    cases: Sequence[str],
+    plant: str = "mujoco",
+    overrides: Sequence[str] = (),
+    methods: Sequence[str] = (),
+) -> list[Job]:
+    """The jobs for ``cases``, plus the ``ordered``-policy twins of cases 3 and 6.
+
+    With ``methods`` (slave methods, e.g. ``("smooth", "thesis")``) every case runs once
+    per method: under its own name with the first method, as ``<case>_<method>`` with
+    each other one, so the report can put them side by side. The policy twins run with
+    the first method only.
+    """
     common = (f"plant.kind={plant}", *overrides)
-    jobs = [Job(c, c, common) for c in cases]
+    first = (f"slave.method={methods[0]}",) if methods else ()
+    jobs = [Job(c, c, (*common, *first)) for c in cases]
+    for m in methods[1:]:
+        jobs += [Job(f"{c}_{m}", c, (*common, f"slave.method={m}")) for c in cases]
     for c in POLICY_CASES:
         if c in cases:
-            jobs.append(Job(f"{c}_ordered", c, (*common, "link.channel.policy=ordered")))
+            jobs.append(Job(f"{c}_ordered", c, (*common, *first, "link.channel.policy=ordered")))
     return jobs
 
 
+def parse_methods(text: str | None) -> list[str]:
+    """``"smooth,thesis"`` -> the slave methods to run, each checked.
+
+    Raises:
+        ConfigError: An unknown method (the message lists the known ones).
+    """
+    if not text:
+        return []
+    from mmteleop.runtime.config import run_config_from_dict
+
+    names = list(dict.fromkeys(m.strip() for m in text.split(",") if m.strip()))
+    for m in names:
+        try:  # the configuration's own check, so the known methods are listed in one place
+            run_config_from_dict({}, [f"slave.method={m}"])
+        except ConfigError as e:
+            raise ConfigError("--methods", f"unknown slave method {m!r} ({e})") from None
+    return names
+
+
 def run_job(job: Job, out: Path) -> dict[str, Any]:
-    """Run one job into ``out / job.name`` and analyse it; returns its metrics."""
-    from mmteleop.experiments.case7 import write_operator
-    from mmteleop.experiments.report_data import analyse_run
-    from mmteleop.runtime.config import dump_run_config, run_config_from_dict
-    from mmteleop.runtime.session import Session
+    """Run one job into ``out / job.name`` (as ``mmteleop run`` would); returns its metrics.
+
+    The metrics are those of ``metrics.json`` plus, in memory only, the job's ``case``
+    and its wall time and real-time factor (``timing.json``).
+    """
+    from mmteleop.experiments.run_folder import run_into
+    from mmteleop.runtime.config import run_config_from_dict
 
     config = run_config_from_dict({**case_tables(job.case), "name": job.name}, list(job.overrides))
-    folder = out / job.name
-    folder.mkdir(parents=True, exist_ok=True)
-    (folder / "config.toml").write_text(dump_run_config(config))
-    session = Session(config)
-    t0 = time.perf_counter()
-    recorder = session.run()
-    wall = time.perf_counter() - t0
-    recorder.save(folder)
-    log = getattr(session.device, "log", None)
-    if log is not None:
-        write_operator(folder, log, session.device.skill.name, config.device.operator)  # type: ignore[attr-defined]
-    metrics = analyse_run(folder)
-    metrics["run"]["wall_time"] = wall
-    metrics["run"]["real_time_factor"] = config.duration / wall
+    outcome = run_into(config, out / job.name)
+    metrics = outcome.metrics
+    assert metrics is not None
+    metrics["run"]["wall_time"] = outcome.wall
+    metrics["run"]["real_time_factor"] = outcome.real_time_factor
     metrics["run"]["case"] = job.case
     return metrics
 
@@ -121,6 +147,7 @@ def run_suite(
     workers: int | None = None,
     progress: Callable[[str], None] | None = None,
     show_bar: bool = True,
+    methods: Sequence[str] = (),
 ) -> SuiteResult:
     """Run ``cases`` (plus the policy twins) in parallel and write the report.
 
@@ -132,10 +159,12 @@ def run_suite(
         workers: Parallel processes (default: the number of CPUs, at most the jobs).
         progress: Called with a line per finished job.
         show_bar: Show a progress bar (tqdm) on standard error.
+        methods: Slave methods to run every case with (:func:`plan_jobs`); empty: the
+            configured one.
     """
     from mmteleop.experiments.report import write_report
 
-    jobs = plan_jobs(cases, plant, overrides)
+    jobs = plan_jobs(cases, plant, overrides, methods)
     # Long jobs first, so the last process is not left alone with a 32 s case.
     jobs.sort(key=lambda j: -float(CASES[j.case]["duration"]))
     result = SuiteResult(out=out)
@@ -162,7 +191,7 @@ def run_suite(
         if bar is not None:
             bar.close()
     result.wall = time.perf_counter() - t0
-    order = {j.name: i for i, j in enumerate(plan_jobs(cases, plant, overrides))}
+    order = {j.name: i for i, j in enumerate(plan_jobs(cases, plant, overrides, methods))}
     result.metrics = dict(sorted(result.metrics.items(), key=lambda kv: order[kv[0]]))
     result.report = write_report(out, result.metrics, result.wall, plant)
     return result

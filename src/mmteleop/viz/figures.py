@@ -142,24 +142,33 @@ def _in_pen_frame(f: np.ndarray, quat_wxyz: np.ndarray) -> np.ndarray:
 
 
 def manipulability_figure(
-    data: Mapping[str, np.ndarray], delta_l: float, delta_h: float, title: str = ""
+    data: Mapping[str, np.ndarray],
+    delta_l: float,
+    delta_h: float,
+    title: str = "",
+    thresholds: bool = True,
 ) -> Figure:
-    """P_a (4.8) with the thresholds of section 6.3.2 and the base-mode indicator x delta_h."""
+    """P_a (4.8) with the thresholds of section 6.3.2 and the base-mode indicator x delta_h.
+
+    ``thresholds=False`` (a run whose base may not move) draws P_a alone: the base rule
+    and its thresholds play no part there.
+    """
     t = np.asarray(data["t"], dtype=float)
     p = _col(data, "manipulability", 1)[:, 0]
     base = _col(data, "base_moving", 1)[:, 0]
     fig, axs = _figure(1, size=(8.0, 3.5))
     ax = axs[0, 0]
     ax.plot(t, p, color=DESIRED, label="P_a")
-    ax.step(
-        t,
-        np.where(np.isfinite(base), base, 0.0) * delta_h,
-        where="post",
-        color=BASE,
-        label="base moving x delta_h",
-    )
-    ax.axhline(delta_l, color="k", ls="--", lw=1, label=f"delta_l = {delta_l:.4g}")
-    ax.axhline(delta_h, color="k", ls=":", lw=1, label=f"delta_h = {delta_h:.4g}")
+    if thresholds:
+        ax.step(
+            t,
+            np.where(np.isfinite(base), base, 0.0) * delta_h,
+            where="post",
+            color=BASE,
+            label="base moving x delta_h",
+        )
+        ax.axhline(delta_l, color="k", ls="--", lw=1, label=f"delta_l = {delta_l:.4g}")
+        ax.axhline(delta_h, color="k", ls=":", lw=1, label=f"delta_h = {delta_h:.4g}")
     ax.set_xlabel("t [s]")
     ax.set_ylabel("manipulability P_a [-]")
     ax.grid(True, alpha=0.3)
