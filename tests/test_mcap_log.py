@@ -180,13 +180,10 @@ def test_stamp_of_run_time():
     assert stamp_of(0.5, offset_ns=1_700_000_000_000_000_000) == (1_700_000_000, 500_000_000)
 
 
-def test_full_rate_22_s_run_writes_fast(tmp_path):
-    # Not a timing assertion: the generous bound only catches a per-message slowdown
-    # of an order of magnitude (1.4 s measured on the 2-core dev machine).
+def test_full_rate_22_s_run_writes_every_message(tmp_path):
+    # its speed is measured by benchmarks/bench_mcap.py, not here
     cols = synthetic_columns(duration=22.0)
-    t0 = time.perf_counter()
     counts = write_mcap(tmp_path / "f.mcap", cols, joint_names=NAMES)
-    assert time.perf_counter() - t0 < 20.0
     assert sum(counts.values()) == 8 * 22001 == len(TOPICS) * cols["t"].size
 
 

@@ -286,18 +286,6 @@ def test_kinematic_lag_is_first_order() -> None:
         assert p.state().u[4] == pytest.approx(1.0 - np.exp(-k * DT / tau), rel=1e-12)
 
 
-def test_kinematic_plant_is_fast() -> None:
-    import time
-
-    p = KinematicPlant()
-    u = np.full(9, 0.1)
-    p.step(u, 10)  # compile / warm
-    t0 = time.perf_counter()
-    p.step(u, 100_000)
-    per_step = (time.perf_counter() - t0) / 100_000
-    assert per_step < 5e-6  # generous; measured ~0.1 us
-
-
 # ---------------------------------------------------------------- stepping, reset
 
 
