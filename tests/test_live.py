@@ -125,11 +125,18 @@ def test_omni_needs_the_servo_period_and_without_libhd_suggests_web(capsys) -> N
         assert "--device web" in err[0]
 
 
-@pytest.mark.skipif(importlib.util.find_spec("mmteleop.devices.web") is not None, reason="web device present")
-def test_web_device_missing_is_one_line(capsys) -> None:  # type: ignore[no-untyped-def]
-    assert main(["teleop", "--endpoint", f"tcp/127.0.0.1:{free_port()}"]) == 2
-    err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "device 'web' unavailable" in err[0] and "--device scripted" in err[0]
+def test_web_device_missing_is_one_line() -> None:
+    # a process where the page's library cannot be imported, as on an install without
+    # the `live` extra (None in sys.modules makes `import viser` fail)
+    program = (
+        "import sys; sys.modules['viser'] = None\n"
+        "from mmteleop.cli import main\n"
+        f"sys.exit(main(['teleop', '--endpoint', 'tcp/127.0.0.1:{free_port()}']))\n"
+    )
+    r = subprocess.run([sys.executable, "-c", program], env=ENV, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2, r.stderr
+    err = r.stderr.strip().splitlines()
+    assert len(err) == 1 and "device 'web' unavailable" in err[0] and "--device scripted" in err[0], err
 
 
 def test_master_without_a_slave_says_so(capsys) -> None:  # type: ignore[no-untyped-def]

@@ -339,7 +339,9 @@ class WebDevice:
             import viser
         except ImportError:
             raise DeviceUnavailableError(
-                "web", "viser is not installed; pip install 'mmteleop[live]'"
+                "web",
+                "viser is not installed; pip install 'mmteleop[live]', or use --device scripted "
+                "(or --device omni with a Phantom Omni)",
             ) from None
         return viser.ViserServer(host=host, port=port, verbose=False)
 
