@@ -194,11 +194,21 @@ def test_growth_after_an_early_peak_is_unstable_by_the_slope():
     assert v.stable is False and v.label == "unstable", v.reason
 
 
-def test_sustained_oscillation_is_marginal():
+def test_sustained_oscillation_is_an_unstable_limit_cycle_with_its_period():
+    # Issue #11: a sustained oscillation after the input stops is unstable (a limit
+    # cycle), not "marginal" as this test used to say; the reason names its period.
     t = _t(22.0)
     e = (0.02 * np.sin(2 * np.pi * 0.5 * t))[:, None] * np.ones(3)
     v = _verdict(e, t)
-    assert v.stable is False and v.label == "marginal", v.reason
+    assert v.stable is False and v.label == "unstable" and v.mode == "limit cycle", v.reason
+    assert abs(v.period - 2.0) < 0.01 and "period 2 s" in v.reason
+
+
+def test_slow_drift_that_does_not_oscillate_is_marginal():
+    t = _t(22.0)
+    e = (0.01 + 0.004 * np.clip(t - 12, 0, None))[:, None] * np.ones(3)
+    v = _verdict(e, t)
+    assert v.stable is False and v.label == "marginal" and v.mode == "drift", v.reason
 
 
 def test_offset_at_rest_is_stable_at_rest():

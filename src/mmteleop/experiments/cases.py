@@ -14,6 +14,13 @@ from typing import Any
 
 from mmteleop.errors import ConfigError
 
+#: Length [s] of the predefined-input cases. The thesis ran 18 s (fixed base) and 22 s
+#: (moving base) with the input stopping at 12 s; the runs go on to 30 s, a rest tail of
+#: 18 s, so the stability verdict sees several periods of a delayed loop's oscillation
+#: (4 T = 4 s at the boundary with T = 1 s) after the input stops (docs/metrics.md,
+#: "Stability verdict"). The first 18 / 22 s are the thesis' runs unchanged.
+REST_DURATION = 30.0
+
 #: Gains of section 7.3: without delay k3 = 2, k4 = 3; with up to 1 s delay 0.5, 0.75.
 _FAST = {"k3": 2.0, "k4": 3.0}
 _SLOW = {"k3": 0.5, "k4": 0.75}
@@ -21,7 +28,7 @@ _SLOW = {"k3": 0.5, "k4": 0.75}
 CASES: dict[str, dict[str, Any]] = {
     "case1": {
         "description": "no delay, fixed base (7.3.1 case 1, Fig. 7.1)",
-        "duration": 18.0,
+        "duration": REST_DURATION,
         "master": _FAST,
         "slave": {"allow_base_motion": False},
         "device": {"input": "fixed_base"},
@@ -29,7 +36,7 @@ CASES: dict[str, dict[str, Any]] = {
     },
     "case2": {
         "description": "1 s constant delay, fixed base (7.3.1 case 2, Fig. 7.2)",
-        "duration": 18.0,
+        "duration": REST_DURATION,
         "master": _SLOW,
         "slave": {"allow_base_motion": False},
         "device": {"input": "fixed_base"},
@@ -37,7 +44,7 @@ CASES: dict[str, dict[str, Any]] = {
     },
     "case3": {
         "description": "0.5 s + U(0, 0.5) s delay, fixed base (7.3.1 case 3, Fig. 7.3)",
-        "duration": 18.0,
+        "duration": REST_DURATION,
         "master": _SLOW,
         "slave": {"allow_base_motion": False},
         "device": {"input": "fixed_base"},
@@ -45,7 +52,7 @@ CASES: dict[str, dict[str, Any]] = {
     },
     "case4": {
         "description": "no delay, movable base (7.3.2 case 4, Fig. 7.4-7.5)",
-        "duration": 22.0,
+        "duration": REST_DURATION,
         "master": _FAST,
         "slave": {"allow_base_motion": True},
         "device": {"input": "moving_base"},
@@ -53,7 +60,7 @@ CASES: dict[str, dict[str, Any]] = {
     },
     "case5": {
         "description": "1 s constant delay, movable base (7.3.2 case 5, Fig. 7.6-7.7)",
-        "duration": 22.0,
+        "duration": REST_DURATION,
         "master": _SLOW,
         "slave": {"allow_base_motion": True},
         "device": {"input": "moving_base"},
@@ -61,7 +68,7 @@ CASES: dict[str, dict[str, Any]] = {
     },
     "case6": {
         "description": "0.5 s + U(0, 0.5) s delay, movable base (7.3.2 case 6, Fig. 7.8-7.9)",
-        "duration": 22.0,
+        "duration": REST_DURATION,
         "master": _SLOW,
         "slave": {"allow_base_motion": True},
         "device": {"input": "moving_base"},

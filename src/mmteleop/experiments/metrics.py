@@ -23,6 +23,15 @@ from scipy import signal
 
 from mmteleop.configtools import require
 from mmteleop.errors import InvalidInputError
+from mmteleop.experiments.verdict import (
+    LoopModel,
+    Verdict,
+    agreement,
+    linear_prediction,
+    stability_verdict,
+)
+
+__all__ = ["LoopModel", "MetricsConfig", "Verdict", "compute_metrics", "stability_verdict"]
 
 AXES = ("x", "y", "z")
 
@@ -49,11 +58,12 @@ class MetricsConfig:
             as at rest.
         ss_window: Length [s] of the final window of the steady-state error.
         switch_window: Window [s] on each side of a base-mode switch for the jumps.
-        envelope_window: Segment length [s] of the error envelope of the verdict; longer
-            than half the slowest oscillation one wants to see.
-        growth_tol: Envelope slope [1/s] above which the error is said to grow.
-        converged_fraction: Final-window RMS over peak error below which a run is said
-            to converge.
+        envelope_window: The verdict needs at least twice this [s] of data after the
+            input stops.
+        growth_tol: Rate [1/s] of the error's motion amplitude over the rest tail above
+            which it is said to grow (below minus it, to decay).
+        converged_fraction: Motion amplitude in the last third of the rest tail, as a
+            fraction of the largest third's, below which a run has converged.
         blowup_factor: Error larger than this many times the largest desired change
             (or 1 cm, whichever is larger) counts as divergence.
     """
@@ -102,22 +112,6 @@ class MetricsConfig:
             f"must be in (0, 1), got {self.converged_fraction}",
         )
         require(self.blowup_factor > 1, "blowup_factor", f"must be > 1, got {self.blowup_factor}")
-
-
-@dataclass(frozen=True)
-class Verdict:
-    """Stability verdict of a run (docs/metrics.md, "Stability verdict").
-
-    Attributes:
-        stable: True, False, or None when the data cannot tell.
-        label: ``"stable, converging"``, ``"stable, at rest"``, ``"marginal"``,
-            ``"unstable"`` or ``"undetermined"``.
-        reason: One sentence with the numbers behind the label.
-    """
-
-    stable: bool | None
-    label: str
-    reason: str
 
 
 # --- input checks and resampling -------------------------------------------------------
@@ -477,137 +471,6 @@ def manipulability_stats(t: np.ndarray, p_a: np.ndarray, delta_l: float, delta_h
     }
 
 
-# --- stability --------------------------------------------------------------------------
-
-
-def envelope(
-    t: np.ndarray, magnitude: np.ndarray, t_from: float, window: float
-) -> tuple[np.ndarray, np.ndarray]:
-    """Peak of ``magnitude`` in consecutive windows from ``t_from``: (mid times, peaks)."""
-    edges = np.arange(t_from, t[-1] + 1e-12, window)
-    mids, peaks = [], []
-    for a in edges:
-        sel = (t >= a) & (t < a + window) & np.isfinite(magnitude)
-        # A last window shorter than half a window holds too little to compare.
-        if sel.sum() >= 2 and (min(a + window, t[-1]) - a) >= 0.5 * window:
-            mids.append(a + 0.5 * window)
-            peaks.append(float(np.max(magnitude[sel])))
-    return np.array(mids), np.array(peaks)
-
-
-def stability_verdict(
-    t: np.ndarray,
-    error: np.ndarray,
-    desired: np.ndarray,
-    t_stop: float,
-    config: MetricsConfig,
-    watched: dict[str, np.ndarray] | None = None,
-) -> Verdict:
-    """Is the run stable? The rules of docs/metrics.md, "Stability verdict".
-
-    In order: (1) a watched signal turning non-finite after it was finite, or the error
-    exceeding ``blowup_factor`` times the largest desired change, is unstable. (2) After
-    the input stops, the error norm's envelope (peaks per ``envelope_window``) is fitted
-    by ``log A_k = a + lambda t_k`` from its largest value on (if that is the last
-    window: from the lowest value before it); ``lambda > growth_tol`` is unstable.
-    (3) A peak below ``settle_abs`` is "stable, at rest"; a final-window RMS below
-    ``converged_fraction`` of the peak, or ``lambda < -growth_tol``, is "stable,
-    converging"; a final window that is still (peak-to-peak below ``settle_abs``) is
-    "stable, at rest" with an offset. (4) Anything else (a sustained oscillation or
-    drift) is "marginal", not stable.
-
-    Args:
-        t: (n,) time [s].
-        error: (n, 3) desired - measured change [m].
-        desired: (n, 3) desired change [m] (sets the divergence scale).
-        t_stop: Time the input stops [s].
-        config: Thresholds.
-        watched: Further signals (name -> array) that must stay finite once finite.
-
-    Returns:
-        The verdict with its reason.
-    """
-    t = _as_time(t)
-    e = _as_columns(error, t.size, "error")
-    d = _as_columns(desired, t.size, "desired")
-    for name, arr in {"error": e, **(watched or {})}.items():
-        a = _as_columns(arr, t.size, name)
-        fin = np.all(np.isfinite(a), axis=1)
-        if fin.any():
-            first = int(np.argmax(fin))
-            bad = np.nonzero(~fin[first:])[0]
-            if bad.size:
-                return Verdict(
-                    False, "unstable", f"{name} became non-finite at t = {t[first + bad[0]]:.3f} s"
-                )
-    mag = np.linalg.norm(e, axis=1)
-    scale = max(float(np.nanmax(np.linalg.norm(d, axis=1))) if np.isfinite(d).any() else 0.0, 0.01)
-    limit = config.blowup_factor * scale
-    over = np.nonzero(mag > limit)[0]
-    if over.size:
-        return Verdict(
-            False,
-            "unstable",
-            f"error norm {mag[over[0]]:.3g} m exceeded {config.blowup_factor:g} x the largest "
-            f"desired change ({limit:.3g} m) at t = {t[over[0]]:.3f} s",
-        )
-    if t[-1] - t_stop < 2 * config.envelope_window:
-        return Verdict(
-            None,
-            "undetermined",
-            f"only {max(t[-1] - t_stop, 0.0):.2f} s of data after the input stops at "
-            f"{t_stop:g} s; need {2 * config.envelope_window:g} s",
-        )
-    mids, peaks = envelope(t, mag, t_stop, config.envelope_window)
-    if peaks.size < 2:
-        return Verdict(None, "undetermined", "fewer than two envelope windows after the input stops")
-    a_peak = float(peaks.max())
-    if a_peak <= config.settle_abs:
-        return Verdict(
-            True,
-            "stable, at rest",
-            f"error stays below {config.settle_abs:g} m after the input stops (peak {a_peak:.3g} m)",
-        )
-    k = int(np.argmax(peaks))
-    if k == peaks.size - 1:
-        # Largest at the end: judge the rise from the lowest envelope value before it.
-        k = int(np.argmin(peaks[:-1]))
-    tail_m, tail_p = mids[k:], peaks[k:]
-    floor = 0.1 * config.settle_abs  # keeps log() finite for an error that reached zero
-    slope = float(np.polyfit(tail_m, np.log(np.maximum(tail_p, floor)), 1)[0]) if tail_m.size >= 2 else 0.0
-    final = (t >= t[-1] - config.ss_window) & np.isfinite(mag)
-    final_rms = float(np.sqrt(np.mean(mag[final] ** 2)))
-    ratio = final_rms / a_peak
-    if slope > config.growth_tol:
-        return Verdict(
-            False,
-            "unstable",
-            f"error envelope grows at {slope:.3g} 1/s from t = {mids[k]:.2f} s (doubling in "
-            f"{math.log(2) / slope:.2g} s) after the input stops; largest {a_peak:.3g} m",
-        )
-    if ratio < config.converged_fraction or slope < -config.growth_tol:
-        tau = f", time constant {-1 / slope:.2g} s" if slope < 0 else ""
-        return Verdict(
-            True,
-            "stable, converging",
-            f"error envelope decays at {slope:.3g} 1/s{tau}; final RMS {final_rms:.3g} m is "
-            f"{100 * ratio:.1f} % of the peak {a_peak:.3g} m",
-        )
-    p2p = float(np.ptp(mag[final]))
-    if p2p < config.settle_abs:
-        return Verdict(
-            True,
-            "stable, at rest",
-            f"error comes to rest at {final_rms:.3g} m (final peak-to-peak {p2p:.2g} m)",
-        )
-    return Verdict(
-        False,
-        "marginal",
-        f"error neither decays nor grows (envelope slope {slope:.3g} 1/s, final RMS "
-        f"{100 * ratio:.0f} % of the peak {a_peak:.3g} m)",
-    )
-
-
 # --- everything together ----------------------------------------------------------------
 
 
@@ -615,12 +478,17 @@ def _axes(v: np.ndarray) -> dict[str, float | None]:
     return {a: _f(x) for a, x in zip(AXES, v, strict=True)}
 
 
-def compute_metrics(data: dict[str, np.ndarray], config: MetricsConfig | None = None) -> dict[str, Any]:
+def compute_metrics(
+    data: dict[str, np.ndarray], config: MetricsConfig | None = None, loop: LoopModel | None = None
+) -> dict[str, Any]:
     """All metrics of a run, as a JSON-ready dict (the content of ``metrics.json``).
 
     Args:
         data: The recorded columns (:func:`mmteleop.runtime.recorder.load_timeseries`).
         config: Options; defaults when None.
+        loop: The run's gains and round-trip delay; with it ``stability.linear`` holds the
+            delayed-integrator prediction and ``stability.agrees`` whether the signal's
+            verdict agrees (docs/metrics.md, "Stability verdict").
 
     Returns:
         Nested dict of floats (None where undefined); per-axis values under x, y, z.
@@ -688,5 +556,32 @@ def compute_metrics(data: dict[str, np.ndarray], config: MetricsConfig | None = 
             "delta_l": cfg.delta_l,
             "delta_h": cfg.delta_h,
         },
-        "stability": {"stable": verdict.stable, "label": verdict.label, "reason": verdict.reason},
+        "stability": _stability(verdict, loop, data),
     }
+
+
+def _stability(verdict: Verdict, loop: LoopModel | None, data: dict[str, np.ndarray]) -> dict[str, Any]:
+    """The ``stability`` entry: the signal's verdict, and beside it the linear prediction."""
+    out: dict[str, Any] = {
+        "stable": verdict.stable,
+        "label": verdict.label,
+        "reason": verdict.reason,
+        "mode": verdict.mode,
+        "period": _f(verdict.period),
+        "rate": _f(verdict.rate),
+        "amplitude": _f(verdict.amplitude),
+    }
+    ages = [np.asarray(data[k], dtype=float).reshape(-1) for k in ("fwd_age", "bwd_age") if k in data]
+    if len(ages) == 2:
+        both = ages[0] + ages[1]
+        # the mean age of what the loop actually used (NaN before the first delivery)
+        out["measured_round_trip"] = _f(np.nanmean(both)) if np.isfinite(both).any() else None
+    if loop is not None:
+        loop.validate()
+        pred = linear_prediction(loop)
+        agrees, sentence = agreement(verdict, pred)
+        pred = {k: (_f(v) if isinstance(v, float) else v) for k, v in pred.items()}
+        out["linear"] = pred
+        out["agrees"] = agrees
+        out["reason"] = f"{verdict.reason}; {sentence}"
+    return out

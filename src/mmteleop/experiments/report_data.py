@@ -33,6 +33,7 @@ import numpy as np
 from mmteleop.configtools import from_dict
 from mmteleop.errors import ConfigError, InvalidInputError
 from mmteleop.experiments.metrics import MetricsConfig, compute_metrics
+from mmteleop.experiments.verdict import loop_from_config
 from mmteleop.runtime.recorder import load_timeseries
 
 METRICS_FILE = "metrics.json"
@@ -163,7 +164,8 @@ def analyse_run(
     data = load_timeseries(ts)
     cfg = read_run_config(folder)
     mcfg = metrics_config(cfg, overrides)
-    metrics = compute_metrics(data, mcfg)
+    # k3 and the round-trip delay for the linear prediction beside the verdict
+    metrics = compute_metrics(data, mcfg, loop_from_config(cfg))
     name = str(cfg.get("name", folder.name))
     files: dict[str, str] = {}
     if figures:
