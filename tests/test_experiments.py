@@ -100,7 +100,7 @@ def test_mcap_of_a_real_run_decodes_into_ros2_types(runs, suite_dir):
     for msg in read_ros2_messages(str(suite_dir / "case1" / "run.mcap")):
         counts[msg.channel.topic] = counts.get(msg.channel.topic, 0) + 1
         types[msg.channel.topic] = msg.schema.name
-    n = 18000  # 18 s at 1 kHz
+    n = int(round(CASES["case1"]["duration"] * 1000))  # the whole run at 1 kHz (30 s with the rest tail)
     assert types["/arm/joint_states"] == "sensor_msgs/msg/JointState"
     assert types["/ee/pose"] == "geometry_msgs/msg/PoseStamped"
     assert types["/master/force"] == "geometry_msgs/msg/WrenchStamped"
