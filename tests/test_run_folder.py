@@ -11,7 +11,8 @@ from mmteleop.cli import main
 from mmteleop.errors import ConfigError
 from mmteleop.experiments.metrics import MetricsConfig
 from mmteleop.experiments.report import method_rows, setup_cells
-from mmteleop.experiments.report_data import build_figures, run_setup
+from mmteleop.experiments.report_data import build_figures
+from mmteleop.experiments.run_setup import run_setup
 from mmteleop.experiments.suite import Job, parse_methods, plan_jobs
 
 RUN_FILES = {"config.toml", "timeseries.npz", "run.mcap", "metrics.json", "timing.json", "fig_tracking.png"}

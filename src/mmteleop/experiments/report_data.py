@@ -34,6 +34,8 @@ from mmteleop.configtools import from_dict
 from mmteleop.errors import ConfigError, InvalidInputError
 from mmteleop.experiments.case7 import read_operator
 from mmteleop.experiments.metrics import MetricsConfig, compute_metrics
+from mmteleop.experiments.run_setup import run_setup
+from mmteleop.experiments.verdict import loop_from_config
 from mmteleop.runtime.recorder import load_timeseries
 
 METRICS_FILE = "metrics.json"
@@ -98,43 +100,6 @@ def cylinder_of(cfg: Mapping[str, Any]) -> tuple[float, float, float] | None:
     if not ok or v[2] <= 0:
         raise ConfigError("scene.cylinder", f"expected [x, y, radius] in m with radius > 0, got {v!r}")
     return float(v[0]), float(v[1]), float(v[2])
-
-
-def run_setup(cfg: Mapping[str, Any]) -> dict[str, Any]:
-    """What a reader needs to know of a run's setup: method, gains, delay, plant.
-
-    Taken from the run's ``config.toml``; a key it lacks has the default of
-    :class:`~mmteleop.runtime.config.RunConfig` (which is what the run used, since a
-    saved configuration leaves nothing out). Delay and jitter are those of the impaired
-    path(s): ``delay_mode`` says whether only feedback (thesis) or both directions.
-    """
-    from mmteleop.runtime.config import RunConfig
-
-    d = RunConfig()
-    master, slave, plant = _table(cfg, "master"), _table(cfg, "slave"), _table(cfg, "plant")
-    link = _table(cfg, "link")
-    ch = dict(link.get("channel", {})) if isinstance(link.get("channel"), Mapping) else {}
-    device = _table(cfg, "device")
-    setup: dict[str, Any] = {
-        "method": slave.get("method", d.slave.method),
-        "allow_base_motion": slave.get("allow_base_motion", d.slave.allow_base_motion),
-        "k1": master.get("k1", d.master.k1),
-        "k3": master.get("k3", d.master.k3),
-        "k4": master.get("k4", d.master.k4),
-        "frame": master.get("frame", d.master.frame),
-        "delay": ch.get("delay", d.link.channel.delay),
-        "jitter": ch.get("jitter", d.link.channel.jitter),
-        "loss": ch.get("loss", d.link.channel.loss),
-        "policy": ch.get("policy", d.link.channel.policy),
-        "delay_mode": link.get("mode", d.link.mode),
-        "plant": plant.get("kind", d.plant.kind),
-        "device": device.get("kind", d.device.kind),
-        "duration": cfg.get("duration", d.duration),
-    }
-    if setup["device"] == "operator":
-        setup["operator"] = device.get("operator", d.device.operator)
-        setup["seed"] = device.get("seed", d.device.seed)
-    return setup
 
 
 def is_human_operated(cfg: Mapping[str, Any]) -> bool:
@@ -245,7 +210,8 @@ def analyse_run(
     cfg = read_run_config(folder)
     op = read_operator(folder)
     mcfg = metrics_config(cfg, {**_operator_stop(cfg, data, op), **(overrides or {})})
-    metrics = compute_metrics(data, mcfg)
+    # k3 and the round-trip delay for the linear prediction beside the verdict
+    metrics = compute_metrics(data, mcfg, loop_from_config(cfg))
     name = str(cfg.get("name", folder.name))
     setup = run_setup(cfg)
     files: dict[str, str] = {}
