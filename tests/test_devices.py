@@ -11,6 +11,7 @@ import types
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
+from omni_chain import chain
 
 from mmteleop.devices import (
     CLUTCH_BIT,
@@ -25,6 +26,7 @@ from mmteleop.devices import (
 )
 from mmteleop.errors import InvalidInputError, MMTeleopError
 from mmteleop.kinematics import omni_pose
+from mmteleop.model import load_robot
 
 MM = 1e-3
 
@@ -267,9 +269,12 @@ def test_omni_pose_from_hd_angles(fake_hd) -> None:
     fake_hd.position_mm = [10.0, -20.0, 30.0]
     fake_hd.tick()
     s = omni.read(0.001)
-    p, R = omni_pose([0.2, 0.3, -0.1, 0.4, -0.5, 0.6])
-    np.testing.assert_allclose(s.position, p)
-    np.testing.assert_allclose(s.rotation, R)
+    # the pen from the independent chain of joint screws (tests/omni_chain.py), not from
+    # omni_pose itself; (3.42) leaves J6 out of the pen frame
+    o = load_robot().omni
+    geom = dict(L1=o.L1, L2=o.L2, A=o.A, L3=o.L3, J2_0=o.J2_0, J3_0=o.J3_0)
+    np.testing.assert_allclose(s.position, chain([0.2, 0.3, -0.1, 0.4, -0.5, 0.6], **geom)["pen"][:3, 3], atol=1e-12)
+    np.testing.assert_allclose(s.rotation, chain([0.2, 0.3, -0.1, 0.4, -0.5, 0.0], **geom)["pen"][:3, :3], atol=1e-12)
     np.testing.assert_allclose(s.joint_angles, [0.2, 0.3, -0.1, 0.4, -0.5, 0.6])
     assert s.clutch
     np.testing.assert_allclose(omni.last_sample.hd_position, [0.010, -0.020, 0.030])

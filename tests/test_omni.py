@@ -1,4 +1,7 @@
-"""Phantom Omni forward kinematics (3.40)-(3.42) against the thesis' stated poses."""
+"""Phantom Omni forward kinematics (3.40)-(3.42) against the thesis' stated poses.
+
+The pose at random angles is checked against an independent chain of joint screws in
+test_oracle_omni.py (docs/testing.md)."""
 
 from __future__ import annotations
 
@@ -7,6 +10,7 @@ import dataclasses
 import numpy as np
 import pytest
 from helpers import assert_close
+from omni_chain import chain
 
 from mmteleop.errors import InvalidInputError
 from mmteleop.kinematics import omni_pose
@@ -26,11 +30,13 @@ def test_pen_at_geometric_zero_is_where_section_3_4_1_says():
     assert_close(omni_pose(angles)[0], expected, 1e-15, "device angles cancelling the offsets")
 
 
-def test_position_closed_form_with_offsets():
-    # At device zero the links sit at J2_0 above horizontal and J3_0 from vertical.
-    p, _ = omni_pose(np.zeros(6))
-    r = P.L1 * np.cos(P.J2_0) + P.L2 * np.sin(P.J3_0)
-    assert_close(p, [0.0, P.L3 + P.L1 * np.sin(P.J2_0) - P.L2 * np.cos(P.J3_0), -P.L4 + r], 1e-15, "p")
+def test_position_with_offsets_is_the_chain_of_joint_screws():
+    # At device zero the links sit at J2_0 above horizontal and J3_0 from vertical: the
+    # independent chain of tests/omni_chain.py (not (3.40) retyped) puts the pen there.
+    p, R = omni_pose(np.zeros(6))
+    T = chain(np.zeros(6), L1=P.L1, L2=P.L2, A=P.A, L3=P.L3, J2_0=P.J2_0, J3_0=P.J3_0)
+    assert_close(p, T["pen"][:3, 3], 1e-15, "p")
+    assert_close(R, T["pen"][:3, :3], 1e-15, "R")
 
 
 def test_base_rotation_j1_turns_about_vertical_axis():
