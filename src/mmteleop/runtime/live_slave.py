@@ -161,6 +161,7 @@ class SlaveProcess:
         self._u = ZERO_U
         self.hold_ticks = 0
         self.applied_ticks = 0
+        self.last_hold_reason = ""  # the watchdog's reason at the last hold (stats)
         self._rest_ticks = 0
         self._warm_up()
 
@@ -206,6 +207,8 @@ class SlaveProcess:
             u = ZERO_U
             self.hold_ticks += 1
             status = STATUS_STOPPING if self._stopping else wd.reason
+            if not self._stopping:
+                self.last_hold_reason = wd.reason
         T = self.robot.fk(q, self._ee)
         self.link.send(
             t,
@@ -296,6 +299,7 @@ class SlaveProcess:
             "masters": {"grants": self.link.lock.grants, "refused": self.link.lock.refused},
             "applied_ticks": self.applied_ticks,
             "hold_ticks": self.hold_ticks,
+            "watchdog": {"last_hold_reason": self.last_hold_reason},
             "stop": {
                 "reason": self.stop.signal or "duration",
                 "rest_time": rest_time,
