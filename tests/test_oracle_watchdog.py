@@ -51,7 +51,9 @@ def test_steady_but_stale_commands_give_zero_velocity_and_say_so(compiled: bool)
     assert arrived.any() and t[arrived][0] == pytest.approx(DELAY, abs=2e-3)
     # steady: after the first arrival every slave tick has a command, DELAY old
     assert np.all(arrived[t > DELAY + 0.002])
-    np.testing.assert_allclose(d["fwd_age"][arrived], DELAY, atol=1.5e-3)
+    # exactly the configured delay: the newest message sent by t - DELAY, not an older one
+    np.testing.assert_allclose(d["fwd_age"][arrived], DELAY, atol=1e-9)
+    np.testing.assert_allclose(d["bwd_age"][t > 2 * DELAY], DELAY, atol=1e-9)  # past the pre-roll
     # the master did ask for motion all along (the thesis input with the clutch held)
     assert np.abs(d["twist_master"][t > 0.1]).max() > 1e-3
     # ... and none of it reached the robot
