@@ -202,9 +202,14 @@ def test_any_truncation_or_corruption_is_a_decode_error_or_a_valid_message(
     flipped = bytearray(raw)
     flipped[i] ^= data.draw(st.integers(1, 255))
     try:
-        decode(bytes(flipped))  # a flip inside a float is still a valid message
+        got = decode(bytes(flipped))  # a flip inside a float is still a valid message
     except DecodeError:
-        pass
+        return
+    # ... but then it is exactly the message those bytes spell: encoding it gives the
+    # flipped bytes back (nothing ignored, nothing normalised away), and it differs
+    # from the original (the flip was not lost)
+    assert encode(got) == bytes(flipped)
+    assert encode(got) != raw
 
 
 def test_encode_refuses_bad_payloads() -> None:

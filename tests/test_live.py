@@ -445,7 +445,10 @@ def test_omni_master_writes_the_force_every_cycle(monkeypatch) -> None:  # type:
     assert stats["slave"]["commands"]["accepted"] == m["commands"]["sent"]
 
 
-def test_teleop_with_the_web_device_serves_the_page_and_draws_the_robot(tmp_path: Path) -> None:
+def test_teleop_with_the_web_device_serves_the_page(tmp_path: Path) -> None:
+    # Only that the page is served and the run completes: the viser page is a generic
+    # app shell whose scene arrives over its websocket, so its HTML cannot show the robot.
+    # What the scene holds is tested in test_web.py (docs/testing.md).
     pytest.importorskip("viser", reason="the browser device needs the [live] extra: pip install -e '.[live]'")
     import urllib.request
 
@@ -469,7 +472,7 @@ def test_teleop_with_the_web_device_serves_the_page_and_draws_the_robot(tmp_path
                     page = r.read().decode()
             except OSError:
                 time.sleep(0.3)
-        assert page is not None and "<html" in page.lower()
+        assert page is not None and "<html" in page.lower()  # the served page, nothing more
         out, err = p.communicate(timeout=60)
     finally:
         p.kill()

@@ -140,6 +140,12 @@ def test_force_proportional_to_error_when_still(seed: int, scale: float, frame: 
     ctrl.step(0.0, state(0.0, pp0, Rp), feedback(pose(np.zeros(3), Re)))
     f2 = ctrl.step(1.0, state(1.0, pp0, Rp), feedback(pose(scale * offset, Re))).force
     np.testing.assert_allclose(f2, scale * f1, atol=1e-12)
+    # and f1 from the equations, not from the kernel's own eps_m: with the pen at its
+    # start, eps_m = -G^T R_we^T offset / k1; in the world frame G^T R_we^T = A^T, so
+    # the pen is pushed along the robot's offset mapped back to joystick axes
+    if frame == "world":
+        cfg = ctrl.config
+        np.testing.assert_allclose(f1, cfg.Km / cfg.k1 * (JOYSTICK_TO_ROBOT.T @ offset), atol=1e-12)
 
 
 @settings(max_examples=100, deadline=None)

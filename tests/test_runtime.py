@@ -108,6 +108,14 @@ def test_force_is_proportional_to_the_error_while_the_pen_is_still():
     assert unsaturated.sum() > 100
     # (4.17)-(4.18) with zero pen velocity: |F| = Km |eps_m|, eps_m = error / k1
     np.testing.assert_allclose(f[unsaturated], m.Km * e[unsaturated] / m.k1, rtol=1e-6, atol=1e-9)
+    # ... and as a vector, sign included: "error" is robot minus k1 pen in ee axes, so
+    # F = -Km eps_m = Km G^T error / k1 with G^T = R_pen (frame "ee"): the pen is pulled
+    # towards the robot (rebuilt from the recorded poses alone in test_oracle_loop.py)
+    from scipy.spatial.transform import Rotation
+
+    R_pen = Rotation.from_quat(np.roll(data["pen_quat"][still][unsaturated], -1, axis=1)).as_matrix()
+    expected = m.Km / m.k1 * np.einsum("nij,nj->ni", R_pen, data["error"][still][unsaturated])
+    np.testing.assert_allclose(data["force"][still][unsaturated], expected, rtol=1e-6, atol=1e-9)
 
 
 def test_watchdog_stops_the_slave_when_commands_stop():
