@@ -10,8 +10,8 @@ import types
 
 import numpy as np
 import pytest
-from scipy.spatial.transform import Rotation
 from omni_chain import chain
+from scipy.spatial.transform import Rotation
 
 from mmteleop.devices import (
     CLUTCH_BIT,
@@ -273,8 +273,12 @@ def test_omni_pose_from_hd_angles(fake_hd) -> None:
     # omni_pose itself; (3.42) leaves J6 out of the pen frame
     o = load_robot().omni
     geom = dict(L1=o.L1, L2=o.L2, A=o.A, L3=o.L3, J2_0=o.J2_0, J3_0=o.J3_0)
-    np.testing.assert_allclose(s.position, chain([0.2, 0.3, -0.1, 0.4, -0.5, 0.6], **geom)["pen"][:3, 3], atol=1e-12)
-    np.testing.assert_allclose(s.rotation, chain([0.2, 0.3, -0.1, 0.4, -0.5, 0.0], **geom)["pen"][:3, :3], atol=1e-12)
+    np.testing.assert_allclose(
+        s.position, chain([0.2, 0.3, -0.1, 0.4, -0.5, 0.6], **geom)["pen"][:3, 3], atol=1e-12
+    )
+    np.testing.assert_allclose(
+        s.rotation, chain([0.2, 0.3, -0.1, 0.4, -0.5, 0.0], **geom)["pen"][:3, :3], atol=1e-12
+    )
     np.testing.assert_allclose(s.joint_angles, [0.2, 0.3, -0.1, 0.4, -0.5, 0.6])
     assert s.clutch
     np.testing.assert_allclose(omni.last_sample.hd_position, [0.010, -0.020, 0.030])

@@ -85,7 +85,8 @@ def _teleop(tmp: Path, max_age: float) -> dict:
     argv = [sys.executable, "-m", "mmteleop", "teleop", "--device", "scripted", "--duration", "1.5",
             "--endpoint", f"tcp/127.0.0.1:{_free_port()}", "--robot", f"wd{os.getpid()}_{int(max_age * 10)}",
             "--stats-dir", str(tmp), "--set", "plant.kind=kinematic",
-            "--set", "link.mode=both", "--set", f"link.channel.delay={DELAY}", "--set", f"watchdog.max_age={max_age}"]  # fmt: skip
+            "--set", "link.mode=both", "--set", f"link.channel.delay={DELAY}",
+            "--set", f"watchdog.max_age={max_age}"]  # fmt: skip
     p = subprocess.run(argv, env=env, capture_output=True, text=True, timeout=90)
     assert p.returncode == 0, p.stderr
     return json.loads((tmp / "slave.json").read_text())
