@@ -103,7 +103,7 @@ def run_tests(copy: Path, tests: tuple[str, ...], timeout: float) -> tuple[bool,
         env = dict(
             os.environ, PYTHONPATH=str(copy / "src"), NUMBA_CACHE_DIR=cache, PYTHONDONTWRITEBYTECODE="1"
         )
-        argv = [sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider", "-p", "no:randomly"]
+        argv = [sys.executable, "-m", "pytest", "-x", "-q", "-rfE", "-p", "no:cacheprovider"]
         t0 = time.perf_counter()
         try:
             r = subprocess.run(
@@ -114,8 +114,9 @@ def run_tests(copy: Path, tests: tuple[str, ...], timeout: float) -> tuple[bool,
         wall = time.perf_counter() - t0
     if r.returncode == 0:
         return True, "", wall
-    failed = [ln for ln in r.stdout.splitlines() if ln.startswith(("FAILED", "ERROR"))]
-    return False, (failed[0] if failed else r.stdout.strip().splitlines()[-1:] or ["?"])[0], wall
+    lines = r.stdout.strip().splitlines()
+    failed = [ln for ln in lines if ln.startswith(("FAILED", "ERROR"))] or lines[-1:] or ["?"]
+    return False, failed[0].removeprefix("FAILED ").split(" - ")[0], wall
 
 
 def plant(copy: Path, m: Mutant) -> str:
