@@ -12,7 +12,10 @@ numbers and limits of the robot model. Every step is done the way the thesis des
 - the gradient of P (4.6) by the forward difference (6.6) with eps = 0.1, over all ten
   generalized coordinates;
 - the limit task (4.1)-(4.3) as an explicit 7 x 9 matrix, (4.12) assembled with explicit
-  null-space projectors;
+  null-space projectors; ``hierarchy="printed"`` is (4.4) as printed,
+  ``u = Jl# tl + Nl (Je# xi + Ne w)``; ``hierarchy="strict"`` (method="thesis"'s default)
+  solves the end-effector task with the projected Jacobian ``Je Nl`` of (2.26),
+  ``u = Jl# tl + (Je Nl)# (xi - Je Jl# tl) + (Nl - (Je Nl)# (Je Nl)) w``;
 - the singularity rule for joints 2, 4, 6 and, last, the velocity limits (uniform
   scaling, as mmteleop does, so the two can be compared).
 """
@@ -51,6 +54,7 @@ class ThesisReference:
         singular_angle: float,
         singular_speed: float,
         grad_eps: float = 0.1,
+        hierarchy: str = "strict",
     ) -> None:
         m = load_robot()
         self.rows = [(r.a, r.alpha, r.d, r.theta, r.type) for r in m.dh]
@@ -61,6 +65,9 @@ class ThesisReference:
         self.kappa1, self.kappa2, self.epsilon, self.delta = kappa1, kappa2, epsilon, delta
         self.singular_pa, self.singular_angle = singular_pa, singular_angle
         self.singular_speed, self.grad_eps = singular_speed, grad_eps
+        if hierarchy not in ("strict", "printed"):
+            raise ValueError(f"hierarchy: expected 'strict' or 'printed', got {hierarchy!r}")
+        self.hierarchy = hierarchy
         self.moving = False
 
     # ---------------------------------------------------------------- kinematics
@@ -165,7 +172,12 @@ class ThesisReference:
         tl = np.full(7, self.delta)  # (4.3)
         Jl_p = pinv_c1(Jl)
         Nl = np.eye(9) - Jl_p @ Jl
-        u = Jl_p @ tl + Nl @ u0  # (4.12)
+        if self.hierarchy == "printed" or not Jl.any():
+            u = Jl_p @ tl + Nl @ u0  # (4.12) as printed
+        else:  # (2.26): the end-effector task below the limit task, Jacobian Je Nl
+            JeNl = Je @ Nl
+            JeNl_p = pinv_c1(JeNl)
+            u = Jl_p @ tl + JeNl_p @ (xi - Je @ Jl_p @ tl) + (Nl - JeNl_p @ JeNl) @ (w1 + w2)
         if pa < self.singular_pa:  # 6.3.2: joints 2, 4, 6 forced away from zero
             for i in (1, 3, 5):
                 if abs(q[3 + i]) < self.singular_angle:

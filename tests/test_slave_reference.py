@@ -17,6 +17,7 @@ MM = MobileManipulator.default()
 
 def reference(cfg: SlaveConfig, grad_eps: float = 0.1) -> ThesisReference:
     return ThesisReference(
+        hierarchy=cfg.thesis_hierarchy,
         delta_l=cfg.delta_l, delta_h=cfg.delta_h, c_alpha=cfg.c_alpha, kappa1=cfg.kappa1,
         kappa2=cfg.kappa2, epsilon=cfg.epsilon, delta=cfg.delta,
         singular_pa=cfg.thesis_singular_pa, singular_angle=cfg.thesis_singular_angle,
@@ -24,14 +25,19 @@ def reference(cfg: SlaveConfig, grad_eps: float = 0.1) -> ThesisReference:
     )  # fmt: skip
 
 
+@pytest.mark.parametrize("hierarchy", ["strict", "printed"])
 @pytest.mark.parametrize("kappa1", [0.0, 20.0])
-def test_thesis_method_matches_the_literal_transcription(kappa1: float) -> None:
+def test_thesis_method_matches_the_literal_transcription(kappa1: float, hierarchy: str) -> None:
     """Closed loop through limits, base switches and singular poses: same u.
 
     With kappa1 > 0 the reference's forward difference (6.6) is biased by O(eps); with a
-    tiny eps it converges to the exact gradient method="thesis" uses.
+    tiny eps it converges to the exact gradient method="thesis" uses. Both readings of
+    the limit hierarchy (docs/slave.md): the reference builds the projectors explicitly.
     """
-    cfg = SlaveConfig(ee_frame="flange", method="thesis", kappa1=kappa1, limit_acceleration=False)
+    cfg = SlaveConfig(
+        ee_frame="flange", method="thesis", kappa1=kappa1, limit_acceleration=False,
+        thesis_hierarchy=hierarchy,
+    )  # fmt: skip
     ctrl = SlaveController(cfg)
     ref = reference(cfg, grad_eps=1e-7 if kappa1 else 0.1)
     rng = np.random.default_rng(20)

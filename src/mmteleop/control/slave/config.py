@@ -46,8 +46,9 @@ _DELTA_L = THESIS_THRESHOLD_RATIO * _DELTA_H  # 0.0156
     P_SING_SPEED,
     P_LIMIT_ACC,
     P_WEIGHT_RATE,
+    P_THESIS_STRICT,
     N_PARAMS,
-) = range(19)
+) = range(20)
 
 
 @dataclass(frozen=True)
@@ -116,6 +117,13 @@ class SlaveConfig:
             joint resting in the zone does not flip its weight on sensor noise.
         allow_base_motion: False keeps the base fixed whatever P_a does: the "fixed
             robot base" of thesis cases 1-3 (section 7.3.1).
+        thesis_hierarchy: Thesis method: how the end-effector task sits below an active
+            joint-limit task. ``"strict"`` (default): the task Jacobian is projected
+            into the null space of the limit task, as the thesis' own hierarchy (2.26)
+            does, so the other joints make up for a joint that is driven out of its
+            limit zone; ``"printed"``: (4.4) exactly as printed, where ``Nl`` only
+            zeroes the active entries of the unconstrained solution and the
+            end-effector then misses its twist (docs/slave.md shows both in cases 4-6).
     """
 
     method: Literal["smooth", "thesis"] = "smooth"
@@ -139,9 +147,15 @@ class SlaveConfig:
     limit_acceleration: bool = True
     allow_base_motion: bool = True
     weight_rate: float = 0.05
+    thesis_hierarchy: Literal["strict", "printed"] = "strict"
 
     def validate(self) -> None:
         """Range checks; raises ConfigError naming the key."""
+        require(
+            self.thesis_hierarchy in ("strict", "printed"),
+            "thesis_hierarchy",
+            f"must be 'strict' or 'printed', got {self.thesis_hierarchy!r}",
+        )
         require(self.weight_rate > 0.0, "weight_rate", f"must be > 0 rad/s, got {self.weight_rate!r}")
         require(self.delta_l > 0.0, "delta_l", f"must be > 0, got {self.delta_l!r}")
         require(
@@ -206,4 +220,5 @@ class SlaveConfig:
         p[P_SING_ANGLE] = self.thesis_singular_angle
         p[P_SING_SPEED] = self.thesis_singular_speed
         p[P_LIMIT_ACC] = 1.0 if self.limit_acceleration else 0.0
+        p[P_THESIS_STRICT] = 1.0 if self.thesis_hierarchy == "strict" else 0.0
         return p

@@ -14,8 +14,13 @@
 - singularity rule of 6.3.2: when P_a is below ``thesis_singular_pa``, joints 2, 4 and
   6 within ``thesis_singular_angle`` of zero get the fixed rate ``-thesis_singular_speed``.
 
-Note (4.4) is not the strict recursive hierarchy: Je# xi* is not restricted to the null
-space of the limit task, so an active limit costs end-effector accuracy.
+(4.4) as printed is not the strict hierarchy the thesis describes in 2.1.2: ``Nl``
+only zeroes the active entries of ``Je# xi*``, so the other joints do not make up for
+the active ones and the end-effector misses its twist while a limit is active (by far
+more than the joint's own share: the active joint is driven out at ``delta``). With
+``thesis_hierarchy="strict"`` (the default) the end-effector task is solved with the
+projected Jacobian ``Je Nl`` of (2.26) instead; ``"printed"`` keeps (4.4) literally.
+Both give the same u while no limit is active. docs/slave.md has cases 4-6 for both.
 """
 
 from __future__ import annotations
@@ -62,6 +67,7 @@ def thesis_solve(q, xi, J, Jb, moving, Ua, sa, Vta, gPa, p, q_lo, q_hi, colq_bar
     diag[D.D_DAMPING] = 0.0
     eps = p[C.P_EPSILON]
     delta = p[C.P_DELTA]
+    n_active = 0
     for k in range(N_ARM):
         qk = q[3 + k]
         uk = u[2 + k]
@@ -70,11 +76,46 @@ def thesis_solve(q, xi, J, Jb, moving, Ua, sa, Vta, gPa, p, q_lo, q_hi, colq_bar
             d = 1
         elif qk < q_lo[k] + eps and uk < 0.0:
             d = -1
-        active[k] = 1 if d != 0 else 0
+        active[k] = d
         if d != 0:
-            u[2 + k] = d * delta  # Jl# tl on the active rows, Nl zeroes u0 there (4.3)
+            n_active += 1
+    if n_active > 0 and p[C.P_THESIS_STRICT] > 0.0:
+        _solve_below_limits(xi, Jb, w, active, delta, p[C.P_RANK_EPS], u, diag)
+    for k in range(N_ARM):
+        d = active[k]
+        if d != 0:
+            u[2 + k] = d * delta  # Jl# tl on the active rows, Nl zeroes the rest there (4.3)
+            active[k] = 1
     if diag[D.D_P] < p[C.P_SING_PA]:
         for k in _PITCH_JOINTS:
             if abs(q[3 + k]) < p[C.P_SING_ANGLE]:
                 u[2 + k] = -p[C.P_SING_SPEED]
     return P
+
+
+@njit(cache=True)
+def _solve_below_limits(xi, Jb, w, d, delta, rank_eps, u, diag):  # type: ignore[no-untyped-def]
+    """End-effector and posture tasks in the null space of the active limit task (2.26).
+
+    With ``Nl`` the projector that zeroes the active entries (``d_i != 0``), fills ``u``
+    with ``(Je Nl)# (xi - Je Jl# tl) + (I - (Je Nl)# Je Nl) Nl w``: the other joints make up
+    for the active joints' rates ``d_i delta``, and the posture term moves only the free
+    joints. The active entries come out zero; the caller sets them to ``d_i delta``.
+    """
+    Jp = Jb.copy()
+    xr = xi.copy()
+    z = w.copy()
+    for k in range(N_ARM):
+        if d[k] != 0:
+            c = 2 + k
+            for r in range(6):
+                xr[r] -= Jb[r, c] * d[k] * delta  # Je Jl# tl
+                Jp[r, c] = 0.0  # Je Nl
+            z[c] = 0.0  # Nl w
+    U, s, Vt = svd(Jp)
+    rank = solve_with_null(U, s, Vt, xr, z, 0.0, rank_eps, u)
+    diag[D.D_RANK] = rank
+    diag[D.D_SIGMA_MIN] = s[min(rank, s.shape[0]) - 1] if rank > 0 else 0.0
+    for k in range(N_ARM):
+        if d[k] != 0:
+            u[2 + k] = 0.0  # exact zero (the projector leaves rounding there)
