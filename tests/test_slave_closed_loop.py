@@ -103,7 +103,11 @@ def test_manipulability_kept_and_smooth_chatters_less() -> None:
     assert changes["thesis"] > 20 * changes["smooth"]
     # and the smooth method keeps tracking while a joint sits in its limit zone
     assert runs["smooth"][1]["residual"].max() < 1e-9
-    assert runs["thesis"][1]["residual"].max() > 0.1
+    # (4.4) as printed misses the twist while a limit is active; the default strict
+    # hierarchy (2.26) lets the other joints make up for most of it (docs/slave.md)
+    printed = stretch_and_roll("thesis", limit_acceleration=False, thesis_hierarchy="printed")[1]
+    assert printed["residual"].max() > 0.1
+    assert runs["thesis"][1]["residual"].max() < 0.5 * printed["residual"].max()
 
 
 @pytest.mark.parametrize("method", METHODS)
