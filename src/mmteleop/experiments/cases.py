@@ -74,11 +74,30 @@ CASES: dict[str, dict[str, Any]] = {
 #: the arm's reach (about 1.25 m from the base centre), so the base has to move.
 CYLINDER = (1.9, 1.1, 0.1)
 
+#: Other placements [x, y] [m] (world = start base frame) the operators are checked on,
+#: 1.5-2.8 m from the base centre: ahead-right, to the left, to the right, behind on the
+#: left and behind on the right (docs/case7.md). The operator model is not tuned to any.
+CYLINDER_PLACEMENTS: dict[str, tuple[float, float]] = {
+    "thesis": (CYLINDER[0], CYLINDER[1]),
+    "ahead-right": (2.4, -1.2),
+    "left": (0.0, 2.0),
+    "right": (0.3, -1.8),
+    "behind-left": (-1.2, 1.2),
+    "behind-right": (-1.1, -1.3),
+}
+
+#: Case-7 run length [s]. The thesis' operators took 18-25 s at its placement; ours take
+#: about 20-30 s there, but waiting for the delayed view to show the robot at rest before
+#: "done" and reaching placements up to 2.8 m away in any direction (up to 3.7 m of
+#: end-effector travel behind the robot, through a 120 mm pen axis at k1 = 5) takes a
+#: new operator up to about 100 s (docs/case7.md), so the run leaves room for that.
+CASE7_DURATION = 120.0
+
 for _i in (1, 2, 3):
     CASES[f"case7_op{_i}"] = {
         "description": f"simulated operator {_i} to the top of a cylinder, 0.5 s + U(0, 0.5) s "
         "delay, movable base (7.3.3, Figs. 7.11-7.12)",
-        "duration": 32.0,
+        "duration": CASE7_DURATION,
         "master": _SLOW,
         "slave": {"allow_base_motion": True},
         "device": {"kind": "operator", "operator": _i, "seed": _i},
