@@ -77,11 +77,16 @@ def test_moving_base_cases_switch_smoothly_and_recover_manipulability(runs, suit
 def test_case7_operator_reaches_the_cylinder(runs, suite_dir):
     m = _saved(suite_dir, "case7_op3")
     task = m["task"]
-    assert task["completion_time"] is not None and 10.0 < task["completion_time"] < 30.0
-    assert task["final_distance"] < 0.15
+    # completed: the recorded end-effector was within the stop tolerance at the
+    # operator's done and to the end of the run (docs/case7.md)
+    assert task["completed"], task["status"]
+    assert task["completion_time"] is not None and 10.0 < task["completion_time"] < 40.0
+    assert task["final_distance"] <= task["stop_tolerance"]
     assert task["reclutches"] >= 1  # the Omni's workspace is far smaller than the reach
     assert 1.0 <= task["path_ratio"] < 1.5
     assert task["base_travel"] > 0.5  # the base had to move
+    op = json.loads((suite_dir / "case7_op3" / "operator.json").read_text())
+    assert op["done_time"] == task["completion_time"] and op["reclutches_reported"] == task["reclutches"]
 
 
 def test_report_reproduces_the_metrics_from_saved_data(runs, suite_dir, capsys):

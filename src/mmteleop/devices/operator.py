@@ -41,7 +41,8 @@ would judge it. With the master's integrator (4.13) the robot comes to rest exac
 the pen's goal, so a resting view is where the robot is.
 
 **Done**: the view is at rest and within ``stop_tolerance`` (:data:`STOP_TOLERANCE`,
-one stated tolerance for the operator and for the case-7 metrics) of the target. The
+one stated tolerance for the operator and for the case-7 metrics) of the target, less
+``rest_radius`` for the creep a resting view may still hide. The
 operator then releases the clutch (the robot holds still) and stops. The metrics
 (:mod:`mmteleop.experiments.case7`) check independently, from the recorded true
 end-effector pose, that it was within the tolerance then and stayed there.
@@ -93,8 +94,8 @@ class OperatorSkill:
             the operator re-clutches.
         rest_window: How long [s] the view must stay still to count as at rest.
         rest_radius: How still [m]: the view stays inside a ball this size.
-        stop_tolerance: Distance [m] of the resting view to the target at which the
-            operator declares the task done.
+        stop_tolerance: The task's tolerance [m]: the operator declares done when the
+            resting view is within ``stop_tolerance - rest_radius`` of the target.
         workspace_margin: Fraction of the workspace half-extent kept free at its edge.
     """
 
@@ -126,10 +127,17 @@ class OperatorSkill:
             v = getattr(self, key)
             if not (np.isfinite(v) and v >= 0):
                 raise ConfigError(f"operator.{key}", f"expected a finite number >= 0, got {v!r}")
-        for key in ("preposition", "release_fraction", "workspace_margin"):
+        if not (0.0 <= self.preposition <= 1.0):
+            raise ConfigError("operator.preposition", f"expected a fraction in [0, 1], got {self.preposition!r}")
+        for key in ("release_fraction", "workspace_margin"):
             v = getattr(self, key)
-            if not (0.0 <= v <= 1.0) or (key != "preposition" and v >= 1.0):
+            if not (0.0 <= v < 1.0):
                 raise ConfigError(f"operator.{key}", f"expected a fraction in [0, 1), got {v!r}")
+        if self.rest_radius >= self.stop_tolerance:
+            raise ConfigError(
+                "operator.rest_radius",
+                f"expected less than stop_tolerance ({self.stop_tolerance!r} m), got {self.rest_radius!r}",
+            )
 
 
 #: Three operators of different skill, as the thesis had: two new to the system, one
@@ -455,7 +463,9 @@ class SimulatedOperator:
         if not rest:
             self._until = t + DECISION_PERIOD
             return
-        if np.linalg.norm(self.target - p_ee) <= s.stop_tolerance:
+        # done only with room for the creep the view may still hide: at rest means the
+        # view moved less than rest_radius over the window, so the robot is that close
+        if np.linalg.norm(self.target - p_ee) <= s.stop_tolerance - s.rest_radius:
             self._clutch = False
             self._move = None
             self._state = "done"
