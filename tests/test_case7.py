@@ -118,7 +118,9 @@ def test_operator_pen_move_is_what_the_master_maps_to_the_wanted_world_move():
         master = MasterController(MasterConfig(k1=5.0, k3=0.5, k4=0.75, frame="ee"))
         p0 = op._p_home
         master.step(0.0, DeviceState(t=0.0, position=p0, rotation=R_pen, buttons=CLUTCH_BIT), _feedback(T))
-        out = master.step(0.001, DeviceState(t=0.001, position=p0 + d, rotation=R_pen, buttons=CLUTCH_BIT), _feedback(T))
+        out = master.step(
+            0.001, DeviceState(t=0.001, position=p0 + d, rotation=R_pen, buttons=CLUTCH_BIT), _feedback(T)
+        )
         np.testing.assert_allclose(T[:3, :3] @ out.desired_change, w, atol=1e-9)
 
 
@@ -172,7 +174,9 @@ def test_placements_are_1p5_to_2p8_m_away_in_different_directions():
 # ---------------------------------------------------------------- closed-loop runs
 
 
-def _run(op: int, placement: str, seed: int, extra: tuple[str, ...] = (KIN,), skill: OperatorSkill | None = None):
+def _run(
+    op: int, placement: str, seed: int, extra: tuple[str, ...] = (KIN,), skill: OperatorSkill | None = None
+):
     """One case-7 run, ended ``HOLD_AFTER`` s after the operator's done; (metrics, operator)."""
     x, y = CYLINDER_PLACEMENTS[placement]
     overrides = [f"scene.cylinder=[{x},{y},0.1]", f"device.seed={seed}", *extra]

@@ -36,6 +36,11 @@ def test_run_writes_everything_experiments_writes(case7_twice, capsys):
     assert m["task"]["completion_time"] is not None  # read back from operator.json
     op = json.loads((a / "operator.json").read_text())
     assert op["operator"] == 2 and m["task"]["completion_time"] == op["done_time"]
+    assert m["task"]["completed"]
+    # the run ends device.end_after_done (10 s) after the operator's done, not at 120 s
+    timing = json.loads((a / "timing.json").read_text())
+    assert op["done_time"] + 10.0 <= timing["simulated"] < op["done_time"] + 11.5
+    assert m["stability"]["label"].startswith("stable")
 
 
 def test_a_saved_configuration_reproduces_the_metrics_to_the_last_digit(case7_twice):

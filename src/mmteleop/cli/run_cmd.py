@@ -99,7 +99,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     assert outcome.metrics is not None
     print(verdict_line(config.name, outcome.metrics))
     print(
-        f"{config.duration:.1f} s simulated in {outcome.wall:.2f} s "
+        f"{outcome.simulated:.1f} s simulated in {outcome.wall:.2f} s "
         f"({outcome.real_time_factor:.1f}x real time); wrote {out} (config.toml, timeseries.npz, "
         f"{MCAP_FILE}, metrics.json, figures)"
     )

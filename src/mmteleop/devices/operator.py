@@ -128,7 +128,9 @@ class OperatorSkill:
             if not (np.isfinite(v) and v >= 0):
                 raise ConfigError(f"operator.{key}", f"expected a finite number >= 0, got {v!r}")
         if not (0.0 <= self.preposition <= 1.0):
-            raise ConfigError("operator.preposition", f"expected a fraction in [0, 1], got {self.preposition!r}")
+            raise ConfigError(
+                "operator.preposition", f"expected a fraction in [0, 1], got {self.preposition!r}"
+            )
         for key in ("release_fraction", "workspace_margin"):
             v = getattr(self, key)
             if not (0.0 <= v < 1.0):

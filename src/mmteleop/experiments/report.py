@@ -163,6 +163,7 @@ def task_rows(metrics: Mapping[str, Mapping[str, Any]]) -> list[list[str]]:
                 name,
                 *setup_cells(m),
                 _num(task["completion_time"], "{:.1f}") if done else "not completed",
+                _num(task.get("distance_at_completion"), "{:.3f}"),
                 _num(THESIS_TIMES.get(op) if op else None, "{:.0f}"),
                 _num(task["path_ratio"], "{:.2f}"),
                 str(task["reclutches"]),
@@ -178,6 +179,7 @@ TASK_HEAD = [
     "run",
     *SETUP_HEAD,
     "completion [s]",
+    "distance at done [m]",
     "thesis [s]",
     "path / straight",
     "re-clutches",
@@ -257,10 +259,17 @@ def write_report(out: Path, metrics: Mapping[str, Mapping[str, Any]], wall: floa
             task_rows(metrics),
         ),
     ]
+    not_done = [
+        f"- {name}: {m['task'].get('status', 'not completed')}"
+        for name, m in metrics.items()
+        if m.get("task") and not m["task"].get("completed", True)
+    ]
     md = ["# mmteleop experiment report", "", intro, ""]
     for title, head, rows in sections:
         if rows:
             md += [f"## {title}", "", markdown_table(head, rows), ""]
+    if not_done:
+        md += ["Runs whose task did not complete (docs/case7.md, the completion rule):", "", *not_done, ""]
     md += ["## Figures", ""]
     for name, m in metrics.items():
         figs = [f for k, f in m["run"].get("files", {}).items() if f.endswith(".png")]

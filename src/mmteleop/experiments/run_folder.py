@@ -77,14 +77,26 @@ def run_into(
     text = dump_run_config(config)
     (folder / "config.toml").write_text(text)
     session = Session(config)
+    log = getattr(session.device, "log", None)
+    asked = [False]
+    dt, hold = config.rates.physics_dt, config.device.end_after_done
+
+    def stop_now() -> bool:
+        if should_stop is not None and should_stop():
+            asked[0] = True
+            return True
+        # an operator that is done: end once the robot has been watched at rest (a run
+        # time, not a wall time, so the rerun of a saved configuration stops alike)
+        done = getattr(log, "done_time", None)
+        return done is not None and session.tick * dt >= done + hold
+
     t0 = time.perf_counter()
-    recorder = session.run(should_stop=should_stop)
+    recorder = session.run(should_stop=stop_now)
     wall = time.perf_counter() - t0
     recorder.save(folder)
     data = recorder.arrays()
     simulated = float(data["t"][-1]) if len(data["t"]) else 0.0
-    stopped = bool(should_stop is not None and should_stop())
-    log = getattr(session.device, "log", None)
+    stopped = asked[0]
     if log is not None:
         write_operator(folder, log, session.device.skill.name, config.device.operator)  # type: ignore[attr-defined]
     write_mcap(folder / MCAP_FILE, data, metadata={"name": config.name, "config.toml": text})

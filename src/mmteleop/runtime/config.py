@@ -75,6 +75,11 @@ class DeviceConfig:
         clutch_from: Time [s] the scripted operator presses the clutch (held after).
         operator: Which of the three simulated operators (1, 2: new; 3: practised).
         seed: Seed of the simulated operator's motor noise.
+        end_after_done: Simulated operator: a headless run ends this long [s] (of run
+            time) after the operator says it is done, so that a run of the thesis'
+            placement does not idle to the end of a duration sized for the farthest
+            one. 10 s watches the robot at rest long enough for the completion check
+            and the verdict's tail (docs/case7.md); ``inf`` runs the full duration.
     """
 
     kind: Literal["scripted", "operator"] = "scripted"
@@ -82,11 +87,17 @@ class DeviceConfig:
     clutch_from: float = 0.0
     operator: int = 1
     seed: int = 0
+    end_after_done: float = 10.0
 
     def validate(self) -> None:
         """Refuse a negative clutch time and an unknown operator."""
         require(self.clutch_from >= 0, "clutch_from", f"must be >= 0 s, got {self.clutch_from}")
         require(self.operator in (1, 2, 3), "operator", f"expected 1, 2 or 3, got {self.operator}")
+        require(
+            self.end_after_done > 0,
+            "end_after_done",
+            f"must be > 0 s (inf: never), got {self.end_after_done}",
+        )
 
 
 @dataclass(frozen=True)
