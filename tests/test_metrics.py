@@ -296,6 +296,6 @@ def _delayed_integrator(kT: float, T: float = 1.0, duration: float = 30.0) -> di
 
 @pytest.mark.parametrize("kT", [0.5, 1.3, 1.8, 2.5])
 def test_verdict_matches_the_delayed_integrator_bound(kT):
-    # REFERENCE.md: x' = -k x(t - T) is stable iff k T < pi / 2.
+    # docs/thesis.md: x' = -k x(t - T) is stable iff k T < pi / 2.
     verdict = compute_metrics(_delayed_integrator(kT))["stability"]
     assert verdict["stable"] is (kT < math.pi / 2), verdict["reason"]

@@ -17,7 +17,7 @@ class ChannelConfig:
 
     Attributes:
         delay: Constant part of the delay [s]. The thesis cases use 0, 1 and 0.5 s
-            (REFERENCE.md item 8).
+            (docs/thesis.md, reading 8).
         jitter: Width of the uniform random part [s]: each delay is
             ``delay + U(0, jitter)``; case 3 of the thesis uses 0.5 s.
         loss: Probability that a message is lost, in ``[0, 1)``.
@@ -25,7 +25,7 @@ class ChannelConfig:
             delay), in ``[0, 1]``.
         policy: ``"thesis"``: the receiver looks the newest message sent at or before
             ``t - T`` up, ``T`` redrawn at every look-up, as the thesis' tf look-up does
-            (REFERENCE.md item 11), so what it uses can go back in time. ``"ordered"``:
+            (docs/thesis.md, reading 11), so what it uses can go back in time. ``"ordered"``:
             the delay of each message is drawn when it is sent; the newest sequence number
             that has arrived wins and older arrivals are dropped (DESIGN.md, "Time").
         seed: Seed of the line's random generator: the same seed gives the same run.
@@ -71,7 +71,7 @@ class LinkConfig:
     Attributes:
         mode: ``"feedback"``: the delay, loss and duplication of ``channel`` sit on the
             backward (slave to master) path only, the forward path is ideal, as in the
-            thesis (REFERENCE.md item 11). ``"both"``: both paths get ``channel``, each
+            thesis (docs/thesis.md, reading 11). ``"both"``: both paths get ``channel``, each
             with its own random stream.
         channel: The impaired path(s).
     """

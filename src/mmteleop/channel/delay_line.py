@@ -7,7 +7,7 @@ Two delivery policies (:class:`~mmteleop.channel.config.ChannelConfig`):
 
 ``"thesis"``
     The thesis' master looks the end-effector pose up in tf at ``now - T(t)`` with
-    ``T(t)`` redrawn at every look-up (section 6.2.2, REFERENCE.md item 11). The line keeps
+    ``T(t)`` redrawn at every look-up (section 6.2.2, docs/thesis.md, reading 11). The line keeps
     the history of sent messages (those a look-up can still reach) and, at each
     :meth:`DelayLine.receive`, draws ``T = delay + U(0, jitter)`` and returns the newest
     message with ``t_send <= t - T``. Successive look-ups can therefore go back in time

@@ -17,7 +17,7 @@ Desired twist in the ee frame, from the delivered (delayed) pose ``T_world_ee``:
   change ``p~*_e = G (p_pen - p_pen(t0))``, where ``G`` maps a pen displacement in the
   joystick frame to the ee frame (see *Frames*).
 - (4.14) ``omega*_e = -k4 (theta~_e - k2 theta~*_e)`` with ``theta~_e`` the rotation
-  vector of ``R_we(t0)^T R_we`` (local frame, REFERENCE.md item 7) and ``theta~*_e`` the
+  vector of ``R_we(t0)^T R_we`` (local frame, docs/thesis.md, reading 7) and ``theta~*_e`` the
   pen's rotation change mapped like the displacement.
 
 Force (4.17)-(4.18): ``F_m = -Km eps_m - Bm p_dot`` with
@@ -27,7 +27,7 @@ average of the pen velocity; the norm is saturated at ``max_force``, keeping the
 Frames (``MasterConfig.frame``):
 
 - ``"ee"`` (thesis): ``G = R_pen^T``, (4.15) with ``R_pen = R_joystick_pen`` the current
-  pen orientation (REFERENCE.md item 6); pen axes map to ee axes, so the operator drives
+  pen orientation (docs/thesis.md, reading 6); pen axes map to ee axes, so the operator drives
   the end-effector in its own frame. The rotation change is the pen's local rotation
   vector ``rotvec(R_pen(t0)^T R_pen)``, taken as the ee's.
 - ``"world"``: ``G = R_we^T A``; ``"base"``: ``G = R_we^T Rz(phi) A``, with ``phi = q[2]``
@@ -89,11 +89,11 @@ HOLD_RESULT = "hold: non-finite result"
 
 @dataclass(frozen=True)
 class MasterConfig:
-    """Gains and limits of the master controller (thesis 4.2; REFERENCE.md item 9).
+    """Gains and limits of the master controller (thesis 4.2; docs/thesis.md, reading 9).
 
     Attributes:
         k1: Position scaling [m of end-effector per m of pen]. The thesis' cases read as
-            ``k1 = 0.005`` m/mm (REFERENCE.md item 9), 5 m/m in SI: its 40-75 mm inputs
+            ``k1 = 0.005`` m/mm (docs/thesis.md, reading 9), 5 m/m in SI: its 40-75 mm inputs
             become the 0.2-0.4 m (fixed base) and 0.4-0.75 m (moving base) motions.
         k2: Rotation scaling [rad/rad]. The thesis leaves it open and its cases command no
             rotation; 1 keeps the pen and end-effector rotations equal, which is what an

@@ -9,7 +9,7 @@ the joint angles, gimbal angles, buttons and the transform, and writes the lates
 commanded force; :meth:`PhantomOmni.read` turns the latest sample into a
 :class:`~mmteleop.devices.state.DeviceState`.
 
-Mapping to the thesis' conventions (section 3.4.1, REFERENCE.md):
+Mapping to the thesis' conventions (section 3.4.1, docs/thesis.md):
 
 - ``J1, J2, J3`` = ``hd.get_joints()``, ``J4, J5, J6`` = ``hd.get_gimbals()`` [rad], as
   the thesis' omni-node took them from ``HD_CURRENT_JOINT_ANGLES`` and

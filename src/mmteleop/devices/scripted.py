@@ -89,7 +89,7 @@ def thesis_input_fixed_base(t: float) -> np.ndarray:
     ``[40 sin(pi t/5), 35 (cos(pi t/6) - 1), 10 (1 - cos(pi t/6))]`` mm for
     ``0 <= t <= 10``, the same without x for ``10 < t < 12``, zero from 12 s on (and
     before 0). The thesis gives millimetres of joystick motion (HDAPI units,
-    REFERENCE.md item 9); here they are metres, and ``k1 = 5`` m/m makes the
+    docs/thesis.md, reading 9); here they are metres, and ``k1 = 5`` m/m makes the
     end-effector move 0.2 m, 0.35 m and 0.1 m.
     """
     return _piecewise(float(t), (0.040, 0.035, -0.010))

@@ -2,7 +2,7 @@
 
 Each case is a set of overrides of the default :class:`~mmteleop.runtime.config.RunConfig`
 tables, so a case is visible as plain TOML (``mmteleop run case2 --set link.policy=ordered``
-changes one thing). Delays follow REFERENCE.md item 8: cases 2 and 5 run with the 1 s
+changes one thing). Delays follow docs/thesis.md, reading 8: cases 2 and 5 run with the 1 s
 constant delay of section 7.3 (section 7.2 lists 0.5 s, but the results and the gains
 k3 = 0.5, k4 = 0.75 belong to 1 s).
 """

@@ -15,7 +15,7 @@ from typing import Any
 
 from mmteleop.experiments.case7 import THESIS_TIMES
 
-#: What the thesis reports for each case (chapter 7, REFERENCE.md "Known results").
+#: What the thesis reports for each case (chapter 7, docs/thesis.md, "Known results").
 THESIS = {
     "case1": "tracks, no overshoot, small lag",
     "case2": "stable, response 2-3 s late, almost no overshoot",

@@ -14,7 +14,7 @@ Measures (all of a (6, n) Jacobian with singular values ``s_1 >= ... >= s_m``):
 
 The thesis builds its posture criterion from them: ``P_b+a = w5(Jbar)`` (4.7) of the
 moving-base ``Jbar = J M``, ``P_a = |qa4| / (2 pi) w(J_a)`` (4.8) of the arm alone
-(REFERENCE.md item 3: qa4 is the elbow), and ``P = alpha P_b+a + (1 - alpha) P_a``
+(docs/thesis.md, reading 3: qa4 is the elbow), and ``P = alpha P_b+a + (1 - alpha) P_a``
 (4.6) with ``alpha = c_alpha`` while the base moves, 0 while it is fixed (4.9).
 
 Note that (4.10) *ascends* P, and w5 is 0 at best: with the base moving the literal

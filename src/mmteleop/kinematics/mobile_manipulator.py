@@ -27,7 +27,7 @@ from mmteleop.kinematics.manipulability import (
 )
 from mmteleop.model import RobotModel, load_robot
 
-#: Index of the elbow joint qa4 in q (REFERENCE.md item 3).
+#: Index of the elbow joint qa4 in q (docs/thesis.md, reading 3).
 ELBOW_INDEX = 6
 #: Index of the base yaw phi in q.
 PHI_INDEX = 2

@@ -3,7 +3,7 @@
 Frame: the global joystick frame of section 3.4.1, z from the base tower towards the pen
 in its initial position, y up, x completing a right-handed frame; origin at the third
 joint when the first link is horizontal. Angles [rad] as the thesis names them:
-``J1, J2, J3`` the joint angles (J3 absolute, from a fixed axis, REFERENCE.md), ``J4, J5,
+``J1, J2, J3`` the joint angles (J3 absolute, from a fixed axis, docs/thesis.md), ``J4, J5,
 J6`` the gimbal angles. ``J2_0`` and ``J3_0`` are the initial angles of links 1 and 2
 from the horizontal and the vertical.
 """
@@ -59,7 +59,7 @@ def omni_rotation(angles: object, params: OmniParams | None = None) -> np.ndarra
     """Pen orientation (3, 3) in the joystick frame, (3.42) with the matrices of B.3.
 
     ``R = Rz(pi) Ry(J1) Rx(J3 + J3_0) Ry(-J4) Rx(pi + J5) Rz(-pi/2)``. B.3 prints the
-    (3, 2) entry of R2 as 1; it is 0 (REFERENCE.md item 5), so R2 is the plain Ry(J1).
+    (3, 2) entry of R2 as 1; it is 0 (docs/thesis.md, reading 5), so R2 is the plain Ry(J1).
     J6 (pen roll) does not enter (3.42): the thesis uses it only as the reference of the
     last slave joint.
     """

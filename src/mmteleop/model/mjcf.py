@@ -12,7 +12,7 @@ controller (4.19). The floor lies ``base.frame_height`` below the base frame.
 Robot geoms do not collide (contype = conaffinity = 0): the thesis models no contact,
 and the base is driven through its planar joints. Each link is a capsule from its joint
 to the next DH origin (a sphere where those coincide) with the link mass, so MuJoCo
-derives the inertias from the shapes (REFERENCE.md: the xacro's are placeholders).
+derives the inertias from the shapes (docs/thesis.md: the xacro's are placeholders).
 """
 
 from __future__ import annotations

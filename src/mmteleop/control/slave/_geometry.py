@@ -24,7 +24,7 @@ from numba import njit
 PRISMATIC, REVOLUTE = 1, 2
 N_Q, N_U, N_ARM = 10, 9, 7
 ARM0 = 3  # first arm coordinate in q
-ELBOW = 6  # qa4 in q (REFERENCE.md item 3)
+ELBOW = 6  # qa4 in q (docs/thesis.md, reading 3)
 
 
 @njit(cache=True)

@@ -1,6 +1,6 @@
 """Options of the slave controller (thesis sections 4.1 and 6.3.2).
 
-The thesis leaves kappa1, kappa2, c_alpha, epsilon and delta open (REFERENCE.md item 9)
+The thesis leaves kappa1, kappa2, c_alpha, epsilon and delta open (docs/thesis.md, reading 9)
 and tuned delta_l / delta_h for another model (item 10). Every default below says why;
 docs/slave.md derives the thresholds and compares the two methods with numbers.
 """

@@ -4,7 +4,7 @@
 
 - joint-limit task (4.1)-(4.3): ``d_i`` switches on when joint i is within ``epsilon``
   of a limit and the lower-priority solution ``u0 = Je# xi* + Ne w`` moves it towards
-  that limit (REFERENCE.md item 2); the task asks ``d_i u_i = delta < 0``. The rows of
+  that limit (docs/thesis.md, reading 2); the task asks ``d_i u_i = delta < 0``. The rows of
   Jl are signed unit rows, so ``Jl# = Jl^T`` and ``Nl`` zeroes the active entries: this
   is the SVD pseudoinverse of (4.1) in closed form.
 - end-effector task: ``Je = Jbar`` (6.5) (base columns zero while fixed), pseudoinverse
