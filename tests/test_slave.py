@@ -130,7 +130,8 @@ def test_null_space_terms_never_change_the_twist(method: str) -> None:
 
 def test_thesis_and_smooth_agree_without_limits_and_null_space() -> None:
     rng = np.random.default_rng(12)
-    common = dict(kappa1=0.0, kappa2=0.0, kappa_limit=0.0, limit_acceleration=False)
+    # pa_gain: the smooth method's P_a task is a null-space term too
+    common = dict(kappa1=0.0, kappa2=0.0, kappa_limit=0.0, pa_gain=0.0, limit_acceleration=False)
     for _ in range(50):
         q = near_home(rng)
         tw = rng.normal(size=6) * 0.03

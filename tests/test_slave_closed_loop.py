@@ -60,6 +60,7 @@ def stretch_and_roll(method: str, T: float = 20.0, dt: float = 0.01, **kw):  # t
         "active": [],
         "residual": [],
         "switched": [],
+        "pa_rule": [],
         "ee": [],
         "ref": [],
     }
@@ -74,6 +75,7 @@ def stretch_and_roll(method: str, T: float = 20.0, dt: float = 0.01, **kw):  # t
         log["active"].append(cmd.active_limits)
         log["residual"].append(cmd.diagnostics["residual"])
         log["switched"].append(cmd.diagnostics["switched"])
+        log["pa_rule"].append(cmd.diagnostics["pa_rule"])
         q, _ = integrate(q, cmd.u, dt)
         ref = ref + np.array([0.1, 0.0, 0.0]) * dt
         log["ee"].append(MM.fk(q)[:3, 3])
@@ -123,10 +125,17 @@ def test_manipulability_recovers_with_acceleration_limits(method: str) -> None:
 
 @pytest.mark.parametrize("method", METHODS)
 def test_base_rule_switches_exactly_at_the_thresholds(method: str) -> None:
+    """The rule of 6.3.2 on the P_a it was given: P_a itself (thesis), or the smooth
+    method's forecast, which is never above P_a (it only releases the base earlier)."""
     cfg, log = stretch_and_roll(method, T=12.0)
     moving = log["moving"].astype(bool)
+    if method == "thesis":
+        np.testing.assert_array_equal(log["pa_rule"], log["pa"])
+    else:
+        assert np.all(log["pa_rule"] <= log["pa"])
+        assert np.any(log["pa_rule"] < log["pa"])
     prev = False
-    for pa, m, sw in zip(log["pa"], moving, log["switched"], strict=True):
+    for pa, m, sw in zip(log["pa_rule"], moving, log["switched"], strict=True):
         assert m == next_base_moving(prev, pa, cfg.delta_l, cfg.delta_h)
         assert sw == float(m != prev)
         prev = m

@@ -13,8 +13,10 @@ from __future__ import annotations
     D_CLAMPED,
     D_RESIDUAL,
     D_SWITCHED,
+    D_P_RULE,
+    D_PA_TASK,
     N_DIAG,
-) = range(11)
+) = range(13)
 
 #: Keys of ``SlaveCommand.diagnostics``, in index order.
 DIAG_NAMES = (
@@ -28,4 +30,6 @@ DIAG_NAMES = (
     "clamped",  # entries cut by the final position guard
     "residual",  # |J M u - xi| of the final command (base columns included) [mixed]
     "switched",  # 1 if the base rule toggled in this period
+    "pa_rule",  # the P_a the base rule saw: P_a, or (smooth) its braking forecast if lower
+    "pa_task",  # smooth: rate [1/s] of P_a the P_a task added while the base moves (0: idle)
 )

@@ -23,7 +23,7 @@ from mmteleop.control.slave._geometry import (
 from mmteleop.control.slave._linalg import svd
 from mmteleop.control.slave.base_rule import next_base_moving
 from mmteleop.control.slave.limits import acceleration_step, position_clamp, velocity_scale
-from mmteleop.control.slave.smooth import smooth_solve
+from mmteleop.control.slave.smooth import rule_measure, smooth_solve
 from mmteleop.control.slave.thesis import thesis_solve
 
 METHOD_SMOOTH, METHOD_THESIS = 0, 1
@@ -78,8 +78,13 @@ def control_step(
             for c in range(3):
                 acc += R[r, c] * tw[3 * h + c]
             xi[3 * h + r] = acc
+    p_rule = pa
+    if method == METHOD_SMOOTH:
+        # judge P_a where braking would leave it, less for a joint near its limit
+        p_rule = rule_measure(pa, gPa, q, u_prev, q_lo, q_hi, amax, p)
+    diag[D.D_P_RULE] = p_rule
     if not zero_twist:
-        new = next_base_moving(moving, pa, p[C.P_DELTA_L], p[C.P_DELTA_H])
+        new = next_base_moving(moving, p_rule, p[C.P_DELTA_L], p[C.P_DELTA_H])
         if new != moving:
             diag[D.D_SWITCHED] = 1.0
         moving = new

@@ -46,8 +46,12 @@ _DELTA_L = THESIS_THRESHOLD_RATIO * _DELTA_H  # 0.0156
     P_SING_SPEED,
     P_LIMIT_ACC,
     P_WEIGHT_RATE,
+    P_ANTICIPATION,
+    P_PA_GAIN,
+    P_PA_TARGET,
+    P_PA_SPEED,
     N_PARAMS,
-) = range(19)
+) = range(23)
 
 
 @dataclass(frozen=True)
@@ -116,6 +120,21 @@ class SlaveConfig:
             joint resting in the zone does not flip its weight on sensor noise.
         allow_base_motion: False keeps the base fixed whatever P_a does: the "fixed
             robot base" of thesis cases 1-3 (section 7.3.1).
+        release_anticipation: Smooth method, with ``limit_acceleration``: the base rule
+            sees ``min(P_a, P_a + release_anticipation * (T / 2) dP_a/dt)``, the P_a the
+            arm would reach if it braked now, where ``T = max_k |qa_k_dot| / amax_k`` is
+            the time the acceleration step needs to stop the arm and dP_a/dt is the rate
+            of the previous command. The 0.8 rad/s^2 arm limit needs up to a second to
+            stop a stretching elbow, so a release at P_a = delta_l comes too late
+            (docs/slave.md). 1 is the plain braking forecast; 0 gives the literal rule.
+        pa_gain: Smooth method, base moving: the P_a task asks ``dP_a/dt >= pa_gain
+            (pa_target_ratio delta_h - P_a)`` [1/s] in the null space of the
+            end-effector task, so the base takes over the stretch. 2 /s restores P_a
+            from delta_l/2 in about a second (docs/slave.md).
+        pa_target_ratio: Smooth method: target of the P_a task as a multiple of
+            delta_h; above 1 so that P_a crosses delta_h and the base is fixed again.
+        pa_speed: Smooth method: the largest arm joint rate [rad/s] the P_a task may
+            add; a quarter of the 2 rad/s limit leaves the rest to the task.
     """
 
     method: Literal["smooth", "thesis"] = "smooth"
@@ -139,6 +158,10 @@ class SlaveConfig:
     limit_acceleration: bool = True
     allow_base_motion: bool = True
     weight_rate: float = 0.05
+    release_anticipation: float = 1.0
+    pa_gain: float = 2.0
+    pa_target_ratio: float = 0.95
+    pa_speed: float = 0.5
 
     def validate(self) -> None:
         """Range checks; raises ConfigError naming the key."""
@@ -150,9 +173,14 @@ class SlaveConfig:
             f"must exceed delta_l = {self.delta_l!r} (hysteresis), got {self.delta_h!r}",
         )
         require(self.c_alpha > 0.0, "c_alpha", f"must be > 0 (4.9), got {self.c_alpha!r}")
-        for key in ("kappa1", "kappa2", "kappa_limit"):
+        for key in ("kappa1", "kappa2", "kappa_limit", "release_anticipation", "pa_gain", "pa_speed"):
             v = getattr(self, key)
             require(v >= 0.0, key, f"must be >= 0, got {v!r}")
+        require(
+            self.pa_target_ratio > 0.0,
+            "pa_target_ratio",
+            f"must be > 0 (a multiple of delta_h), got {self.pa_target_ratio!r}",
+        )
         require(self.epsilon > 0.0, "epsilon", f"must be > 0 rad (4.2), got {self.epsilon!r}")
         require(self.delta < 0.0, "delta", f"must be < 0 rad/s (4.3), got {self.delta!r}")
         require(0.0 < self.rank_eps < 1.0, "rank_eps", f"must be in (0, 1), got {self.rank_eps!r}")
@@ -206,4 +234,8 @@ class SlaveConfig:
         p[P_SING_ANGLE] = self.thesis_singular_angle
         p[P_SING_SPEED] = self.thesis_singular_speed
         p[P_LIMIT_ACC] = 1.0 if self.limit_acceleration else 0.0
+        p[P_ANTICIPATION] = self.release_anticipation
+        p[P_PA_GAIN] = self.pa_gain
+        p[P_PA_TARGET] = self.pa_target_ratio * self.delta_h
+        p[P_PA_SPEED] = self.pa_speed
         return p

@@ -52,6 +52,46 @@ def activation(d, eps):  # type: ignore[no-untyped-def]
 
 
 @njit(cache=True)
+def braking_forecast(pa, gPa, u_prev, amax, factor):  # type: ignore[no-untyped-def]
+    """P_a the arm reaches if it brakes now: ``pa + factor (T / 2) gPa . qa_dot``.
+
+    ``qa_dot`` is the arm part of the previous command ``u_prev`` (9,); the acceleration
+    step (:func:`limits.acceleration_step`) moves all entries by one factor, so the arm
+    stops in ``T = max_k |qa_k_dot| / amax_k`` with its rates falling linearly and covers
+    ``qa_dot T / 2``; the first-order change of P_a over that is ``gPa . qa_dot T / 2``.
+    Returns ``pa`` when the forecast is higher (an arm regaining P_a brakes at no cost).
+    """
+    T = 0.0
+    rate = 0.0
+    for k in range(N_ARM):
+        v = u_prev[2 + k]
+        T = max(T, abs(v) / amax[2 + k])
+        rate += gPa[k] * v
+    return min(pa, pa + factor * 0.5 * T * rate)
+
+
+@njit(cache=True)
+def rule_measure(pa, gPa, q, u_prev, q_lo, q_hi, amax, p):  # type: ignore[no-untyped-def]
+    """What the base rule of the smooth method compares with delta_l / delta_h.
+
+    ``P_rule = P_fc (1 - max_k a_k)``: ``P_fc`` is :func:`braking_forecast` with the
+    acceleration limits on (else P_a), and ``a_k`` the limit activation of arm joint k.
+    P_a (4.8) rises as the elbow folds, so a folded arm with its elbow at a limit would
+    keep the base fixed while it cannot follow the twist; the factor releases the base
+    as a joint goes into its limit zone (the penalised manipulability of Tsai 1986).
+    """
+    pf = pa
+    if p[C.P_LIMIT_ACC] > 0.0:
+        pf = braking_forecast(pa, gPa, u_prev, amax, p[C.P_ANTICIPATION])
+    eps = p[C.P_EPSILON]
+    amx = 0.0
+    for k in range(N_ARM):
+        qk = q[3 + k]
+        amx = max(amx, activation(min(q_hi[k] - qk, qk - q_lo[k]), eps))
+    return pf * (1.0 - amx)
+
+
+@njit(cache=True)
 def smooth_solve(
     q,
     xi,
@@ -98,7 +138,16 @@ def smooth_solve(
         ds = sv_gradient(J, Ub, sb, Vtb, colq_bar)
         r, gr = ratio_and_gradient(sb, ds)
         pref = p[C.P_PA_REF]
-        gP = c * pref * gr + (1.0 - c) * gPa
+        # Above the P_a task's target the ascent of P_a fades out and is gone at delta_h:
+        # while the command keeps stretching the arm, P_a settles between the thresholds
+        # and the base keeps moving (Fig. 7.5), instead of the posture term fixing the
+        # base and the next stretch releasing it again, each switch a transient.
+        tgt = p[C.P_PA_TARGET]
+        top = p[C.P_DELTA_H]
+        fade = 1.0
+        if top > tgt:
+            fade = min(max((top - diag[D.D_P]) / (top - tgt), 0.0), 1.0)
+        gP = c * pref * gr + (1.0 - c) * fade * gPa
         P = c * pref * r + (1.0 - c) * P
     else:
         gP = gPa
@@ -152,6 +201,14 @@ def smooth_solve(
     z = np.empty(n)
     y = np.empty(n)
     zero = np.zeros(n)
+    # P_a task (base moving only): a rate of P_a of at least r_pa, second to the
+    # end-effector task, along the projection of the gradient into the task's null space
+    g = np.zeros(n)
+    Jg = np.empty(6)
+    Ng = np.empty(n)
+    pa = diag[D.D_P]  # P_a (4.8), set by the caller
+    r_pa = p[C.P_PA_GAIN] * (p[C.P_PA_TARGET] - pa) if moving else 0.0
+    pa_task = 0.0
     nsat = 0
     lam2 = 0.0
     smin = 0.0
@@ -188,13 +245,41 @@ def smooth_solve(
         smin = s[s.shape[0] - 1]
         lam2 = damping_squared(smin, p[C.P_SIGMA0], p[C.P_LAMBDA_MAX])
         rank = solve_with_null(U, s, Vt, xr, zero, lam2, p[C.P_RANK_EPS], y)
+        for i in range(n):
+            u[i] = usat[i] if sat[i] else A[i] * y[i] + z[i]
+        pa_task = 0.0
+        if r_pa > 0.0:
+            rate = 0.0  # dP_a/dt of this u, saturated joints included
+            for k in range(N_ARM):
+                g[2 + k] = 0.0 if sat[2 + k] else gPa[k]
+                rate += gPa[k] * u[2 + k]
+            if rate < r_pa:
+                # N g = g - A Jw# (Jbar g): the part of the gradient the task does not see
+                for r in range(6):
+                    acc = 0.0
+                    for i in range(n):
+                        acc += Jb[r, i] * g[i]
+                    Jg[r] = acc
+                solve_with_null(U, s, Vt, Jg, zero, lam2, p[C.P_RANK_EPS], y)
+                gNg = 0.0
+                big = 0.0
+                for i in range(n):
+                    Ng[i] = 0.0 if sat[i] else g[i] - A[i] * y[i]
+                    gNg += g[i] * Ng[i]
+                    if i >= 2:
+                        big = max(big, abs(Ng[i]))
+                if gNg > 1e-12:
+                    beta = (r_pa - rate) / gNg
+                    if beta * big > p[C.P_PA_SPEED]:
+                        beta = p[C.P_PA_SPEED] / big
+                    for i in range(n):
+                        u[i] += beta * Ng[i]
+                    pa_task = beta * gNg
         worst = -1
         worst_v = _VIOLATION_TOL
         for i in range(n):
             if sat[i]:
-                u[i] = usat[i]
                 continue
-            u[i] = A[i] * y[i] + z[i]
             if i >= 2:
                 v = max(u[i] - hi[i], lo[i] - u[i])
                 if v > worst_v:
@@ -212,4 +297,5 @@ def smooth_solve(
     diag[D.D_SIGMA_MIN] = smin
     diag[D.D_DAMPING] = np.sqrt(lam2)
     diag[D.D_RANK] = rank
+    diag[D.D_PA_TASK] = pa_task
     return P
