@@ -45,12 +45,13 @@ def test_random_walk_never_passes_a_limit(method: str, seed: int) -> None:
     assert touched.sum() >= 2  # the walk really went to the limits
 
 
-def stretch_and_roll(method: str, T: float = 20.0, dt: float = 0.01, **kw):  # type: ignore[no-untyped-def]
+def stretch_and_roll(method: str, T: float = 20.0, dt: float = 0.01, reverse_at: float = np.inf, **kw):  # type: ignore[no-untyped-def]  # noqa: E501
     """Forward 0.1 m/s (world x) and roll 0.2 rad/s about the joint-7 axis.
 
     The forward motion stretches the arm until the base must move; the roll drives the
     flange joint qa7 into its limit zone after about 15 s, where the others must take
-    over: the limit task's behaviour at the zone boundary shows.
+    over: the limit task's behaviour at the zone boundary shows. From ``reverse_at`` [s]
+    on the end effector moves back at 0.1 m/s, which folds the arm again.
     """
     ctrl = SlaveController(SlaveConfig(ee_frame="flange", method=method, **kw))
     q = MM.q_home.copy()
@@ -65,10 +66,11 @@ def stretch_and_roll(method: str, T: float = 20.0, dt: float = 0.01, **kw):  # t
         "ref": [],
     }
     ref = MM.fk(q)[:3, 3].copy()
-    for _ in range(int(T / dt)):
+    for k in range(int(T / dt)):
         F = MM.frames(q)
         R, axis = F[-1][:3, :3], F[-2][:3, 2]
-        tw = np.r_[R.T @ np.array([0.1, 0.0, 0.0]), R.T @ (0.2 * axis)]
+        v = np.array([0.1 if k * dt < reverse_at else -0.1, 0.0, 0.0])
+        tw = np.r_[R.T @ v, R.T @ (0.2 * axis)]
         cmd = ctrl.step(q, tw, dt)
         log["pa"].append(cmd.manipulability)
         log["moving"].append(cmd.base_moving)
@@ -77,7 +79,7 @@ def stretch_and_roll(method: str, T: float = 20.0, dt: float = 0.01, **kw):  # t
         log["switched"].append(cmd.diagnostics["switched"])
         log["pa_rule"].append(cmd.diagnostics["pa_rule"])
         q, _ = integrate(q, cmd.u, dt)
-        ref = ref + np.array([0.1, 0.0, 0.0]) * dt
+        ref = ref + v * dt
         log["ee"].append(MM.fk(q)[:3, 3])
         log["ref"].append(ref.copy())
     return ctrl.config, {k: np.array(v, dtype=object if k == "active" else float) for k, v in log.items()}
@@ -126,8 +128,10 @@ def test_manipulability_recovers_with_acceleration_limits(method: str) -> None:
 @pytest.mark.parametrize("method", METHODS)
 def test_base_rule_switches_exactly_at_the_thresholds(method: str) -> None:
     """The rule of 6.3.2 on the P_a it was given: P_a itself (thesis), or the smooth
-    method's forecast, which is never above P_a (it only releases the base earlier)."""
-    cfg, log = stretch_and_roll(method, T=12.0)
+    method's forecast, which is never above P_a (it only releases the base earlier).
+    The reach reverses at 6 s: the smooth method keeps its base moving while the arm is
+    stretched, and the folding arm fixes it again."""
+    cfg, log = stretch_and_roll(method, T=12.0, reverse_at=6.0)
     moving = log["moving"].astype(bool)
     if method == "thesis":
         np.testing.assert_array_equal(log["pa_rule"], log["pa"])

@@ -121,18 +121,24 @@ class SlaveConfig:
         allow_base_motion: False keeps the base fixed whatever P_a does: the "fixed
             robot base" of thesis cases 1-3 (section 7.3.1).
         release_anticipation: Smooth method, with ``limit_acceleration``: the base rule
-            sees ``min(P_a, P_a + release_anticipation * (T / 2) dP_a/dt)``, the P_a the
-            arm would reach if it braked now, where ``T = max_k |qa_k_dot| / amax_k`` is
-            the time the acceleration step needs to stop the arm and dP_a/dt is the rate
-            of the previous command. The 0.8 rad/s^2 arm limit needs up to a second to
-            stop a stretching elbow, so a release at P_a = delta_l comes too late
-            (docs/slave.md). 1 is the plain braking forecast; 0 gives the literal rule.
+            sees ``min(P_a, P_a + release_anticipation * (T / 2) dP_a/dt)``, where
+            ``T = max_k |qa_k_dot| / amax_k`` is the time the acceleration step needs to
+            stop the arm and dP_a/dt the rate of the previous command: 1 is the P_a at
+            which a braking arm would stop, 0 the literal rule. The 0.8 rad/s^2 arm
+            limit needs up to a second to stop a stretching elbow, so a release at
+            P_a = delta_l comes too late (case 4: P_a fell to 0.27 delta_l). 2, not 1:
+            after the release the arm keeps a share of the twist while the base ramps
+            up, and the operator's twist may still grow; with 1 P_a still dipped to
+            0.86-0.88 delta_l in case 7 (docs/slave.md).
         pa_gain: Smooth method, base moving: the P_a task asks ``dP_a/dt >= pa_gain
-            (pa_target_ratio delta_h - P_a)`` [1/s] in the null space of the
-            end-effector task, so the base takes over the stretch. 2 /s restores P_a
-            from delta_l/2 in about a second (docs/slave.md).
-        pa_target_ratio: Smooth method: target of the P_a task as a multiple of
-            delta_h; above 1 so that P_a crosses delta_h and the base is fixed again.
+            (pa_target_ratio delta_h - P_a)`` [1/s], second to the end-effector task (in
+            its null space), so the base takes over the stretch. 2 /s closes the gap
+            with a 0.5 s time constant, about what the 0.8 rad/s^2 limit allows.
+        pa_target_ratio: Smooth method: target of the P_a task, as a multiple of
+            delta_h. Below 1, so that P_a settles between delta_l and delta_h and the
+            base keeps moving while the command stretches the arm (thesis Fig. 7.5);
+            the ascent of P_a by w1 fades out between the target and delta_h for the
+            same reason. 0.95 puts the target at 1.11 delta_l.
         pa_speed: Smooth method: the largest arm joint rate [rad/s] the P_a task may
             add; a quarter of the 2 rad/s limit leaves the rest to the task.
     """
@@ -158,7 +164,7 @@ class SlaveConfig:
     limit_acceleration: bool = True
     allow_base_motion: bool = True
     weight_rate: float = 0.05
-    release_anticipation: float = 1.0
+    release_anticipation: float = 2.0
     pa_gain: float = 2.0
     pa_target_ratio: float = 0.95
     pa_speed: float = 0.5
