@@ -21,6 +21,14 @@
    (Jbar)``: the whole-body term is the inverse condition number (1 best), not the w5
    of (4.7) (0 best), which (4.10) would drive towards eccentric ellipsoids. w2 is
    (4.11); w3 pushes a joint in the limit zone back out at ``kappa_limit a_i``.
+5. Base rule on a forecast (:func:`rule_measure`): the rule of 6.3.2 compares the P_a
+   at which the arm would stop if it braked now (the acceleration limits take up to a
+   second), lowered as a joint enters its limit zone, so the base is released in time.
+6. P_a task while the base moves: ``dP_a/dt >= pa_gain (target - P_a)``, second to the
+   end-effector task, along the P_a gradient projected into its null space.
+7. While the base moves, w1's ascent of P_a fades out between the target and delta_h,
+   so the posture terms alone do not fix the base while the command stretches the arm.
+docs/slave.md (``method="smooth"``, issue #11) has the reasoning and the figures.
 
 A zero twist gives u = 0 (no posture motion while the operator is not commanding),
 except for a joint beyond a limit, which the bounds move back in.
