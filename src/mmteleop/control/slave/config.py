@@ -47,8 +47,12 @@ _DELTA_L = THESIS_THRESHOLD_RATIO * _DELTA_H  # 0.0156
     P_LIMIT_ACC,
     P_WEIGHT_RATE,
     P_THESIS_STRICT,
+    P_ANTICIPATION,
+    P_PA_GAIN,
+    P_PA_TARGET,
+    P_PA_SPEED,
     N_PARAMS,
-) = range(20)
+) = range(24)
 
 
 @dataclass(frozen=True)
@@ -124,6 +128,27 @@ class SlaveConfig:
             limit zone; ``"printed"``: (4.4) exactly as printed, where ``Nl`` only
             zeroes the active entries of the unconstrained solution and the
             end-effector then misses its twist (docs/slave.md shows both in cases 4-6).
+        release_anticipation: Smooth method, with ``limit_acceleration``: the base rule
+            sees ``min(P_a, P_a + release_anticipation * (T / 2) dP_a/dt)``, where
+            ``T = max_k |qa_k_dot| / amax_k`` is the time the acceleration step needs to
+            stop the arm and dP_a/dt the rate of the previous command: 1 is the P_a at
+            which a braking arm would stop, 0 the literal rule. The 0.8 rad/s^2 arm
+            limit needs up to a second to stop a stretching elbow, so a release at
+            P_a = delta_l comes too late (case 4: P_a fell to 0.27 delta_l). 2, not 1:
+            after the release the arm keeps a share of the twist while the base ramps
+            up, and the operator's twist may still grow; with 1 P_a still dipped to
+            0.86-0.88 delta_l in case 7 (docs/slave.md).
+        pa_gain: Smooth method, base moving: the P_a task asks ``dP_a/dt >= pa_gain
+            (pa_target_ratio delta_h - P_a)`` [1/s], second to the end-effector task (in
+            its null space), so the base takes over the stretch. 2 /s closes the gap
+            with a 0.5 s time constant, about what the 0.8 rad/s^2 limit allows.
+        pa_target_ratio: Smooth method: target of the P_a task, as a multiple of
+            delta_h. Below 1, so that P_a settles between delta_l and delta_h and the
+            base keeps moving while the command stretches the arm (thesis Fig. 7.5);
+            the ascent of P_a by w1 fades out between the target and delta_h for the
+            same reason. 0.95 puts the target at 1.11 delta_l.
+        pa_speed: Smooth method: the largest arm joint rate [rad/s] the P_a task may
+            add; a quarter of the 2 rad/s limit leaves the rest to the task.
     """
 
     method: Literal["smooth", "thesis"] = "smooth"
@@ -148,6 +173,10 @@ class SlaveConfig:
     allow_base_motion: bool = True
     weight_rate: float = 0.05
     thesis_hierarchy: Literal["strict", "printed"] = "strict"
+    release_anticipation: float = 2.0
+    pa_gain: float = 2.0
+    pa_target_ratio: float = 0.95
+    pa_speed: float = 0.5
 
     def validate(self) -> None:
         """Range checks; raises ConfigError naming the key."""
@@ -164,9 +193,14 @@ class SlaveConfig:
             f"must exceed delta_l = {self.delta_l!r} (hysteresis), got {self.delta_h!r}",
         )
         require(self.c_alpha > 0.0, "c_alpha", f"must be > 0 (4.9), got {self.c_alpha!r}")
-        for key in ("kappa1", "kappa2", "kappa_limit"):
+        for key in ("kappa1", "kappa2", "kappa_limit", "release_anticipation", "pa_gain", "pa_speed"):
             v = getattr(self, key)
             require(v >= 0.0, key, f"must be >= 0, got {v!r}")
+        require(
+            self.pa_target_ratio > 0.0,
+            "pa_target_ratio",
+            f"must be > 0 (a multiple of delta_h), got {self.pa_target_ratio!r}",
+        )
         require(self.epsilon > 0.0, "epsilon", f"must be > 0 rad (4.2), got {self.epsilon!r}")
         require(self.delta < 0.0, "delta", f"must be < 0 rad/s (4.3), got {self.delta!r}")
         require(0.0 < self.rank_eps < 1.0, "rank_eps", f"must be in (0, 1), got {self.rank_eps!r}")
@@ -221,4 +255,8 @@ class SlaveConfig:
         p[P_SING_SPEED] = self.thesis_singular_speed
         p[P_LIMIT_ACC] = 1.0 if self.limit_acceleration else 0.0
         p[P_THESIS_STRICT] = 1.0 if self.thesis_hierarchy == "strict" else 0.0
+        p[P_ANTICIPATION] = self.release_anticipation
+        p[P_PA_GAIN] = self.pa_gain
+        p[P_PA_TARGET] = self.pa_target_ratio * self.delta_h
+        p[P_PA_SPEED] = self.pa_speed
         return p
