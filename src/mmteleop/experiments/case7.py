@@ -12,7 +12,9 @@ has the rule and the measured figures.
   ``completion_time`` is None and ``status`` says why;
 - final distance: end-effector to target at the end of the run [m];
 - path length ratio: horizontal end-effector path length until completion over the
-  straight horizontal distance from the start to the target (1 is a straight line);
+  straight horizontal distance from the start to where the end-effector was then (1 is
+  a straight line, never less: the end point, not the target, which a completion may
+  stop short of by up to the stop tolerance);
 - re-clutches: clutch releases before the operator's done (each a pen re-reference).
 """
 
@@ -110,7 +112,7 @@ def task_metrics(
     end = t <= (done_time if done_time is not None else t[-1])
     xy = p[end, :2]
     path = float(np.sum(np.linalg.norm(np.diff(xy, axis=0), axis=1)))
-    straight = float(np.linalg.norm(target[:2] - p[0, :2]))
+    straight = float(np.linalg.norm(xy[-1] - xy[0])) if len(xy) else 0.0
     clutch = np.nan_to_num(np.asarray(data["clutch"], dtype=float).reshape(-1))
     releases = np.nonzero((clutch[:-1] > 0.5) & (clutch[1:] < 0.5))[0] + 1
     if done_time is not None:
