@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test bench lint clean
+.PHONY: demo test bench lint mutation clean
 
 $(STAMP): pyproject.toml setup.py src/mmteleop/channel/_wire.c
 	$(PYTHON) -m venv $(VENV)
@@ -21,6 +21,10 @@ test: $(STAMP)
 bench: $(STAMP)
 	-$(BIN)/python -m pip install --quiet -e '.[bench]'
 	for b in benchmarks/bench_*.py; do $(BIN)/python $$b || exit 1; done
+
+# Planted-bug check of the safety and result modules (tests/mutation/); not part of test.
+mutation: $(STAMP)
+	$(BIN)/python tests/mutation/planted.py
 
 lint: $(STAMP)
 	$(BIN)/ruff check src tests benchmarks
