@@ -71,18 +71,27 @@ def test_the_controller_keeps_the_joint_limits_on_a_plant_that_does_not(run: str
     assert float(np.minimum(HI - qa, qa - LO).min()) < 0.15
 
 
-def literal_rule_violations(moving: np.ndarray, pa: np.ndarray, twist: np.ndarray,
-                            delta_l: float, delta_h: float) -> list[str]:  # fmt: skip
+def literal_rule_violations(moving: np.ndarray, pa: np.ndarray, twist: np.ndarray, delta_l: float,
+                            delta_h: float, anticipates: bool = False) -> list[str]:  # fmt: skip
     """Rows where the recorded base state breaks the literal rule of section 6.3.2.
 
     The rule is evaluated on every slave period with a command (a nonzero twist); a
     period without one may keep the previous state or apply the rule.
+
+    ``anticipates``: the smooth method applies the rule to a forecast of P_a (where a
+    braking arm would leave it, lowered near a joint limit: docs/slave.md), which is
+    never above P_a. What P_a alone then still decides: the base is fixed again only
+    with P_a above delta_h (the forecast above delta_h needs P_a above it), and it
+    never stays fixed under a command with P_a below delta_l. A release may come early
+    and the base may stay released above delta_h while the forecast says so.
     """
     bad = []
     prev = False  # a run starts with the base fixed
     for i in range(len(moving)):
         m = bool(moving[i])
         rule = (not pa[i] > delta_h) if prev else bool(pa[i] < delta_l)
+        if anticipates and m and not rule:
+            rule = m  # released early, or kept released, on the forecast
         commanded = bool(np.any(twist[i] != 0.0))
         if (commanded and m != rule) or (not commanded and m not in (prev, rule)):
             bad.append(f"row {i}: was {prev}, P_a = {pa[i]:.6f}, recorded {m}, rule {rule}")
@@ -98,7 +107,8 @@ def test_base_switches_exactly_where_the_literal_rule_says(case: str, method: st
     moving = d["base_moving"].astype(bool)
     pa = d["manipulability"]
     assert np.all(np.isfinite(pa))
-    bad = literal_rule_violations(moving, pa, d["twist_slave"], c.delta_l, c.delta_h)
+    early = method == "smooth" and c.release_anticipation > 0
+    bad = literal_rule_violations(moving, pa, d["twist_slave"], c.delta_l, c.delta_h, early)
     assert not bad, f"{len(bad)} rows, first: {bad[:3]}"
     # the rule was exercised both ways, and the hysteresis band while moving
     assert np.any(~moving[:-1] & moving[1:]), "the base never started"
@@ -114,6 +124,13 @@ def test_literal_rule_oracle_flags_a_rule_without_hysteresis() -> None:
     assert not literal_rule_violations(ok, pa, tw, 0.15, 0.3)
     no_hysteresis = np.array([0, 0, 1, 0, 0])
     assert literal_rule_violations(no_hysteresis, pa, tw, 0.15, 0.3)
+    # an anticipating rule may release early, but never drops out in the band nor stays
+    # fixed below delta_l
+    early = np.array([0, 1, 1, 1, 0])
+    assert literal_rule_violations(early, pa, tw, 0.15, 0.3)
+    assert not literal_rule_violations(early, pa, tw, 0.15, 0.3, anticipates=True)
+    assert literal_rule_violations(no_hysteresis, pa, tw, 0.15, 0.3, anticipates=True)
+    assert literal_rule_violations(np.array([0, 0, 0, 1, 0]), pa, tw, 0.15, 0.3, anticipates=True)
 
 
 def _rot(quat_wxyz: np.ndarray) -> np.ndarray:
