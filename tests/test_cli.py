@@ -59,3 +59,18 @@ def test_bad_model_file_is_a_one_line_error(tmp_path):
         r.stderr.strip()
         == "mmteleop: error: robot model field 'dh': is missing; expected an array of [[dh]] tables"
     )
+
+
+def test_demo_runs_the_experiments_command_with_its_own_defaults(tmp_path):
+    from mmteleop.cli import build_parser
+    from mmteleop.cli.demo_cmd import demo_arguments
+
+    parser = build_parser()
+    ns = demo_arguments(parser, tmp_path / "d")
+    reference = parser.parse_args(["experiments"])
+    # every option experiments knows, with its default; only the folder differs
+    assert set(vars(ns)) == set(vars(reference))
+    assert {k: v for k, v in vars(ns).items() if k != "out"} == {
+        k: v for k, v in vars(reference).items() if k != "out"
+    }
+    assert ns.out == tmp_path / "d" and ns.methods is None and ns.plant == "mujoco"

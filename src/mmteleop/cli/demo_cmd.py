@@ -20,6 +20,15 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
-    """The experiment suite with its defaults."""
-    ns = argparse.Namespace(cases=None, out=args.out, plant="mujoco", workers=None, overrides=[])
-    return cmd_experiments(ns)
+    """The experiment suite with its defaults: ``experiments --out OUT``.
+
+    Parsed by the experiments command's own parser, so the two cannot disagree.
+    """
+    from mmteleop.cli import build_parser
+
+    return cmd_experiments(demo_arguments(build_parser(), args.out))
+
+
+def demo_arguments(parser: argparse.ArgumentParser, out: Path) -> argparse.Namespace:
+    """What ``demo`` runs: ``experiments`` with every default and ``--out out``."""
+    return parser.parse_args(["experiments", "--out", str(out)])
