@@ -192,6 +192,29 @@ def server():
 
 
 @needs_viser
+def test_device_clutch_holds_until_a_click_or_the_holders_disconnect(server):
+    """By default silence does not release: a stalled page (or server) keeps the clutch."""
+    from mmteleop.devices.web import WebDevice
+
+    clock = FakeClock()
+    dev = WebDevice(server, anchor=(0.8, 0.0, 0.5), clock=clock)
+    assert dev.hold_timeout is None and not dev.read(0.0).clutch
+    dev.clutch_pulse(client_id=7)
+    clock.t += 600.0  # ten minutes without a hold message
+    assert dev.read(1.0).clutch and dev.clutch_held
+    dev.client_disconnected(8)  # another page went away: not the holder
+    assert dev.clutch_held
+    dev.client_disconnected(7)
+    assert not dev.clutch_held and dev.last_release == "disconnect"
+    dev.clutch_pulse(client_id=8)
+    dev.clutch_release()  # the click of letting go
+    dev.clutch_release()  # a second click (the page's lost-capture one): nothing more
+    assert not dev.read(2.0).clutch
+    assert dev.releases == {"click": 1, "disconnect": 1, "timeout": 0}
+    dev.close()
+
+
+@needs_viser
 def test_device_clutch_holds_for_the_timeout_and_interpolates(server):
     from mmteleop.devices.web import WebDevice
 
@@ -205,10 +228,12 @@ def test_device_clutch_holds_for_the_timeout_and_interpolates(server):
     assert dev.read(0.2).clutch
     clock.t += 0.06
     assert not dev.read(0.26).clutch  # 0.26 s since the last hold message
+    assert dev.releases["timeout"] == 1 and dev.last_release == "timeout"
     dev.clutch_pulse()
     assert dev.clutch_held
     dev.clutch_release()  # the click of letting go: released at once
     assert not dev.clutch_held and not dev.read(0.3).clutch
+    assert dev.releases == {"click": 1, "disconnect": 0, "timeout": 1}
     dev.handle_moved((0.8, 0.0, 0.7), (1, 0, 0, 0))  # +0.2 m up = +0.04 m joystick y
     clock.t += 0.025
     np.testing.assert_allclose(dev.read(0).position - P_REST, [0, 0.02, 0], atol=1e-12)
@@ -235,6 +260,10 @@ def test_device_refuses_bad_construction(server):
         WebDevice(server, anchor=(0, 0))
     with pytest.raises(InvalidInputError, match="argument 'scale'"):
         WebDevice(server, scale=-1.0)
+    with pytest.raises(InvalidInputError, match="argument 'hold_timeout'"):
+        WebDevice(server, hold_timeout=0.0)
+    with pytest.raises(InvalidInputError, match="argument 'smoothing'"):
+        WebDevice(server, smoothing=float("nan"))
 
 
 @needs_viser
@@ -354,11 +383,20 @@ def test_browser_master_end_to_end():
     )
     demo = LiveDemo(cfg, port=free_port())
     dev, view = demo.device, demo.view
-    # Chromium renders WebGL in software here; on a busy 2-core machine one frame can
-    # stall the page's timers (and so the hold messages) for over a second. The release
-    # itself travels as a click and is checked below; only the lost-release timeout is
-    # widened for the test.
-    dev.hold_timeout = 3.0
+    # The test waits on the states it drives, never on time: drag ends seen by the
+    # device (viser's "end" phase, after the device's own handler: both run in order on
+    # viser's event loop), the master's clutch session (the view's samples).
+    drag_ends: list[np.ndarray] = []
+
+    async def on_drag(event):
+        if event.phase == "end":
+            drag_ends.append(np.asarray(event.target.position, float))
+
+    dev.handle.on_update(on_drag)
+
+    def master_clutch():
+        return bool(view.history) and view.history[-1].clutch
+
     anchor = dev.anchor.copy()
     # from the robot's right side, the handle left of centre, clear of the GUI panel
     look_at = anchor + np.array([0.3, 0.0, 0.0])
@@ -385,6 +423,9 @@ def test_browser_master_end_to_end():
             while not dev.server.get_clients() and time.time() < deadline:
                 time.sleep(0.05)
             time.sleep(1.0)  # first frames drawn
+            # the loop steps and the feedback arrives (its first step compiles the
+            # kernels when the numba cache is cold: 40 s on a loaded 2-core machine)
+            assert _wait(lambda: dev.last_feedback is not None, 300.0), "the loop never ran"
             print(f"[e2e] page up t={time.monotonic() - T0:.1f}s")
             # the 3D canvas (the largest one), read without Playwright's actionability waits
             box = page.evaluate("""() => { let best = null;
@@ -401,18 +442,21 @@ def test_browser_master_end_to_end():
             # clutch by keyboard (held), then drag the x arrow of the handle back 0.1 m
             page.mouse.move(W * 0.2, H * 0.9)
             page.keyboard.down("c")
-            assert _wait(lambda: dev.clutch_held), "key C did not hold the clutch"
+            assert _wait(lambda: dev.clutch_held, 30.0), "key C did not hold the clutch"
+            assert _wait(master_clutch, 30.0), "the master's clutch session did not start"
             grab = 0.27  # along the arrow of a 0.3 m handle: clear of the rotation rings
             back = np.array([-0.1, 0.0, 0.0])
             start = anchor + [grab, 0, 0]
             _drag(page, px(start), px(start + back))
-            time.sleep(0.15)
+            assert _wait(lambda: len(drag_ends) == 1, 30.0), "the first drag did not end"
             print(f"[e2e] first drag done t={time.monotonic() - T0:.1f}s")
             moved_back = dev.handle_position - anchor
+            np.testing.assert_allclose(moved_back, drag_ends[0] - anchor)
             # then the z arrow up 0.15 m
             up = np.array([0.0, 0.0, 0.15])
             start = dev.handle_position + [0, 0, grab]
             _drag(page, px(start), px(start + up), shot=ARTIFACTS / "web_drag.png")
+            assert _wait(lambda: len(drag_ends) == 2, 30.0), "the second drag did not end"
             print(f"[e2e] second drag done t={time.monotonic() - T0:.1f}s")
             # k3 = 2 through 0.2 s of delay settles in ~2.5 s; wait for it (a slow machine
             # may run the loop behind the wall clock)
@@ -423,24 +467,26 @@ def test_browser_master_end_to_end():
                 h = view.history[-1]
                 return demo.session.tick * dt > t_drag + 2.5 and h.t > t_drag + 2.5 and h.error_norm < 0.003
 
-            settled = _wait(settled_now, 20.0)
+            settled = _wait(settled_now, 60.0)
             print(f"[e2e] settled={settled} after drags, t={time.monotonic() - T0:.1f}s")
             page.screenshot(path=str(ARTIFACTS / "web_settled.png"))
             handle_delta = dev.handle_position - anchor
+            no_release = {"click": 0, "disconnect": 0, "timeout": 0}
+            key_held_to_the_end = master_clutch() and dev.releases == no_release
             page.keyboard.up("c")
-            t_up = time.monotonic()
-            assert _wait(lambda: not dev.clutch_held), "releasing key C did not release it"
-            key_release_s = time.monotonic() - t_up
+            assert _wait(lambda: not dev.clutch_held, 30.0), "releasing key C did not release it"
+            key_release = dev.last_release
             # the GUI button held by the pointer
             b = page.evaluate(f"""() => {{ const r = document.getElementById('{button_id}')
                 .getBoundingClientRect(); return {{x: r.x, y: r.y, width: r.width,
                 height: r.height}}; }}""")
             page.mouse.move(b["x"] + b["width"] / 2, b["y"] + b["height"] / 2)
             page.mouse.down()
-            button_held = _wait(lambda: dev.clutch_held)
-            time.sleep(0.3)
+            # held until the master's clutch session runs again (so it is recorded)
+            button_held = _wait(lambda: dev.clutch_held and master_clutch(), 30.0)
             page.mouse.up()
-            button_released = _wait(lambda: not dev.clutch_held, 0.4)
+            button_released = _wait(lambda: not dev.clutch_held, 30.0)
+            releases = dict(dev.releases)
             # the Reset button rebuilds the session and puts the handle home
             run_session = demo.session
             reset_id = dev.reset_button._impl.uuid
@@ -472,8 +518,10 @@ def test_browser_master_end_to_end():
     assert any(u.startswith("ws://") for u in requests), "no websocket seen"
     assert all(u.startswith(local) for u in requests), requests
     assert button_held and button_released, "the GUI clutch button did not hold / release"
-    # the release travels as a click, not the hold timeout
-    assert key_release_s < 0.4, key_release_s
+    # the key's clutch lasted from its press to its release (no release before), and
+    # both releases travelled as the button's click
+    assert settled and key_held_to_the_end, dev.releases
+    assert key_release == "click" and releases == {"click": 2, "disconnect": 0, "timeout": 0}, releases
     # the pointer path moved the handle as projected (within 15 % of each leg)
     np.testing.assert_allclose(moved_back, back, atol=0.15 * 0.1)
     np.testing.assert_allclose(handle_delta, up + back, atol=0.15 * 0.15)
@@ -483,7 +531,7 @@ def test_browser_master_end_to_end():
     # one press by the key and one by the button (the robot is settled by then, so the
     # latter adds no motion); more would mean the clutch flickered
     edges = data["t"][np.nonzero(np.diff(np.r_[0.0, data["clutch"] > 0.5]) != 0)[0]]
-    assert presses <= 2, f"clutch engaged {presses} times; changes at t = {edges} s"
+    assert presses == 2, f"clutch engaged {presses} times; changes at t = {edges} s"
     falls = np.nonzero(np.diff((data["clutch"] > 0.5).astype(int)) < 0)[0]
     on = on[on <= falls[0]]  # the key's clutch session
     assert on.size > 100
@@ -500,11 +548,16 @@ def test_browser_master_end_to_end():
         expected,
     )
     assert ee_delta @ expected / (np.linalg.norm(ee_delta) * np.linalg.norm(expected)) > 0.98
-    # the force arrow was shown while the error was large, hidden once settled
+    # the error became large: each handle message moves the pen by at least one of the
+    # mouse's 6 steps (25 mm on the second leg), and the 0.2 s delay keeps the robot's
+    # answer out of the error meanwhile (judged on the log, whatever the drag's speed)
+    err = np.linalg.norm(data["error"][on], axis=1)
+    assert err.max() > 0.02, err.max()
+    # the force arrow was shown during the drags and on every sample with a large error,
+    # hidden once settled
     hist = list(view.history)
-    large = [h for h in hist if h.clutch and h.error_norm > 0.03]
-    assert len(large) >= 5, "the error never became large"
-    assert all(h.force_visible for h in large)
+    assert any(h.force_visible for h in hist if h.clutch), "the arrow never showed"
+    assert all(h.force_visible for h in hist if h.clutch and h.error_norm > 0.03)
     settled = [h for h in hist if h.clutch][-5:]
     assert all(h.error_norm < 0.01 and not h.force_visible for h in settled)
     assert (ARTIFACTS / "web_drag.png").stat().st_size > 10_000

@@ -26,10 +26,21 @@ the pen rotation ``R_pen = A^T R_h A R_rest``: the same turn, seen in the joysti
 
 Clutch (bit 0): held while the page's clutch button is held or the keyboard key (``C``)
 is down. Viser's hold button sends a message every ``1 / HOLD_HZ`` s while pressed and a
-click when let go: the click releases the clutch at once, and without it (the page closed,
-the pointer lost) the clutch releases ``hold_timeout`` after the last hold message. The
-key is wired in the page by a small script that presses, releases and clicks the same
-button (pointer events), so both inputs take one path.
+click when let go. The first hold message holds the clutch; it stays held until one of
+(:attr:`WebDevice.releases` counts each by its reason):
+
+- ``"click"``: the button's click, sent when it is let go, and also (by the page's small
+  script) when the browser cancels the pointer or takes its capture away, the ways a
+  hold can end in the page without a click of its own;
+- ``"disconnect"``: the page that held it closed its websocket (tab closed, browser gone);
+- ``"timeout"``: only with ``hold_timeout`` set, that long without a hold message.
+
+The clutch does not release by itself while the page that holds it is connected: the
+hold messages' arrival times measure the busiest part of the machine, not the operator
+(on a busy 2-core machine, with the 1 kHz loop running in the same process, gaps of
+1.4 s were measured between messages sent every 50 ms), and every false release restarts
+the clutch session. The key is wired in the page by the same script, which presses,
+releases and clicks the button (pointer events), so both inputs take one path.
 
 Messages arrive from the browser at about 20 Hz (viser throttles drags to 50 ms). Each
 new handle position is reached by linear interpolation over ``smoothing`` seconds of
@@ -61,12 +72,8 @@ FRAMES: tuple[Frame, ...] = ("ee", "base", "world")
 
 #: Rate [Hz] at which the page repeats the clutch button's hold message.
 HOLD_HZ = 20.0
-#: Default time [s] without a hold message after which the clutch counts as released
-#: when no release (click) arrived, i.e. only when the page went away: 20 hold periods,
-#: because a browser rendering WebGL in software on a busy machine delays its timers
-#: (measured: gaps of 0.41 s idle, over 0.5 s under load); a shorter timeout flickers the
-#: clutch, and every flicker restarts the clutch session.
-HOLD_TIMEOUT = 1.0
+#: Why a held clutch was released (the keys of :attr:`WebDevice.releases`).
+RELEASE_REASONS = ("click", "disconnect", "timeout")
 #: Default interpolation time [s] towards each new handle pose (one drag message period).
 SMOOTHING = 0.05
 #: Keyboard key (``KeyboardEvent.code``) that holds the clutch.
@@ -228,6 +235,10 @@ class WebSettings:
 def _clutch_key_script(button_id: str, key: str) -> str:
     """HTML whose inline handler makes ``key`` press and release the clutch button.
 
+    It also clicks the button when the browser cancels a pointer on it or takes the
+    pointer's capture away from it: viser's button then stops its hold messages without
+    a click, and the click is what releases the clutch.
+
     Viser has no key events; its HTML element sets ``innerHTML``, where a ``<script>``
     does not run but an ``onerror`` handler of an image does. ``data:,`` is not a
     decodable image, so the handler runs without any request leaving the page. The
@@ -246,7 +257,12 @@ def _clutch_key_script(button_id: str, key: str) -> str:
         "function up(){if(!down)return;down=false;var el=b();if(el)el.dispatchEvent("
         "new PointerEvent('pointerup',{bubbles:true,button:0,pointerId:9001}));if(el)el.click();}"
         "document.addEventListener('keyup',function(e){if(e.code===key)up();});"
-        "window.addEventListener('blur',up);})()"
+        "window.addEventListener('blur',up);"
+        # the hold ends in the page without a click (viser stops its hold timer on
+        # these two): click, so the release reaches the device
+        "function lost(e){var el=b();if(el&&el.contains(e.target)&&!down)el.click();}"
+        "document.addEventListener('pointercancel',lost,true);"
+        "document.addEventListener('lostpointercapture',lost,true);})()"
     )
     return f'<img src="data:," alt="" style="display:none" onerror="{html.escape(js)}">'
 
@@ -266,7 +282,10 @@ class WebDevice:
         settings: Initial live settings.
         params: Omni constants (workspace, rest pose, force limit); the packaged Omni by
             default.
-        hold_timeout: Time [s] without a hold message before the clutch releases.
+        hold_timeout: ``None`` (default): a held clutch releases on a click or the
+            holding page's disconnect only; a time [s]: also after that long without a
+            hold message (a deadman for a page that stays connected but goes silent; on
+            a busy machine it releases falsely, see the module docstring).
         smoothing: Interpolation time [s] towards each new handle pose.
         clock: Monotonic wall clock [s] (injectable for tests).
 
@@ -285,7 +304,7 @@ class WebDevice:
         scale: float = 5.0,
         settings: LiveSettings | None = None,
         params: OmniParams | None = None,
-        hold_timeout: float = HOLD_TIMEOUT,
+        hold_timeout: float | None = None,
         smoothing: float = SMOOTHING,
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
@@ -294,12 +313,10 @@ class WebDevice:
             raise InvalidInputError("anchor", "a finite (3,) world position [m]", repr(anchor))
         if not (np.isfinite(scale) and scale > 0):
             raise InvalidInputError("scale", "a finite number > 0 [m of handle per m of pen]", repr(scale))
-        if not (hold_timeout > 0 and smoothing >= 0):
-            raise InvalidInputError(
-                "hold_timeout, smoothing",
-                "hold_timeout > 0 s and smoothing >= 0 s",
-                f"{hold_timeout!r}, {smoothing!r}",
-            )
+        if hold_timeout is not None and not (np.isfinite(hold_timeout) and hold_timeout > 0):
+            raise InvalidInputError("hold_timeout", "None or a time > 0 s", repr(hold_timeout))
+        if not (np.isfinite(smoothing) and smoothing >= 0):
+            raise InvalidInputError("smoothing", "a time >= 0 s", repr(smoothing))
         params = params or load_robot().omni
         self.params = params
         self.max_force = float(params.max_force)
@@ -307,7 +324,7 @@ class WebDevice:
         self.scale = float(scale)
         self.workspace = np.asarray(params.workspace, dtype=float)
         self.p_rest, _ = omni_pose(np.zeros(6), params)
-        self.hold_timeout = float(hold_timeout)
+        self.hold_timeout = None if hold_timeout is None else float(hold_timeout)
         self.smoothing = float(smoothing)
         self.settings = WebSettings(settings)
         self._clock = clock
@@ -319,8 +336,12 @@ class WebDevice:
         self._R = R0
         self._t_from = -np.inf
         self._clipped = False
+        self._clutch_lock = threading.Lock()
         self._last_hold = -np.inf
-        self._released = True
+        self._held = False
+        self._holder: int | None = None  # client id of the page holding the clutch
+        self.releases = dict.fromkeys(RELEASE_REASONS, 0)
+        self.last_release: str | None = None
         self._reset = False
         self.last_force = np.zeros(3)
         self.last_feedback: Any = None
@@ -362,7 +383,13 @@ class WebDevice:
             depth_test=False,
             position=tuple(self.anchor),
         )
-        self.handle.on_update(self._on_handle)
+
+        # async, for the same reason as the clutch below: the drag's last pose must not
+        # be overtaken by an earlier one
+        async def on_handle(event: Any) -> None:
+            self._on_handle(event)
+
+        self.handle.on_update(on_handle)
         s = self.settings.value
         gui = srv.gui
         self.clutch_button = gui.add_button(
@@ -371,14 +398,18 @@ class WebDevice:
 
         # async: run on viser's event loop in arrival order, so a late hold message can
         # never overtake the release (a thread pool could reorder them)
-        async def on_hold(_event: Any) -> None:
-            self.clutch_pulse()
+        async def on_hold(event: Any) -> None:
+            self.clutch_pulse(event.client_id)
 
         async def on_release(_event: Any) -> None:
             self.clutch_release()
 
+        async def on_disconnect(client: Any) -> None:
+            self.client_disconnected(client.client_id)
+
         self.clutch_button.on_hold(on_hold, callback_hz=HOLD_HZ)
         self.clutch_button.on_click(on_release)
+        srv.on_client_disconnect(on_disconnect)
         gui.add_html(_clutch_key_script(self.clutch_button._impl.uuid, CLUTCH_KEY))
         self.frame_dropdown = gui.add_dropdown("Frame", FRAMES, initial_value=s.frame)
         self.delay_slider = gui.add_slider("Delay [s]", *DELAY_RANGE, initial_value=s.delay)
@@ -426,14 +457,38 @@ class WebDevice:
             self._clipped = clipped
             self.handle_position = p.copy()
 
-    def clutch_pulse(self) -> None:
-        """One hold message: the clutch counts as held for :attr:`hold_timeout` from now."""
-        self._last_hold = self._clock()
-        self._released = False
+    def clutch_pulse(self, client_id: int | None = None) -> None:
+        """One hold message (from the page ``client_id``): the clutch is held from now."""
+        with self._clutch_lock:
+            self._last_hold = self._clock()
+            self._held = True
+            self._holder = client_id
 
     def clutch_release(self) -> None:
-        """Release the clutch at once (the button was let go: its click)."""
-        self._released = True
+        """Release the clutch at once (the button's click: let go, or the pointer lost)."""
+        with self._clutch_lock:
+            self._release("click")
+
+    def client_disconnected(self, client_id: int | None) -> None:
+        """Release the clutch if the page ``client_id`` held it (its websocket closed)."""
+        with self._clutch_lock:
+            if self._holder is None or self._holder == client_id:
+                self._release("disconnect")
+
+    def _release(self, reason: str) -> None:
+        """Release a held clutch and count ``reason`` (caller holds ``_clutch_lock``)."""
+        if self._held:
+            self._held = False
+            self._holder = None
+            self.releases[reason] += 1
+            self.last_release = reason
+
+    def _clutch_at(self, now: float) -> bool:
+        """Whether the clutch is held at wall time ``now`` (applies ``hold_timeout``)."""
+        with self._clutch_lock:
+            if self._held and self.hold_timeout is not None and now - self._last_hold >= self.hold_timeout:
+                self._release("timeout")
+            return self._held
 
     def request_reset(self) -> None:
         """Ask the loop for a reset (:meth:`take_reset`) and put the handle home."""
@@ -463,8 +518,8 @@ class WebDevice:
 
     @property
     def clutch_held(self) -> bool:
-        """Whether the clutch is held now (a hold message within :attr:`hold_timeout`)."""
-        return not self._released and self._clock() - self._last_hold < self.hold_timeout
+        """Whether the clutch is held now (see the module docstring for what releases it)."""
+        return self._clutch_at(self._clock())
 
     @property
     def clipped(self) -> bool:
@@ -489,7 +544,7 @@ class WebDevice:
         with self._lock:
             p = self._position_at(now)
             R = self._R
-        held = not self._released and now - self._last_hold < self.hold_timeout
+        held = self._clutch_at(now)
         return DeviceState(t=float(t), position=p, rotation=R, buttons=CLUTCH_BIT if held else 0)
 
     def write_force(self, t: float, force: np.ndarray) -> None:
