@@ -490,15 +490,15 @@ def test_browser_master_end_to_end():
             # the Reset button rebuilds the session and puts the handle home
             run_session = demo.session
             reset_id = dev.reset_button._impl.uuid
-            page.click(f"[id='{reset_id}']", timeout=10_000)
-            reset_done = _wait(lambda: demo.resets == 1, 5.0)
+            page.click(f"[id='{reset_id}']", timeout=60_000)
+            reset_done = _wait(lambda: demo.resets == 1, 60.0)  # a new Session: seconds, loaded
             handle_home = np.allclose(dev.handle_position, anchor)
             # the frame selector: open the dropdown, pick "base"
-            page.click("input[value='world']", timeout=10_000)
-            page.get_by_role("option", name="base").click(timeout=10_000)
+            page.click("input[value='world']", timeout=60_000)
+            page.get_by_role("option", name="base").click(timeout=60_000)
             frame_set = _wait(
                 lambda: dev.settings.value.frame == demo.session.master.config.frame == "base",
-                5.0,
+                60.0,
             )
             browser.close()
     finally:

@@ -491,9 +491,12 @@ class WebDevice:
             return self._held
 
     def request_reset(self) -> None:
-        """Ask the loop for a reset (:meth:`take_reset`) and put the handle home."""
-        self._reset = True
+        """Put the handle home and ask the loop for a reset (:meth:`take_reset`).
+
+        In this order, so that a loop taking the reset finds the handle home already.
+        """
         self.recentre()
+        self._reset = True
 
     @property
     def url(self) -> str:
