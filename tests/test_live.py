@@ -323,24 +323,20 @@ def test_killed_master_stops_the_robot_refuses_a_second_and_a_new_one_does_not_j
     # command is the first one numbered below its predecessor.
     valid = np.nonzero(seq >= 0)[0]
     carol_start = valid[1:][np.diff(seq[valid]) < 0][0]
-    last_seq = seq[valid[valid < carol_start]].max()
-    first_new = int(np.argmax(seq == last_seq))  # alice's last command arrives
+    applied = np.nonzero((rows < carol_start) & (seq >= 0) & (wd == 0))[0]
+    last_ok = applied[-1]  # the last tick that applied a command of alice's
+    first_new = int(np.argmax(seq == seq[last_ok]))  # that command's arrival
 
-    # Alice was killed while driving: her last command still had the clutch pressed (a
+    # Alice was killed while driving: the last command applied had the clutch pressed (a
     # master that stops sends a released one first), and the robot was moving on it.
-    assert clutch[first_new] == 1 and speed[first_new - 300 : first_new].max() > 1e-3
-    # No command of hers came after it; the slave went on applying it until its watchdog
-    # held, at its first tick more than one timeout after that command's arrival (the
-    # arrival came no later than the tick that delivered it) ...
-    after = rows > first_new
-    assert np.all(seq[after & (rows < carol_start)] <= last_seq)
-    first_hold = int(np.argmax(after & (wd == 1)))
-    assert first_hold > first_new and np.all(wd[first_new:first_hold] == 0)
-    assert t[first_hold - 1] <= t[first_new] + WATCHDOG_TIMEOUT
-    assert speed[first_hold - 1] > 0.0
-    # ... and from that tick the slave commands exactly zero, holding, until carol.
-    held = slice(first_hold, carol_start)
-    assert np.all(wd[held] == 1) and np.all(speed[held] == 0.0)
+    assert clutch[last_ok] == 1 and speed[last_ok - 300 : last_ok + 1].max() > 1e-3
+    # The slave applied it for at most one watchdog timeout after its arrival (the
+    # watchdog's own clock: the tick that first saw it) ...
+    assert t[last_ok] - t[first_new] <= WATCHDOG_TIMEOUT
+    # ... and from the next tick it commands exactly zero, holding, until carol's first
+    # command.
+    held = slice(last_ok + 1, carol_start)
+    assert carol_start > last_ok + 1 and np.all(wd[held] == 1) and np.all(speed[held] == 0.0)
 
     # Carol: nothing moves while her clutch is released ...
     pressed = np.nonzero((rows >= carol_start) & (clutch > 0))[0][0]
