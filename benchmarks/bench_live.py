@@ -93,7 +93,7 @@ def rates(duration: float) -> None:
     )
 
 
-def kill(drive: float) -> tuple[float, float, float]:
+def kill(drive: float) -> tuple[float, float, float] | None:
     """Kill a driving master; return (arrival of the last command applied before the
     kill, the hold after that arrival, zero u after the kill) [ms], from the slave's log."""
     with tempfile.TemporaryDirectory() as d:
@@ -117,7 +117,10 @@ def kill(drive: float) -> tuple[float, float, float]:
         log = dict(np.load(tmp / "s.npz"))
     t, seq, wd, u = log["t"], log["seq"], log["watchdog"], log["u_cmd"]
     t_kill_slave = t_kill - float(log["clock_epoch_monotonic"])
-    last_ok = np.nonzero((seq >= 0) & (wd == 0))[0][-1]  # the last tick that applied a command
+    applied = np.nonzero((seq >= 0) & (wd == 0))[0]
+    if applied.size == 0:
+        return None  # every command arrived too old (a stalled machine): nothing to time
+    last_ok = applied[-1]  # the last tick that applied a command
     first_new = int(np.argmax(seq == seq[last_ok]))  # that command's arrival
     first_hold = last_ok + 1
     speed = np.linalg.norm(u, axis=1)
@@ -140,8 +143,11 @@ def main() -> None:
     print(f"kill: a master driving {args.drive:g} s is SIGKILLed ({args.repeat} times) [ms]")
     print(f"  {'last cmd before kill':>22s} {'hold after its arrival':>22s} {'zero u after kill':>18s}")
     for _ in range(args.repeat):
-        a, b, c = kill(args.drive)
-        print(f"  {a:22.1f} {b:22.1f} {c:18.1f}")
+        r = kill(args.drive)
+        if r is None:
+            print("  the slave applied none of the master's commands (all too old): not timed")
+        else:
+            print(f"  {r[0]:22.1f} {r[1]:22.1f} {r[2]:18.1f}")
     print(f"  (watchdog timeout {1000 * WATCHDOG_TIMEOUT:.0f} ms)")
 
 
