@@ -419,9 +419,7 @@ def test_browser_master_end_to_end():
             page.wait_for_selector("canvas", state="attached", timeout=30_000)
             button_id = dev.clutch_button._impl.uuid
             page.wait_for_selector(f"[id='{button_id}']", state="attached", timeout=30_000)
-            deadline = time.time() + 10
-            while not dev.server.get_clients() and time.time() < deadline:
-                time.sleep(0.05)
+            assert _wait(lambda: bool(dev.server.get_clients()), 60.0), "the page never connected"
             time.sleep(1.0)  # first frames drawn
             # the loop steps and the feedback arrives (its first step compiles the
             # kernels when the numba cache is cold: 40 s on a loaded 2-core machine)
