@@ -7,6 +7,13 @@ Case 2 has a constant 1 s feedback delay; case 3 adds 0.5 s of jitter, so it als
 seeded random stream of the delay line. The compiled kernels may round differently from
 the numpy expressions they replace (summation order of 3x3 products), hence a tolerance
 of 1e-9 rather than bit equality: far below anything physical (a nanometre, a nanoradian).
+
+A change detector, not an oracle: the data were recorded from the code itself, so they
+pin any change, right or wrong, and say nothing about whether the loop is correct. What
+the loop must do is judged elsewhere on independent grounds (docs/testing.md: the
+delayed-integrator verdict calibration, the watchdog, force, joint-limit and base-rule
+oracles on recorded runs). When a deliberate change of behaviour breaks this test,
+re-record the data with the command above and say so in the commit.
 """
 
 from __future__ import annotations
