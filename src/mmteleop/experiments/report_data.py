@@ -141,22 +141,6 @@ def build_figures(
     return figs
 
 
-def draw_figures(
-    data: Mapping[str, Any],
-    out_dir: str | Path,
-    mcfg: MetricsConfig,
-    title: str = "",
-    human: bool = False,
-    cylinder: tuple[float, float, float] | None = None,
-    base_may_move: bool = True,
-) -> dict[str, Path]:
-    """Draw the run's figures (:func:`build_figures`) into ``out_dir``; name -> file."""
-    from mmteleop.viz import figures as fg
-
-    figs = build_figures(data, mcfg, title, human, cylinder, base_may_move)
-    return {k: fg.save(f, Path(out_dir) / FIGURES[k]) for k, f in figs.items()}
-
-
 def _operator_stop(
     cfg: Mapping[str, Any], data: Mapping[str, np.ndarray], op: Mapping[str, Any] | None
 ) -> dict[str, float]:
@@ -217,8 +201,10 @@ def analyse_run(
     files: dict[str, str] = {}
     if figures:
         human, cylinder, base = is_human_operated(cfg), cylinder_of(cfg), bool(setup["allow_base_motion"])
-        drawn = draw_figures(data, folder, mcfg, name, human, cylinder, base)
-        files.update({k: p.name for k, p in drawn.items()})
+        from mmteleop.viz.figures import save
+
+        for k, fig in build_figures(data, mcfg, name, human, cylinder, base).items():
+            files[k] = save(fig, folder / FIGURES[k]).name
     if mcap:
         from mmteleop.runtime.mcap_log import write_mcap
 

@@ -100,21 +100,25 @@ def run_into(
     if log is not None:
         write_operator(folder, log, session.device.skill.name, config.device.operator)  # type: ignore[attr-defined]
     write_mcap(folder / MCAP_FILE, data, metadata={"name": config.name, "config.toml": text})
-    rtf = simulated / wall if wall > 0 else None
-    timing = {"wall_time": wall, "simulated": simulated, "real_time_factor": rtf}
+    outcome = RunOutcome(folder, None, wall, simulated, stopped)
+    rtf = outcome.real_time_factor
+    timing = {
+        "wall_time": wall,
+        "simulated": simulated,
+        "real_time_factor": rtf if rtf < float("inf") else None,
+    }
     (folder / TIMING_FILE).write_text(json.dumps(timing, indent=2) + "\n")
-    metrics = analyse_run(folder) if analyse and not stopped else None
-    return RunOutcome(folder, metrics, wall, simulated, stopped)
+    if analyse and not stopped:
+        outcome.metrics = analyse_run(folder)
+    return outcome
 
 
 def verdict_line(name: str, metrics: dict[str, Any]) -> str:
     """One line a person reads first: the run, its setup, the verdict and why."""
     s = metrics["stability"]
-    setup = metrics["run"].get("setup", {})
-    parts = [f"{name}: {s['label']}"]
-    if setup:
-        parts.append(f"[{describe_setup(setup)}]")
-    line = " ".join(parts) + f": {s['reason']}"
+    setup = metrics["run"].get("setup")
+    where = f" [{describe_setup(setup)}]" if setup else ""
+    line = f"{name}: {s['label']}{where}: {s['reason']}"
     task = metrics.get("task")
     if task is not None:
         if task.get("completed"):
@@ -125,7 +129,7 @@ def verdict_line(name: str, metrics: dict[str, Any]) -> str:
 
 
 def describe_setup(setup: dict[str, Any]) -> str:
-    """``method smooth, k3 0.5, k4 0.75, delay 1 s + U(0, 0) s (feedback, thesis), mujoco``."""
+    """E.g. ``method smooth, k3 0.5, k4 0.75, delay 0.5 s + U(0, 0.5) s (feedback, thesis), mujoco``."""
     delay = f"delay {setup['delay']:g} s"
     if setup.get("jitter"):
         delay += f" + U(0, {setup['jitter']:g}) s"
