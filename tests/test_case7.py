@@ -179,7 +179,12 @@ def _run(
 ):
     """One case-7 run, ended ``HOLD_AFTER`` s after the operator's done; (metrics, operator)."""
     x, y = CYLINDER_PLACEMENTS[placement]
-    overrides = [f"scene.cylinder=[{x},{y},0.1]", f"device.seed={seed}", *extra]
+    overrides = [
+        f"scene.cylinder=[{x},{y},0.1]",
+        f"device.seed={seed}",
+        f"device.end_after_done={HOLD_AFTER}",
+    ]
+    overrides += extra
     config = run_config_from_dict(case_tables(f"case7_op{op}"), overrides)
     target = np.asarray(config.scene.target())
     device = None
@@ -187,13 +192,7 @@ def _run(
         device = SimulatedOperator(target, skill, k1=config.master.k1, seed=seed)
     session = Session(config, device=device)
     operator = session.device
-    dt = config.rates.physics_dt
-
-    def stop() -> bool:
-        done = operator.log.done_time
-        return done is not None and session.tick * dt > done + HOLD_AFTER
-
-    data = session.run(should_stop=stop).arrays()
+    data = session.run().arrays()  # ends HOLD_AFTER s after the done (device.end_after_done)
     return task_metrics(data, target, operator.log.done_time), operator
 
 

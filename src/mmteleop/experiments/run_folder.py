@@ -79,16 +79,10 @@ def run_into(
     session = Session(config)
     log = getattr(session.device, "log", None)
     asked = [False]
-    dt, hold = config.rates.physics_dt, config.device.end_after_done
 
-    def stop_now() -> bool:
-        if should_stop is not None and should_stop():
-            asked[0] = True
-            return True
-        # an operator that is done: end once the robot has been watched at rest (a run
-        # time, not a wall time, so the rerun of a saved configuration stops alike)
-        done = getattr(log, "done_time", None)
-        return done is not None and session.tick * dt >= done + hold
+    def stop_now() -> bool:  # an operator's done ends the run too: Session.run does that
+        asked[0] = should_stop is not None and should_stop()
+        return asked[0]
 
     t0 = time.perf_counter()
     recorder = session.run(should_stop=stop_now)

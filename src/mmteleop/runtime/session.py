@@ -317,10 +317,24 @@ class Session:
     ) -> Recorder:
         """Run to the configured duration (or until ``should_stop()``); returns the data.
 
+        A device that reports it is done (a simulated operator's ``log.done_time``) ends
+        the run ``device.end_after_done`` seconds of run time later: a run time, so a
+        saved configuration run again stops alike.
+
         Args:
             progress: Called as ``progress(done_ticks, total_ticks)`` every 1000 ticks.
             should_stop: Polled every 1000 ticks; True ends the run early (data kept).
         """
+        log = getattr(self.device, "log", None)
+        if log is not None and hasattr(log, "done_time"):
+            asked, hold, dt = should_stop, self.config.device.end_after_done, self.config.rates.physics_dt
+
+            def should_stop() -> bool:
+                if asked is not None and asked():
+                    return True
+                done = log.done_time
+                return done is not None and self.tick * dt >= done + hold
+
         t_start = time.perf_counter()
         if self.tick < self._n_ticks and self.compiled_unsupported is None:
             try:
