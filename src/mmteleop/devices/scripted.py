@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 from numba import njit
@@ -142,6 +143,10 @@ class ScriptedDevice:
         home_angles: ``[J1..J6]`` [rad] of the home pose; all zero by default.
         max_force: Force limit [N]; the packaged Omni's peak force by default.
         params: Device constants for (3.40)-(3.42); the packaged Omni by default.
+        vectorized: ``displacement``, ``rotation_change`` and ``clutch`` also take an
+            array of times (n,) and return (n, 3), (n, 3) and (n,) for it, so that
+            :meth:`samples` calls each once, not once per time (what the compiled loop
+            needs to play a long script fast).
 
     Raises:
         InvalidInputError: ``home_angles`` is not a finite (6,) array.
@@ -155,6 +160,7 @@ class ScriptedDevice:
         home_angles: object = None,
         max_force: float | None = None,
         params: OmniParams | None = None,
+        vectorized: bool = False,
     ) -> None:
         params = params or load_robot().omni
         angles = np.zeros(6) if home_angles is None else home_angles
@@ -164,6 +170,7 @@ class ScriptedDevice:
         self._displacement = displacement
         self._clutch = clutch
         self._rotation_change = rotation_change
+        self._vectorized = bool(vectorized)
         self.last_force = np.zeros(3)
         self.closed = False
         # a thesis input without rotation: the whole sample in one compiled call
@@ -173,36 +180,28 @@ class ScriptedDevice:
         self._R_home_c = np.ascontiguousarray(self.R_home, dtype=float)
 
     def _position(self, t: float) -> np.ndarray:
-        return self.p_home + self.R_home @ _vector(self._displacement(t), "displacement", t)
+        with np.errstate(invalid="ignore"):  # an inf displacement is a fault to pass on
+            return self.p_home + self.R_home @ _vector(self._displacement(t), "displacement", t)
 
     def read(self, t: float) -> DeviceState:
         """Return the scripted pen at ``t`` [s] (velocity: central difference of ``d``)."""
         t = float(t)
+        held = True if self._clutch is None else bool(self._clutch(t))
         amps = self._closed_form
+        position, velocity, rotation = np.empty(3), np.empty(3), self.R_home
         if amps is not None:
-            position, velocity = np.empty(3), np.empty(3)
             _piecewise_sample(
                 t, VELOCITY_STEP, amps[0], amps[1], amps[2], self._p_home_c, self._R_home_c,
                 position, velocity,
             )  # fmt: skip
-            held = True if self._clutch is None else bool(self._clutch(t))
-            return _state(t, position, self.R_home, CLUTCH_BIT if held else 0, velocity, None)
-        position = self._position(t)
-        h = VELOCITY_STEP
-        velocity = (self._position(t + h) - self._position(t - h)) / (2.0 * h)
-        rotation = self.R_home
-        if self._rotation_change is not None:
-            r = _vector(self._rotation_change(t), "rotation_change", t)
-            rotation = self.R_home @ Rotation.from_rotvec(r).as_matrix()
-        held = True if self._clutch is None else bool(self._clutch(t))
-        return DeviceState(
-            t=t,
-            position=position,
-            rotation=rotation,
-            buttons=CLUTCH_BIT if held else 0,
-            velocity=velocity,
-            joint_angles=None,
-        )
+        else:
+            position = self._position(t)
+            h = VELOCITY_STEP
+            velocity = (self._position(t + h) - self._position(t - h)) / (2.0 * h)
+            if self._rotation_change is not None:
+                r = _vector(self._rotation_change(t), "rotation_change", t)
+                rotation = self.R_home @ Rotation.from_rotvec(r).as_matrix()
+        return _state(t, position, rotation, CLUTCH_BIT if held else 0, velocity, None)
 
     def samples(self, times: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The pen at many times [s] at once: what :meth:`read` gives at each of them.
@@ -214,8 +213,10 @@ class ScriptedDevice:
         ts = np.asarray(times, dtype=float).reshape(-1)
         n = ts.shape[0]
         clutch = np.ones(n, dtype=np.int8)
+        batch: Any = self  # vectorized: its callables take the array of times too
         if self._clutch is not None:
-            clutch[:] = [bool(self._clutch(float(t))) for t in ts]
+            c = batch._clutch(ts) if self._vectorized else [bool(self._clutch(float(t))) for t in ts]
+            clutch[:] = np.asarray(c, dtype=bool).reshape(n)
         amps = self._closed_form
         if amps is not None:
             positions = np.empty((n, 3))
@@ -223,6 +224,15 @@ class ScriptedDevice:
                                self._R_home_c, positions)  # fmt: skip
             rotations = np.broadcast_to(self.R_home, (n, 3, 3))
             return positions, np.ascontiguousarray(rotations, dtype=float), clutch
+        if self._vectorized:  # the same products as read's, to rounding
+            d = np.asarray(batch._displacement(ts), dtype=float).reshape(n, 3)
+            with np.errstate(invalid="ignore"):
+                positions = self.p_home + d @ self.R_home.T
+            rotations = np.repeat(self.R_home[None], n, axis=0)
+            if self._rotation_change is not None:
+                r = np.asarray(batch._rotation_change(ts), dtype=float).reshape(n, 3)
+                rotations = self.R_home @ Rotation.from_rotvec(r).as_matrix()
+            return positions, rotations, clutch
         positions, rotations = np.empty((n, 3)), np.empty((n, 3, 3))
         for i, t in enumerate(ts):
             st = self.read(float(t))

@@ -71,10 +71,11 @@ class DeviceConfig:
             of case 7 (:mod:`mmteleop.devices.operator`) aiming at the top of
             ``scene.cylinder``. Live runs choose ``web`` or ``omni`` on the command line.
         input: ``"fixed_base"`` / ``"moving_base"``: the thesis' predefined inputs of
-            section 7.3.1 / 7.3.2; ``"still"``: the pen does not move.
+            section 7.3.1 / 7.3.2; ``"still"``: the pen does not move; ``"random"``: the
+            fault campaign's operator drawn from ``seed`` (devices/random_input.py).
         clutch_from: Time [s] the scripted operator presses the clutch (held after).
         operator: Which of the three simulated operators (1, 2: new; 3: practised).
-        seed: Seed of the simulated operator's motor noise.
+        seed: Seed of the simulated operator's motor noise or of the random input.
         end_after_done: Simulated operator: a headless run ends this long [s] (of run
             time) after the operator says it is done, so that a run of the thesis'
             placement does not idle to the end of a duration sized for the farthest
@@ -83,7 +84,7 @@ class DeviceConfig:
     """
 
     kind: Literal["scripted", "operator"] = "scripted"
-    input: Literal["fixed_base", "moving_base", "still"] = "fixed_base"
+    input: Literal["fixed_base", "moving_base", "still", "random"] = "fixed_base"
     clutch_from: float = 0.0
     operator: int = 1
     seed: int = 0

@@ -35,6 +35,7 @@ from mmteleop.devices import (
     thesis_input_fixed_base,
     thesis_input_moving_base,
 )
+from mmteleop.devices.random_input import random_device
 from mmteleop.kinematics import MobileManipulator
 from mmteleop.model import load_robot
 from mmteleop.model.layout import quat_wxyz
@@ -60,6 +61,8 @@ def make_device(config: RunConfig) -> Device:
             k1=config.master.k1,
             seed=dev.seed,
         )
+    if dev.input == "random":
+        return random_device(dev.seed, config.duration)
     inputs: dict[str, Callable[[float], np.ndarray]] = {
         "fixed_base": thesis_input_fixed_base,
         "moving_base": thesis_input_moving_base,
