@@ -29,8 +29,9 @@ MAX_TURN = 1.0
 #: Events per second: bursts of fast motion, clutch releases, chatter, non-finite
 #: stretches; each a Poisson process, so a few-second session sees some of each often.
 BURST_RATE, RELEASE_RATE, CHATTER_RATE, BAD_RATE = 0.5, 0.3, 0.3, 0.25
-#: Clutch chatter: on/off cycles of 5-50 Hz.
+#: Clutch chatter: on/off cycles of 5-50 Hz; no two flips closer than half the fastest.
 CHATTER_HZ = (5.0, 50.0)
+MIN_FLIP = 0.5 / CHATTER_HZ[1] - 1e-9
 #: What a non-finite stretch reports (drawn per stretch).
 BAD_VALUES = (np.nan, np.inf, -np.inf)
 
@@ -111,12 +112,17 @@ def draw_script(seed: int, duration: float) -> RandomScript:
     for start in _events(rng, CHATTER_RATE, duration):
         half = 0.5 / rng.uniform(*CHATTER_HZ)
         toggles += list(start + half * np.arange(2 * rng.integers(1, 10)))
-    # overlapping releases and chatter just flip more often: still a clutch signal
+    kept: list[float] = []
+    for x in sorted(toggles):  # where releases and chatter overlap, flips closer than a
+        if kept and x - kept[-1] < MIN_FLIP:  # 50 Hz half cycle cancel in pairs
+            kept.pop()
+        else:
+            kept.append(x)
     bad = [
         (s, s + rng.uniform(0.005, 0.3), rng.integers(3), BAD_VALUES[rng.integers(3)])
         for s in _events(rng, BAD_RATE, duration)
     ]
-    return RandomScript(t, d, r, np.sort(np.asarray(toggles, dtype=float)), np.array(bad).reshape(-1, 4))
+    return RandomScript(t, d, r, np.asarray(kept, dtype=float), np.array(bad).reshape(-1, 4))
 
 
 def random_device(seed: int, duration: float) -> ScriptedDevice:
