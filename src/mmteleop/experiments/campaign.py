@@ -94,7 +94,7 @@ class SessionResult:
     Attributes:
         index: Its index in the campaign; ``name`` its run name.
         wall: Wall time [s] to build, run and check it.
-        ticks: Physics steps run.
+        simulated: Simulated time [s] run.
         violations: Each broken invariant's first violation.
         error: What the run raised, if it did ("" if not).
         exercised: Share of rows with the watchdog holding, the master holding, the
@@ -105,7 +105,7 @@ class SessionResult:
     index: int
     name: str
     wall: float
-    ticks: int
+    simulated: float
     violations: tuple[Violation, ...]
     error: str
     exercised: dict[str, float]
@@ -133,14 +133,14 @@ def run_one(
     config = draw_config(seed, index, duration)
     lim = Limits.of(config, **dict(limits or {}))
     violations: tuple[Violation, ...] = ()
-    error, ticks, exercised = "", 0, {}
+    error, simulated, exercised = "", 0.0, {}
     try:
         _, d = run_session(config)
     except Exception as e:  # noqa: BLE001 - a run that raises is a finding, kept
         error = f"{type(e).__name__}: {e}"
     else:
         violations = tuple(check_run(d, lim))
-        ticks = len(d["t"])
+        simulated = len(d["t"]) * config.rates.physics_dt
         exercised = {
             "watchdog": float(np.mean(d["watchdog"] == 1.0)),
             "master_hold": float(np.mean(d["master_hold"] == 1.0)),
@@ -150,7 +150,7 @@ def run_one(
         }
     toml = dump_run_config(config) if violations or error else ""
     wall = time.perf_counter() - t0
-    return SessionResult(index, config.name, wall, ticks, violations, error, exercised, toml)
+    return SessionResult(index, config.name, wall, simulated, violations, error, exercised, toml)
 
 
 def _run_one(job: tuple[int, int, float, Mapping[str, object] | None]) -> SessionResult:
@@ -236,7 +236,7 @@ def run_campaign(
 def _summarise(s: CampaignSummary, results: list[SessionResult], wall: float) -> None:
     s.done, s.wall = len(results), wall
     s.session_wall = sum(r.wall for r in results)
-    s.simulated = sum(r.ticks for r in results) * 0.001
+    s.simulated = sum(r.simulated for r in results)
     s.by_invariant = {k: 0 for k in (*CHECKS, "error")}
     for r in results:
         for v in r.violations:
@@ -257,10 +257,10 @@ def write_campaign(out: Path, summary: CampaignSummary, results: list[SessionRes
     shares = sorted({k for r in results for k in r.exercised})
     with (out / "summary.csv").open("w", newline="") as fh:
         w = csv.writer(fh)
-        w.writerow(["index", "name", "wall_s", "ticks", "failed", *CHECKS, "error", *shares])
+        w.writerow(["index", "name", "wall_s", "simulated_s", "failed", *CHECKS, "error", *shares])
         for r in results:
             broke = {v.invariant: v.rows for v in r.violations}
-            w.writerow([r.index, r.name, f"{r.wall:.4f}", r.ticks, int(r.failed),
+            w.writerow([r.index, r.name, f"{r.wall:.4f}", f"{r.simulated:.3f}", int(r.failed),
                         *(broke.get(k, 0) for k in CHECKS), r.error,
                         *(f"{r.exercised.get(k, 0.0):.4f}" for k in shares)])  # fmt: skip
     failed = [r for r in results if r.failed]
