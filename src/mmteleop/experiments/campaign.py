@@ -153,10 +153,6 @@ def run_one(
     return SessionResult(index, config.name, wall, simulated, violations, error, exercised, toml)
 
 
-def _run_one(job: tuple[int, int, float, Mapping[str, object] | None]) -> SessionResult:
-    return run_one(*job)
-
-
 @dataclass
 class CampaignSummary:
     """What a campaign found.
@@ -205,23 +201,25 @@ def run_campaign(
     propagates.
     """
     t0 = time.perf_counter()
-    jobs = [(seed, i, duration, dict(limits) if limits else None) for i in range(sessions)]
+    lim = dict(limits) if limits else None
     results: list[SessionResult] = []
     summary = CampaignSummary(seed, sessions, duration, workers)
+
+    def done(r: SessionResult) -> None:
+        results.append(r)
+        if progress is not None:
+            progress(len(results), sessions)
+
     try:
         if workers <= 1:
-            for job in jobs:
-                results.append(_run_one(job))
-                if progress is not None:
-                    progress(len(results), sessions)
+            for i in range(sessions):
+                done(run_one(seed, i, duration, lim))
         else:
             with ProcessPoolExecutor(max_workers=workers) as pool:
-                futures = [pool.submit(_run_one, job) for job in jobs]
+                futures = [pool.submit(run_one, seed, i, duration, lim) for i in range(sessions)]
                 try:
                     for f in as_completed(futures):
-                        results.append(f.result())
-                        if progress is not None:
-                            progress(len(results), sessions)
+                        done(f.result())
                 except BaseException:
                     pool.shutdown(wait=False, cancel_futures=True)
                     raise
@@ -257,7 +255,8 @@ def write_campaign(out: Path, summary: CampaignSummary, results: list[SessionRes
     shares = sorted({k for r in results for k in r.exercised})
     with (out / "summary.csv").open("w", newline="") as fh:
         w = csv.writer(fh)
-        w.writerow(["index", "name", "wall_s", "simulated_s", "failed", *CHECKS, "error", *shares])
+        w.writerow(["index", "name", "wall_s", "simulated_s", "failed", *CHECKS, "error",
+                    *(f"share_{k}" for k in shares)])  # fmt: skip
         for r in results:
             broke = {v.invariant: v.rows for v in r.violations}
             w.writerow([r.index, r.name, f"{r.wall:.4f}", f"{r.simulated:.3f}", int(r.failed),
