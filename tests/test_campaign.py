@@ -264,7 +264,7 @@ def test_the_ci_campaign_exercised_the_faults(ci_campaign):
     assert sum(r.exercised["watchdog"] > 0.3 for r in results) > 10  # long silences too
 
 
-def test_a_failing_session_is_saved_and_mmteleop_run_replays_it_exactly(tmp_path):
+def test_a_failing_session_is_saved_and_mmteleop_run_replays_it_exactly(tmp_path, capsys):
     # planted: a force limit far below the master's 3.3 N, which the runs reach
     tight = {"max_force": 0.5}
     summary, results = run_campaign(3, 99, out=tmp_path / "c", duration=1.0, limits=tight)
@@ -276,6 +276,10 @@ def test_a_failing_session_is_saved_and_mmteleop_run_replays_it_exactly(tmp_path
     again = check_folder(tmp_path / "replay", **tight)
     assert [asdict(v) for v in again] == detail["violations"]
     assert again == list(failed.violations)
+    capsys.readouterr()
+    plain = check_folder(tmp_path / "replay")  # the command checks the run's own limits
+    assert main(["campaign", "--check", str(tmp_path / "replay")]) == (1 if plain else 0)
+    assert capsys.readouterr().out.splitlines()[:-1] == [str(v) for v in plain]
     rows = (tmp_path / "c" / "summary.csv").read_text().splitlines()
     assert len(rows) == 1 + 3 and rows[0].startswith("index,name,wall_s")
     assert json.loads((tmp_path / "c" / "summary.json").read_text())["failed"] == summary.failed
