@@ -17,7 +17,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from synthetic_run import synthetic_columns  # noqa: E402
 
-from mmteleop.runtime.mcap_log import write_mcap  # noqa: E402
+from mmteleop.runtime.mcap import write_mcap  # noqa: E402
 
 
 def main() -> None:

@@ -19,15 +19,8 @@ from mcap_ros2.decoder import DecoderFactory
 from synthetic_run import synthetic_columns
 
 from mmteleop.errors import InvalidInputError
-from mmteleop.runtime.mcap_log import (
-    MSGDEFS,
-    TOPICS,
-    McapLogError,
-    McapLogger,
-    recover,
-    stamp_of,
-    write_mcap,
-)
+from mmteleop.runtime.mcap import TOPICS, McapLogError, McapLogger, recover, stamp_of, write_mcap
+from mmteleop.runtime.mcap.schemas import PoseStamped
 
 NAMES = ("base_x", "base_y", "base_yaw", *(f"arm_{i}" for i in range(1, 8)))
 EXPECTED_TYPES = {
@@ -164,10 +157,10 @@ def test_bad_rows_are_refused(tmp_path):
 
 
 def test_a_layout_that_disagrees_with_its_schema_is_caught(tmp_path, monkeypatch):
-    bad = MSGDEFS["geometry_msgs/msg/PoseStamped"].replace(
+    bad = PoseStamped.msgdef.replace(
         "float64 x\nfloat64 y\nfloat64 z\n", "float32 x\nfloat32 y\nfloat32 z\n", 1
     )
-    monkeypatch.setitem(MSGDEFS, "geometry_msgs/msg/PoseStamped", bad)
+    monkeypatch.setattr(PoseStamped, "msgdef", bad)
     cols = synthetic_columns(duration=0.01)
     with pytest.raises(
         McapLogError, match="CDR layout of geometry_msgs/msg/PoseStamped on /ee/pose disagrees"
@@ -194,11 +187,12 @@ def _env() -> dict[str, str]:
 
 CHILD = textwrap.dedent(
     """
-    import sys, time
+    import signal, sys, time
     import numpy as np
-    from mmteleop.runtime.mcap_log import McapLogger, close_on_signals
+    from mmteleop.runtime.mcap import McapLogger
+    signal.signal(signal.SIGTERM, lambda signum, _: sys.exit(128 + signum))  # unwind like Ctrl-C
     names = [f"j{i}" for i in range(10)]
-    with close_on_signals(), McapLogger(sys.argv[1], joint_names=names) as log:
+    with McapLogger(sys.argv[1], joint_names=names) as log:
         i = 0
         while True:
             log.write_row({"t": i * 0.001, "force": np.array([i, 0.0, 0.0])})
@@ -238,7 +232,7 @@ KILLED = textwrap.dedent(
     """
     import sys
     import numpy as np
-    from mmteleop.runtime.mcap_log import McapLogger
+    from mmteleop.runtime.mcap import McapLogger
     log = McapLogger(sys.argv[1], joint_names=[f"j{i}" for i in range(10)], chunk_size=4096)
     i = 0
     while True:

@@ -206,7 +206,7 @@ def analyse_run(
         for k, fig in build_figures(data, mcfg, name, human, cylinder, base).items():
             files[k] = save(fig, folder / FIGURES[k]).name
     if mcap:
-        from mmteleop.runtime.mcap_log import write_mcap
+        from mmteleop.runtime.mcap import write_mcap
 
         target = folder / MCAP_FILE
         if not target.exists():

@@ -70,7 +70,7 @@ def run_into(
     """
     from mmteleop.experiments.case7 import write_operator
     from mmteleop.experiments.report_data import MCAP_FILE, analyse_run
-    from mmteleop.runtime.mcap_log import write_mcap
+    from mmteleop.runtime.mcap import write_mcap
     from mmteleop.runtime.session import Session
 
     folder.mkdir(parents=True, exist_ok=True)

@@ -1,0 +1,214 @@
+"""The MCAP writer of a run's rows, over the topics of :data:`~.schemas.TOPICS`.
+
+One row of the run's time series (:data:`mmteleop.runtime.recorder.COLUMNS`) becomes one
+message on each topic whose columns it has, stamped with the run time (``header.stamp``
+and the MCAP log time are both ``t`` plus an optional offset).
+
+The first message of every topic is also encoded by mcap-ros2-support's encoder from the
+schema text and must match byte for byte, so a CDR layout can never drift from its schema
+unnoticed.
+
+An interrupted run keeps a readable file: :class:`McapLogger` is a context manager and
+closes itself at interpreter exit, so an exception (Ctrl-C's ``KeyboardInterrupt``, a
+SIGTERM handler's ``SystemExit``) leaves a finished file. A file cut off by a hard kill
+keeps its completed chunks; :func:`mmteleop.runtime.mcap.recover` finishes it.
+"""
+
+from __future__ import annotations
+
+import weakref
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import IO, Any
+
+import numpy as np
+from mcap.writer import CompressionType
+from mcap.writer import Writer as _McapWriter
+
+from mmteleop.errors import InvalidInputError, MMTeleopError
+from mmteleop.runtime.mcap.schemas import TOPICS, Topic
+
+
+class McapLogError(MMTeleopError, ValueError):
+    """A row cannot be logged, or a CDR layout disagrees with its schema."""
+
+
+def stamp_of(t: float, offset_ns: int = 0) -> tuple[int, int]:
+    """``(sec, nanosec)`` of run time ``t`` [s] plus ``offset_ns`` (builtin_interfaces/Time)."""
+    ns = int(round(t * 1e9)) + offset_ns
+    return ns // 1_000_000_000, ns % 1_000_000_000
+
+
+def _default_joint_names() -> tuple[str, ...]:
+    from mmteleop.model import load_robot
+
+    return load_robot().joint_names
+
+
+def _finish(writer: _McapWriter, stream: IO[bytes], state: dict[str, bool]) -> None:
+    if not state["closed"]:
+        state["closed"] = True
+        try:
+            writer.finish()
+        finally:
+            stream.close()
+
+
+class McapLogger:
+    """Streaming MCAP writer of a run's rows; usable row by row from a running loop.
+
+    Args:
+        path: File to write (``.mcap``); its folder is created.
+        joint_names: Names of ``q`` (10); the packaged model's when None.
+        period: Minimum time [s] between logged rows (None: every row given).
+        stamp_offset_ns: Added to every stamp (e.g. the wall-clock start of the run);
+            0 leaves stamps at run time.
+        chunk_size: MCAP chunk size [bytes]: smaller loses less on a hard kill.
+        metadata: Key-value strings stored as MCAP metadata ``"mmteleop"`` (run name,
+            configuration text).
+
+    Use as a context manager, or call :meth:`close`; a logger not closed is closed at
+    interpreter exit.
+    """
+
+    def __init__(
+        self,
+        path: str | Path,
+        joint_names: Sequence[str] | None = None,
+        period: float | None = None,
+        stamp_offset_ns: int = 0,
+        chunk_size: int = 256 * 1024,
+        metadata: Mapping[str, str] | None = None,
+    ) -> None:
+        names = tuple(joint_names) if joint_names is not None else _default_joint_names()
+        if len(names) != 10:
+            raise InvalidInputError("joint_names", "10 names in the order of q", f"{len(names)}")
+        if period is not None and not period > 0:
+            raise InvalidInputError("period", "a positive time [s] or None", repr(period))
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.joint_names = names
+        self.period = period
+        self.offset_ns = int(stamp_offset_ns)
+        self.counts: dict[str, int] = {tp.name: 0 for tp in TOPICS}
+        self._last_t = -np.inf
+        self._stream: IO[bytes] = open(self.path, "wb")  # noqa: SIM115 (closed by close())
+        self._writer = _McapWriter(self._stream, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+        # The library name predates the package split; kept so the files stay byte-identical.
+        self._writer.start(profile="ros2", library="mmteleop mcap_log")
+        schema_ids: dict[str, int] = {}
+        for tp in TOPICS:  # a schema shared by several topics is stored once
+            if tp.schema not in schema_ids:
+                schema_ids[tp.schema] = self._writer.register_schema(tp.schema, "ros2msg", tp.msgdef.encode())
+        self._channels = {
+            tp.name: self._writer.register_channel(tp.name, "cdr", schema_ids[tp.schema]) for tp in TOPICS
+        }
+        self._packers = {tp.name: tp.packer(names) for tp in TOPICS}
+        self._checked: set[str] = set()
+        if metadata:
+            self._writer.add_metadata("mmteleop", {str(k): str(v) for k, v in metadata.items()})
+        self._state = {"closed": False}
+        self._finalizer = weakref.finalize(self, _finish, self._writer, self._stream, self._state)
+
+    @property
+    def closed(self) -> bool:
+        """True once the file is finished (summary and footer written)."""
+        return self._state["closed"]
+
+    def __enter__(self) -> McapLogger:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        """Write the summary and footer and close the file; safe to call twice."""
+        self._finalizer()
+
+    def _check(self, tp: Topic, stamp: tuple[int, int], row: list[Any], data: bytes) -> None:
+        """Compare the first message of a topic with mcap-ros2-support's encoding."""
+        from mcap_ros2._dynamic import serialize_dynamic
+
+        enc = serialize_dynamic(tp.schema, tp.msgdef)[tp.schema]
+        header = {"stamp": {"sec": stamp[0], "nanosec": stamp[1]}, "frame_id": tp.frame_id}
+        if bytes(enc({"header": header, **tp.fields(row, self.joint_names)})) != data:
+            raise McapLogError(f"CDR layout of {tp.schema} on {tp.name} disagrees with its schema")
+        self._checked.add(tp.name)
+
+    def _write(self, t: float, values: Mapping[Topic, np.ndarray], i: int) -> None:
+        stamp = stamp_of(t, self.offset_ns)
+        log_time = stamp[0] * 1_000_000_000 + stamp[1]
+        for tp, arr in values.items():
+            row = tp.pack_values(arr[i])
+            data = self._packers[tp.name].pack([stamp[0], stamp[1], *row])
+            if tp.name not in self._checked:
+                self._check(tp, stamp, row, data)
+            seq = self.counts[tp.name]
+            self._writer.add_message(self._channels[tp.name], log_time, data, log_time, seq)
+            self.counts[tp.name] = seq + 1
+
+    def write_row(self, row: Mapping[str, Any]) -> None:
+        """Log one row: ``t`` [s] and any recorder columns.
+
+        A topic is written when all its columns are present.
+
+        Raises:
+            McapLogError: The logger is closed.
+            InvalidInputError: ``t`` is missing or a column has the wrong width.
+        """
+        if "t" not in row:
+            raise InvalidInputError(
+                "row", "a mapping with 't' [s] and recorder columns", f"keys {sorted(row)}"
+            )
+        self.write_timeseries({k: np.asarray(v, dtype=float).reshape(1, -1) for k, v in row.items()})
+
+    def write_timeseries(self, data: Mapping[str, np.ndarray]) -> None:
+        """Log every row of a saved time series (``recorder.load_timeseries``).
+
+        Raises:
+            McapLogError: The logger is closed.
+            InvalidInputError: ``t`` is missing or a column has a different length or width.
+        """
+        if self.closed:
+            raise McapLogError(f"McapLogger for '{self.path}' is closed")
+        if "t" not in data:
+            raise InvalidInputError("data", "a column 't'", f"columns {sorted(data)}")
+        t = np.asarray(data["t"], dtype=float).reshape(-1)
+        cols = {}
+        for k, v in data.items():
+            a = np.asarray(v, dtype=float)
+            a = a.reshape(a.shape[0], -1) if a.ndim else a.reshape(1, 1)
+            if a.shape[0] != t.size:
+                raise InvalidInputError(k, f"{t.size} rows like 't'", f"{a.shape[0]} rows")
+            cols[k] = a
+        values = _topic_values(cols)
+        for i in range(t.size):
+            if self.period is None or t[i] >= self._last_t + self.period - 1e-9:
+                self._write(float(t[i]), values, i)
+                self._last_t = float(t[i])
+
+
+def _topic_values(cols: Mapping[str, np.ndarray]) -> dict[Topic, np.ndarray]:
+    """The values of every topic whose columns are all given, in :data:`TOPICS` order."""
+    from mmteleop.runtime.recorder import COLUMNS
+
+    for k, a in cols.items():
+        if k in COLUMNS and a.shape[1] != COLUMNS[k]:
+            raise InvalidInputError(k, f"{COLUMNS[k]} values per row", f"{a.shape[1]}")
+    return {tp: tp.values(cols) for tp in TOPICS if all(c in cols for c in tp.columns)}
+
+
+def write_mcap(path: str | Path, data: Mapping[str, np.ndarray], **kwargs: Any) -> dict[str, int]:
+    """Write a whole saved time series as one MCAP file.
+
+    Args:
+        path: Output file.
+        data: Recorder columns.
+        **kwargs: Passed to :class:`McapLogger` (``period``, ``joint_names``, ...).
+
+    Returns:
+        Messages written per topic.
+    """
+    with McapLogger(path, **kwargs) as log:
+        log.write_timeseries(data)
+    return dict(log.counts)
