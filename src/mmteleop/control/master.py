@@ -59,12 +59,12 @@ from mmteleop._frozen import maker
 from mmteleop.configtools import require
 from mmteleop.control import _master_kernel as _K
 from mmteleop.control.messages import MasterCommand, SlaveFeedback
+from mmteleop.control.pen import DeviceState
 
 if TYPE_CHECKING:
     # Layer 4 types, for annotations only: control must not import upwards at run time
     # (DESIGN.md). The master reads them by attribute (duck typing).
     from mmteleop.channel.message import Delivery
-    from mmteleop.devices.state import DeviceState
 
 Frame = Literal["ee", "base", "world"]
 

@@ -4,6 +4,9 @@
   :func:`thesis_input_fixed_base` and :func:`thesis_input_moving_base` (section 7.3).
 - :class:`PhantomOmni` talks to a Phantom Omni through pyOpenHaptics, which is imported
   only when one is built (it needs the vendor's libHD.so).
+
+Every device reports a :class:`~mmteleop.control.pen.DeviceState` (re-exported here),
+the master controller's input. The browser device is :mod:`mmteleop.web`.
 """
 
 from mmteleop.devices.errors import DeviceUnavailableError
