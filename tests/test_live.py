@@ -148,6 +148,38 @@ def test_omni_needs_the_servo_period_and_without_libhd_suggests_web(capsys) -> N
         assert "--device web" in err[0]
 
 
+def test_a_simulated_operator_master_watches_the_feedback_at_device_time() -> None:
+    # The command line composes the observer in; the operator then acts like a twin that
+    # saw the same feedback at the same device time (clock time minus the run's start),
+    # and unlike one that saw nothing.
+    from mmteleop.channel import Delivery, Message
+    from mmteleop.cli.live_cmd import open_master_device
+    from mmteleop.cli.run_cmd import resolve_config
+    from mmteleop.control.messages import SlaveFeedback
+    from mmteleop.kinematics import MobileManipulator
+    from mmteleop.model import load_robot
+    from mmteleop.runtime.live_master import MasterProcess
+    from mmteleop.runtime.session import make_device
+
+    config = resolve_config("case7_op1", [])
+    device, hooks = open_master_device("scripted", config, 0)
+    twin, blind = make_device(config), make_device(config)
+    proc = MasterProcess(config, live_link_config(config, "master"), device, hooks=hooks)
+    proc._t_dev0 = 10.0
+    mm = MobileManipulator(load_robot())
+    fb = Delivery(Message(0, 0.0, SlaveFeedback(mm.q_home, mm.fk(mm.q_home, "ee"), False, 0.02)), 0.0)
+    for k in range(0, 3000, 10):
+        t = k * 0.001
+        for d in (device, twin, blind):
+            d.read(t)
+        for hook in hooks:
+            hook(k, 10.0 + t, fb, None, proc)  # type: ignore[arg-type]
+        twin.observe(t, fb)
+    seen, same, unseen = device.read(3.0), twin.read(3.0), blind.read(3.0)
+    np.testing.assert_array_equal(seen.position, same.position)
+    assert seen.clutch and not unseen.clutch
+
+
 def test_web_device_missing_is_one_line() -> None:
     # a process where the page's library cannot be imported, as on an install without
     # the `live` extra (None in sys.modules makes `import viser` fail)

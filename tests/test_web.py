@@ -17,8 +17,11 @@ from scipy.spatial.transform import Rotation
 from mmteleop.channel.message import Delivery, Message
 from mmteleop.control.master import JOYSTICK_TO_ROBOT, MasterConfig, MasterController
 from mmteleop.control.messages import SlaveFeedback
-from mmteleop.devices.state import CLUTCH_BIT, DeviceState
-from mmteleop.devices.web import (
+from mmteleop.control.pen import CLUTCH_BIT, DeviceState
+from mmteleop.errors import ConfigError, InvalidInputError
+from mmteleop.kinematics import omni_pose
+from mmteleop.model import load_robot
+from mmteleop.web.device import (
     R_REST,
     LiveSettings,
     WebSettings,
@@ -26,9 +29,6 @@ from mmteleop.devices.web import (
     pen_box_in_scene,
     quat_to_matrix,
 )
-from mmteleop.errors import ConfigError, InvalidInputError
-from mmteleop.kinematics import omni_pose
-from mmteleop.model import load_robot
 
 OMNI = load_robot().omni
 WS = np.asarray(OMNI.workspace)
@@ -134,35 +134,52 @@ def test_rest_orientation_is_a_rotation():
 # ---------------------------------------------------------------- live settings
 
 
-def test_settings_validate_and_call_back_on_change_only():
+def test_settings_validate_and_refuse_without_changing():
     s = WebSettings(LiveSettings(frame="world"))
-    seen = []
-    s.on_change(lambda old, new: seen.append((old.k3, new.k3)))
-    s.update(k3=0.5)
-    s.update(k3=0.5)  # no change, no callback
-    assert seen == [(2.0, 0.5)]
+    assert s.update(k3=0.5) == LiveSettings(frame="world", k3=0.5)
     with pytest.raises(ConfigError, match="configuration 'delay': expected a delay >= 0 s, got -1"):
         s.update(delay=-1.0)
     with pytest.raises(ConfigError, match="configuration 'frame': expected one of"):
         s.update(frame="tool")
     assert s.value == LiveSettings(frame="world", k3=0.5)  # unchanged by refused updates
+    assert s.take_changes() == {"k3": 0.5}
 
 
 def test_settings_updates_from_threads_are_not_lost():
+    """Four threads each write their own setting 200 times: every last write survives
+    (an update read-modify-writes the whole frozen value, so an unlocked one would undo
+    another thread's)."""
     s = WebSettings()
-    count = []
-    s.on_change(lambda old, new: count.append(1))
+    frames = ("ee", "base", "world")
+    writes = {
+        "k3": lambda j: 0.1 + j * 1e-3,
+        "k4": lambda j: 0.2 + j * 1e-3,
+        "delay": lambda j: j * 1e-3,
+        "frame": lambda j: frames[j % 3],
+    }
 
-    def bump(i):
+    def bump(name):
         for j in range(200):
-            s.update(delay=(i * 1000 + j + 1) * 1e-4)
+            s.update(**{name: writes[name](j)})
 
-    ths = [threading.Thread(target=bump, args=(i,)) for i in range(4)]
+    ths = [threading.Thread(target=bump, args=(n,)) for n in writes]
     for t in ths:
         t.start()
     for t in ths:
         t.join()
-    assert len(count) == 800  # every update changed the value and called back once
+    assert s.value == LiveSettings(**{n: f(199) for n, f in writes.items()})
+
+
+def test_settings_take_changes_hands_out_each_net_change_once():
+    s = WebSettings(LiveSettings(frame="world"))
+    assert s.take_changes() == {}
+    s.update(k3=0.5)
+    s.update(k3=0.7, delay=0.2)
+    s.update(delay=0.0)  # back where it was: no change to apply
+    assert s.take_changes() == {"k3": 0.7}
+    assert s.take_changes() == {}
+    s.update(frame="base", k4=1.0)
+    assert s.take_changes() == {"frame": "base", "k4": 1.0}
 
 
 # ---------------------------------------------------------------- device and view
@@ -194,7 +211,7 @@ def server():
 @needs_viser
 def test_device_clutch_holds_until_a_click_or_the_holders_disconnect(server):
     """By default silence does not release: a stalled page (or server) keeps the clutch."""
-    from mmteleop.devices.web import WebDevice
+    from mmteleop.web.device import WebDevice
 
     clock = FakeClock()
     dev = WebDevice(server, anchor=(0.8, 0.0, 0.5), clock=clock)
@@ -216,7 +233,7 @@ def test_device_clutch_holds_until_a_click_or_the_holders_disconnect(server):
 
 @needs_viser
 def test_device_clutch_holds_for_the_timeout_and_interpolates(server):
-    from mmteleop.devices.web import WebDevice
+    from mmteleop.web.device import WebDevice
 
     clock = FakeClock()
     dev = WebDevice(server, anchor=(0.8, 0.0, 0.5), clock=clock, hold_timeout=0.25, smoothing=0.05)
@@ -254,7 +271,7 @@ def test_device_clutch_holds_for_the_timeout_and_interpolates(server):
 
 @needs_viser
 def test_device_refuses_bad_construction(server):
-    from mmteleop.devices.web import WebDevice
+    from mmteleop.web.device import WebDevice
 
     with pytest.raises(InvalidInputError, match="argument 'anchor'"):
         WebDevice(server, anchor=(0, 0))
@@ -268,7 +285,7 @@ def test_device_refuses_bad_construction(server):
 
 @needs_viser
 def test_view_shows_force_arrow_above_threshold_and_the_desired_pose(server, mm):
-    from mmteleop.viz.web_view import WebView
+    from mmteleop.web.view import WebView
 
     view = WebView(server, mm, cylinder=(1.5, 0.0, 0.2))
     q = mm.q_home
@@ -297,7 +314,7 @@ def test_view_shows_force_arrow_above_threshold_and_the_desired_pose(server, mm)
 
 @needs_viser
 def test_view_hides_small_forces(server, mm):
-    from mmteleop.viz.web_view import FORCE_THRESHOLD, WebView
+    from mmteleop.web.view import FORCE_THRESHOLD, WebView
 
     view = WebView(server, mm)
     T = mm.fk(mm.q_home, "ee")
@@ -311,6 +328,56 @@ def test_view_hides_small_forces(server, mm):
     assert 0 < np.linalg.norm(out.force) < FORCE_THRESHOLD
     assert not view.update(fb, out).force_visible and not view.arrow.visible
     assert not view.update(None, None).force_visible  # nothing yet: nothing drawn
+
+
+@needs_viser
+def test_page_hook_retunes_resets_and_draws_the_running_live_master(mm):
+    """WebPage as a live master's hook: the page's gains reach the running controller
+    (the twist scales with k3 within one clutch session), a frame change and Reset each
+    start a new clutch session, and the page is redrawn every 33rd tick of 1 kHz."""
+    pytest.importorskip("zenoh", reason="the live master needs the [live] extra")
+    from mmteleop.runtime.config import run_config_from_dict
+    from mmteleop.runtime.live_master import MasterProcess
+    from mmteleop.runtime.realtime import live_link_config
+    from mmteleop.web.page import WebPage
+
+    cfg = run_config_from_dict({"master": {"frame": "world", "k3": 2.0}})
+    page = WebPage(cfg, port=free_port())
+    proc = MasterProcess(cfg, live_link_config(cfg, "master"), page.device, hooks=(page.on_tick,))
+    fb = feedback(mm.fk(mm.q_home, "ee"), mm.q_home)
+    rest = handle_to_pen(np.zeros(3), np.eye(3), 5.0, WS, P_REST)
+    moved = handle_to_pen(np.array([0.1, 0.0, 0.05]), np.eye(3), 5.0, WS, P_REST)
+    k = 0
+
+    def tick(pen):
+        nonlocal k
+        out = proc.master.step(k * 0.001, DeviceState(k * 0.001, pen[0], pen[1], CLUTCH_BIT), fb)
+        page.on_tick(k, k * 0.001, fb, out, proc)
+        k += 1
+        return out
+
+    try:
+        tick(rest)  # the clutch session starts here
+        v2 = tick(moved).command.twist_ee[:3]
+        assert np.linalg.norm(v2) > 0.1
+        page.device.settings.update(k3=0.5)
+        tick(moved)  # the hook applies it after this tick
+        v05 = tick(moved).command.twist_ee[:3]
+        np.testing.assert_allclose(v05, 0.25 * v2, rtol=1e-9)  # (4.13): v* = -k3 (...)
+        page.device.settings.update(frame="base")
+        tick(moved)
+        assert np.linalg.norm(tick(moved).desired_change) < 1e-12  # a new session at the pen
+        tick(rest)
+        assert np.linalg.norm(tick(rest).desired_change) > 0.05
+        page.device.request_reset()
+        tick(rest)
+        assert np.linalg.norm(tick(rest).desired_change) < 1e-12  # Reset: a new session
+        assert not page.device.reset_requested
+        while k < 100:
+            tick(rest)
+        assert page.view.updates == 4  # ticks 0, 33, 66, 99
+    finally:
+        page.device.close()
 
 
 # ---------------------------------------------------------------- end to end, real browser
@@ -372,7 +439,7 @@ def test_browser_master_end_to_end():
         pytest.skip(f"no browser at {CHROMIUM}: apt-get install chromium")
     sync_api = pytest.importorskip("playwright.sync_api", reason="playwright missing: pip install playwright")
     from mmteleop.runtime.config import run_config_from_dict
-    from mmteleop.viz.live_demo import LiveDemo
+    from mmteleop.web.live_demo import LiveDemo
 
     cfg = run_config_from_dict(
         {
@@ -567,7 +634,7 @@ def test_browser_master_end_to_end():
 @needs_viser
 def test_live_settings_reach_the_running_session_and_reset_rebuilds_it():
     from mmteleop.runtime.config import run_config_from_dict
-    from mmteleop.viz.live_demo import LiveDemo
+    from mmteleop.web.live_demo import LiveDemo
 
     cfg = run_config_from_dict({"plant": {"kind": "kinematic"}, "rates": {"log_period": 0.01}})
     demo = LiveDemo(cfg, port=free_port())
@@ -596,7 +663,7 @@ def test_live_settings_reach_the_running_session_and_reset_rebuilds_it():
 
 
 def test_box_edges_are_the_twelve_edges_of_the_box():
-    from mmteleop.devices.web import box_edges
+    from mmteleop.web.device import box_edges
 
     e = box_edges(np.array([0.35, 0.8, 0.6]))
     assert e.shape == (12, 2, 3)

@@ -20,11 +20,16 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from mmteleop.cli.run_cmd import add_overrides_argument
 from mmteleop.errors import ConfigError, MMTeleopError
 from mmteleop.runtime.config import RunConfig, run_config_from_dict
 from mmteleop.runtime.realtime import DEFAULT_ENDPOINT, DEFAULT_ROBOT, live_link_config
+
+if TYPE_CHECKING:
+    from mmteleop.devices import Device
+    from mmteleop.runtime.live_master import MasterHook
 
 MSG_SLAVE_EXITED = "the slave process exited with status {rc} before it was ready (see above)"
 MSG_SLAVE_SLOW = "the slave process was not ready within {timeout:g} s"
@@ -69,6 +74,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     """Add the ``slave``, ``master`` and ``teleop`` commands."""
     from mmteleop.runtime.live_master import DEVICE_KINDS
 
+    kinds = ("web", *DEVICE_KINDS)  # the page is this command line's to compose
     s = sub.add_parser(
         "slave",
         help="run the robot side live: plant + slave controller, waiting for a master",
@@ -96,7 +102,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         "drive the slave over Zenoh. Ctrl-C releases the robot, then exits.",
     )
     _common(m)
-    _device_args(m, DEVICE_KINDS)
+    _device_args(m, kinds)
     m.add_argument(
         "--endpoint",
         "--connect",
@@ -123,7 +129,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         "connected over Zenoh on loopback. With --device web it prints the page's URL.",
     )
     _common(t)
-    _device_args(t, DEVICE_KINDS)
+    _device_args(t, kinds)
     t.add_argument(
         "--endpoint",
         default=DEFAULT_ENDPOINT,
@@ -141,7 +147,29 @@ def _device_args(p: argparse.ArgumentParser, kinds: tuple[str, ...]) -> None:
         help="master device: web (browser page), omni (Phantom Omni, needs OpenHaptics), "
         "scripted (the configuration's [device] input) (default web)",
     )
-    p.add_argument("--web-port", type=int, default=None, help="port of the web device's page")
+    p.add_argument("--web-port", type=int, default=8080, help="port of the web device's page (default 8080)")
+
+
+def open_master_device(kind: str, config: RunConfig, web_port: int) -> tuple[Device, tuple[MasterHook, ...]]:
+    """Open the device of ``--device kind`` with the hooks its live master runs each tick.
+
+    ``web``: the page (:class:`~mmteleop.web.page.WebPage`) is the hook (it draws the
+    robot, applies its settings and Reset) and its address is printed. A simulated
+    operator (``[device] kind = "operator"``) watches the feedback.
+    """
+    if kind == "web":
+        from mmteleop.web.page import WebPage
+
+        page = WebPage(config, port=web_port)
+        print(f"open {page.device.url} in a browser", flush=True)
+        return page.device, (page.on_tick,)
+    from mmteleop.devices.operator import SimulatedOperator
+    from mmteleop.runtime.live_master import feedback_observer, open_device
+
+    device = open_device(kind, config)
+    if isinstance(device, SimulatedOperator):
+        return device, (feedback_observer(device.observe),)
+    return device, ()
 
 
 def _config(args: argparse.Namespace) -> RunConfig:
@@ -170,13 +198,13 @@ def cmd_slave(args: argparse.Namespace) -> int:
 
 def cmd_master(args: argparse.Namespace) -> int:
     """Run the master until Ctrl-C/SIGTERM or ``--duration``."""
-    from mmteleop.runtime.live_master import MasterOptions, open_device, run_master
+    from mmteleop.runtime.live_master import MasterOptions, run_master
 
     config = _config(args)
-    device = open_device(args.device, config, args.web_port)
+    device, hooks = open_master_device(args.device, config, args.web_port)
     link = live_link_config(config, "master", args.endpoint, args.robot, args.name, args.connect_timeout)
     opts = MasterOptions(args.duration, args.stats, ready_path=args.ready_file)
-    run_master(config, link, device, opts)
+    run_master(config, link, device, opts, hooks)
     return 0
 
 
@@ -194,12 +222,12 @@ def _slave_argv(args: argparse.Namespace, ready: str, stats: str) -> list[str]:
 
 def cmd_teleop(args: argparse.Namespace) -> int:
     """Start the slave as a child, wait until it listens, run the master here."""
-    from mmteleop.runtime.live_master import MasterOptions, open_device, run_master
+    from mmteleop.runtime.live_master import MasterOptions, run_master
 
     config = _config(args)  # refuse a bad configuration before anything starts
     if not args.endpoint.startswith(("tcp/127.", "tcp/localhost:", "tcp/[::1]:")):
         raise ConfigError("--endpoint", f"teleop runs on loopback only, got {args.endpoint!r}")
-    device = open_device(args.device, config, args.web_port)
+    device, hooks = open_master_device(args.device, config, args.web_port)
     stats_dir = Path(args.stats_dir) if args.stats_dir else None
     if stats_dir is not None:
         stats_dir.mkdir(parents=True, exist_ok=True)
@@ -217,7 +245,7 @@ def cmd_teleop(args: argparse.Namespace) -> int:
                 device.close()  # run_master closes it from here on
                 raise
             link = live_link_config(config, "master", args.endpoint, args.robot, "teleop")
-            run_master(config, link, device, MasterOptions(args.duration, master_stats))
+            run_master(config, link, device, MasterOptions(args.duration, master_stats), hooks)
         finally:
             _stop_child(slave)
     return 0 if slave.returncode == 0 else 1

@@ -15,8 +15,10 @@ clock time ``t``:
 
 Devices (:func:`open_device`): ``"scripted"`` plays the run configuration's
 ``[device]`` input (the thesis' predefined inputs; a simulated operator), ``"omni"`` the
-Phantom Omni through OpenHaptics (its master period must be the servo's 1 ms),
-``"web"`` the browser device ``mmteleop.devices.web.WebDevice`` (a viser page).
+Phantom Omni through OpenHaptics (its master period must be the servo's 1 ms). Whatever
+else a run needs each tick (a simulated operator watching the robot, the browser page of
+:mod:`mmteleop.web`) the command line composes in as :data:`MasterHook` functions, so
+this module knows no device beyond the :class:`~mmteleop.devices.Device` protocol.
 
 Connecting: the master asks the slave for the robot; if another master holds it the
 slave refuses and :class:`~mmteleop.channel.zenoh_link.MasterRefusedError` says who.
@@ -27,36 +29,33 @@ watchdog stops the robot).
 
 from __future__ import annotations
 
-import importlib
 import math
 import sys
 import time
-from dataclasses import dataclass, replace
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
 
+from mmteleop.channel.message import Delivery
 from mmteleop.channel.zenoh_link import MasterLink, ZenohLinkConfig
-from mmteleop.control.master import MasterController
-from mmteleop.control.messages import MasterCommand
-from mmteleop.devices import Device, DeviceUnavailableError
+from mmteleop.control.master import MasterController, MasterOutput
+from mmteleop.control.messages import MasterCommand, SlaveFeedback
+from mmteleop.devices import Device
 from mmteleop.errors import ConfigError
 from mmteleop.runtime.clock import WallClock
 from mmteleop.runtime.config import RunConfig
 from mmteleop.runtime.realtime import FixedRateLoop, StopFlag, received_stats, write_stats
 
-DeviceKind = Literal["web", "omni", "scripted"]
-DEVICE_KINDS: tuple[str, ...] = ("web", "omni", "scripted")
+#: The devices :func:`open_device` opens (the command line adds ``"web"``, the page).
+DEVICE_KINDS: tuple[str, ...] = ("omni", "scripted")
 
 #: Margin [s] on top of a round trip before feedback counts as sent after a command arrived.
 DRAIN_MARGIN = 0.02
 #: The Phantom Omni's servo period [s] (OpenHaptics runs its scheduler at 1 kHz).
 OMNI_SERVO_PERIOD = 0.001
-MSG_WEB_MISSING = (
-    "the browser device (mmteleop.devices.web) is not part of this installation ({error}); "
-    "use --device scripted, or --device omni with a Phantom Omni"
-)
 MSG_OMNI_PERIOD = (
     "must be the Phantom Omni's servo period {servo} s with --device omni (the force is "
     "written every servo cycle), got {value} s"
@@ -64,18 +63,17 @@ MSG_OMNI_PERIOD = (
 MSG_DEVICE = "expected one of {kinds}, got {value!r}"
 
 
-def open_device(kind: str, config: RunConfig, web_port: int | None = None) -> Device:
+def open_device(kind: str, config: RunConfig) -> Device:
     """Open the master device that ``kind`` names.
 
     Args:
-        kind: ``"scripted"`` (``config.device``), ``"omni"`` or ``"web"``.
+        kind: ``"scripted"`` (``config.device``) or ``"omni"``.
         config: The run configuration.
-        web_port: Port of the web device's page (its own default if ``None``).
 
     Raises:
         ConfigError: An unknown kind, or ``omni`` with a master period other than 1 ms.
-        DeviceUnavailableError: The device's library or module is missing (one line
-            that says what to use instead).
+        DeviceUnavailableError: The Omni's library is missing (one line that says what to
+            use instead).
     """
     if kind == "scripted":
         from mmteleop.runtime.session import make_device
@@ -91,29 +89,22 @@ def open_device(kind: str, config: RunConfig, web_port: int | None = None) -> De
         from mmteleop.devices import PhantomOmni
 
         return PhantomOmni(max_force=config.master.max_force)
-    if kind == "web":
-        try:
-            module = importlib.import_module("mmteleop.devices.web")
-            web_device = module.WebDevice
-        except ImportError as e:  # ModuleNotFoundError, or the module lacks WebDevice
-            raise DeviceUnavailableError("web", MSG_WEB_MISSING.format(error=e)) from None
-        from mmteleop.devices.web import LiveSettings
-        from mmteleop.kinematics import MobileManipulator
-        from mmteleop.model import load_robot
-
-        m = config.master
-        robot = MobileManipulator(load_robot(config.robot_model or None))
-        q0 = np.asarray(config.q0, float) if config.q0 else robot.q_home
-        kwargs: dict[str, Any] = {
-            # the handle rests on the end-effector's start, so it previews the goal
-            "anchor": robot.fk(q0, m.ee_frame)[:3, 3],
-            "scale": m.k1,
-            "settings": LiveSettings(frame=m.frame, delay=config.link.channel.delay, k3=m.k3, k4=m.k4),
-        }
-        if web_port is not None:
-            kwargs["port"] = web_port
-        return web_device(**kwargs)  # type: ignore[no-any-return]
     raise ConfigError("--device", MSG_DEVICE.format(kinds=list(DEVICE_KINDS), value=kind))
+
+
+#: Run after every tick of a :class:`MasterProcess`: ``hook(k, t, feedback, output,
+#: process)`` with the tick's number, clock time [s], the feedback it used and the master's
+#: output; it may change the running controller (``process.master``) for the next tick.
+MasterHook = Callable[[int, float, "Delivery[SlaveFeedback] | None", MasterOutput, "MasterProcess"], None]
+
+
+def feedback_observer(observe: Callable[[float, Delivery[SlaveFeedback] | None], None]) -> MasterHook:
+    """A hook that hands every tick's feedback to ``observe(device time, feedback)``.
+
+    For a device that watches the robot (a simulated operator aims by what it sees): it
+    sees the feedback before its next read, as in the headless session.
+    """
+    return lambda k, t, feedback, output, process: observe(t - process._t_dev0, feedback)
 
 
 @dataclass(frozen=True)
@@ -142,6 +133,7 @@ class MasterProcess:
         link: The Zenoh endpoint (see :func:`~mmteleop.runtime.realtime.live_link_config`).
         device: The master device (closed by :meth:`run`).
         options: Duration and output.
+        hooks: Called after every tick, in order (:data:`MasterHook`).
 
     Raises:
         ConfigError: A bad configuration.
@@ -153,6 +145,7 @@ class MasterProcess:
         link: ZenohLinkConfig,
         device: Device,
         options: MasterOptions | None = None,
+        hooks: Sequence[MasterHook] = (),
     ) -> None:
         self.config = config
         self.options = options or MasterOptions()
@@ -164,24 +157,7 @@ class MasterProcess:
         self.link = MasterLink(link, clock=self.clock.now)
         self.loop = FixedRateLoop(self.period, self.clock)
         self.stop = StopFlag()
-        # devices that watch the robot (a simulated operator, the web page) get the feedback
-        self._observe = getattr(device, "observe", None)
-        # the browser device: draw the robot on its page and take its live settings
-        self._view = None
-        self._settings_changed = False
-        if hasattr(device, "server") and hasattr(device, "settings"):
-            from mmteleop.kinematics import MobileManipulator
-            from mmteleop.model import load_robot
-            from mmteleop.viz.web_view import WebView
-
-            self._view = WebView(
-                device.server,
-                MobileManipulator(load_robot(config.robot_model or None)),
-                cylinder=config.scene.cylinder,
-                cylinder_height=config.scene.cylinder_height,
-                handle_position=lambda: getattr(device, "handle_position", None),
-            )
-            device.settings.on_change(lambda old, new: setattr(self, "_settings_changed", True))
+        self.hooks = tuple(hooks)
         self._t_dev0 = 0.0
         self.force_writes = 0
         self.clutch_ticks = 0
@@ -194,8 +170,6 @@ class MasterProcess:
         t_dev = t - self._t_dev0
         pen = self.device.read(t_dev)
         fb = self.link.receive(t)
-        if self._observe is not None:
-            self._observe(t_dev, fb)
         out = self.master.step(t, pen, fb)
         self.link.send(t, out.command)
         self.device.write_force(t_dev, out.force)
@@ -207,21 +181,8 @@ class MasterProcess:
         self.last_status = out.status
         if out.status.startswith("hold"):
             self.hold_ticks += 1
-        if self._view is not None:
-            self._web_tick(k, t, fb, out)
-
-    def _web_tick(self, k: int, t: float, fb: Any, out: Any) -> None:
-        """Page updates at about 30 Hz; gains and frame from the page between periods."""
-        if self._settings_changed:
-            self._settings_changed = False
-            s = self.device.settings.value  # type: ignore[attr-defined]
-            # a new controller: the clutch session restarts, the robot is never jerked
-            self.master = MasterController(replace(self.config.master, frame=s.frame, k3=s.k3, k4=s.k4))
-        if self.device.take_reset():  # type: ignore[attr-defined]
-            self.master.reset()
-            self.device.recentre()  # type: ignore[attr-defined]
-        if k % 33 == 0:
-            self._view.update(fb, out, t)  # type: ignore[union-attr]
+        for hook in self.hooks:
+            hook(k, t, fb, out, self)
 
     def run(self) -> dict[str, Any]:
         """Connect, run until stopped, release the robot; returns the statistics.
@@ -289,19 +250,20 @@ class MasterProcess:
 
 
 def run_master(
-    config: RunConfig, link: ZenohLinkConfig, device: Device, options: MasterOptions
+    config: RunConfig,
+    link: ZenohLinkConfig,
+    device: Device,
+    options: MasterOptions,
+    hooks: Sequence[MasterHook] = (),
 ) -> dict[str, Any]:
     """Build and run a :class:`MasterProcess`; print a summary line to stderr."""
-    proc = MasterProcess(config, link, device, options)
+    proc = MasterProcess(config, link, device, options, hooks)
     print(
         f"master: {type(device).__name__} at {1.0 / proc.period:g} Hz, connecting to robot "
         f"'{link.robot}' on {link.endpoint}; Ctrl-C releases the robot and exits",
         file=sys.stderr,
         flush=True,
     )
-    url = getattr(device, "url", None)
-    if url:
-        print(f"open {url} in a browser", flush=True)
     stats = proc.run()
     f = stats["feedback"]
     print(proc.loop.stats().summary("master"), file=sys.stderr)
@@ -316,8 +278,10 @@ def run_master(
 
 __all__ = [
     "DEVICE_KINDS",
+    "MasterHook",
     "MasterOptions",
     "MasterProcess",
+    "feedback_observer",
     "open_device",
     "run_master",
 ]

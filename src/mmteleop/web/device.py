@@ -1,51 +1,24 @@
-"""A master device in the browser: a draggable 6-DOF handle in a viser scene.
+"""A master device in the browser: a draggable 6-DOF handle in a viser scene (docs/web.md).
 
 :class:`WebDevice` serves a page (viser, optional extra ``[live]``) with a transform
 handle, a clutch button and live settings; its :meth:`~WebDevice.read` reports the
-handle's pose as a pen pose, so the master controller treats it exactly like a Phantom
-Omni (:class:`~mmteleop.devices.state.Device`).
+handle's pose as a pen pose, so the master controller treats it like a Phantom Omni.
 
-Handle to pen (:func:`handle_to_pen`): a handle displacement ``d`` [m] in the scene (world
-axes: x forward, y left, z up) is a pen displacement
+Handle to pen (:func:`handle_to_pen`): a handle displacement ``d`` [m] (world axes) is
+the pen displacement ``d_pen = clip(A^T d / scale, -w/2, w/2)`` (joystick frame), with
+``A = JOYSTICK_TO_ROBOT``, ``w`` the Omni's workspace box around its rest position and
+``scale`` by default the master's ``k1``: then ``k1 d_pen = d`` in frame ``"world"``, so
+the handle previews where the end-effector should go. The pen rests at ``A^T`` (pen axes
+= robot axes), so in the thesis' frame ``"ee"`` ((4.15), ``G = R_pen^T``) the handle's
+axes are the end-effector's; a handle rotation ``R_h`` is the pen's ``A^T R_h A R_rest``.
 
-    ``d_pen = clip(A^T d / scale, -w/2, w/2)``    (joystick frame)
-
-with ``A`` the joystick-to-robot axes of the master (``JOYSTICK_TO_ROBOT``), ``w`` the
-Omni's workspace box (robot.toml ``omni.workspace``, centred on the rest position) and
-``scale`` [m of handle per m of pen], by default the master's ``k1`` (5): the handle
-then moves exactly as far as the end-effector is asked to (``k1 d_pen = d`` in frame
-``"world"``), i.e. the handle previews where the end-effector should go, and its
-reachable box is the Omni's 160 x 120 x 70 mm scaled up 5 times. The pen position is
-``p_rest + d_pen`` with ``p_rest`` the Omni's rest position (``omni_pose(zeros(6))``).
-
-The pen's rest orientation is ``A^T`` (pen axes = robot axes, expressed in the joystick
-frame), not the Omni's gimbal rest orientation: then in the thesis' frame ``"ee"``
-(``G = R_pen^T``, (4.15)) the handle's axes are the end-effector's axes, and at the home
-pose (ee axes = world axes) the three frames agree. A handle rotation ``R_h`` (world) is
-the pen rotation ``R_pen = A^T R_h A R_rest``: the same turn, seen in the joystick frame.
-
-Clutch (bit 0): held while the page's clutch button is held or the keyboard key (``C``)
-is down. Viser's hold button sends a message every ``1 / HOLD_HZ`` s while pressed and a
-click when let go. The first hold message holds the clutch; it stays held until one of
-(:attr:`WebDevice.releases` counts each by its reason):
-
-- ``"click"``: the button's click, sent when it is let go, and also (by the page's small
-  script) when the browser cancels the pointer or takes its capture away, the ways a
-  hold can end in the page without a click of its own;
-- ``"disconnect"``: the page that held it closed its websocket (tab closed, browser gone);
-- ``"timeout"``: only with ``hold_timeout`` set, that long without a hold message.
-
-The clutch does not release by itself while the page that holds it is connected: the
-hold messages' arrival times measure the busiest part of the machine, not the operator
-(on a busy 2-core machine, with the 1 kHz loop running in the same process, gaps of
-1.4 s were measured between messages sent every 50 ms), and every false release restarts
-the clutch session. The key is wired in the page by the same script, which presses,
-releases and clicks the button (pointer events), so both inputs take one path.
-
-Messages arrive from the browser at about 20 Hz (viser throttles drags to 50 ms). Each
-new handle position is reached by linear interpolation over ``smoothing`` seconds of
-wall time, so the 1 kHz master sees a continuous pen and its damping term
-(4.17) no stepwise velocity spikes.
+Clutch (bit 0): the first of the button's hold messages (or key ``C``, wired by a small
+page script to the same button) holds it until the button's click, the holding page's
+disconnect, or (only with ``hold_timeout``) silence (:attr:`WebDevice.releases`). It
+never releases by itself while its page is connected: on a busy machine the hold
+messages arrive with gaps of more than a second, and each false release would restart
+the clutch session. Drag messages arrive at about 20 Hz; each new position is reached by
+linear interpolation over ``smoothing`` s, so the damping of (4.17) sees no steps.
 """
 
 from __future__ import annotations
@@ -55,20 +28,19 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, replace
-from typing import Any, Literal
+from typing import Any, get_args
 
 import numpy as np
 
 from mmteleop.configtools import require
-from mmteleop.control.master import JOYSTICK_TO_ROBOT
-from mmteleop.devices.errors import DeviceUnavailableError
-from mmteleop.devices.state import CLUTCH_BIT, DeviceState, clip_force
+from mmteleop.control.master import JOYSTICK_TO_ROBOT, Frame
+from mmteleop.control.pen import CLUTCH_BIT, DeviceState
+from mmteleop.devices import DeviceUnavailableError, clip_force
 from mmteleop.errors import InvalidInputError
 from mmteleop.kinematics import omni_pose
 from mmteleop.model import OmniParams, load_robot
 
-Frame = Literal["ee", "base", "world"]
-FRAMES: tuple[Frame, ...] = ("ee", "base", "world")
+FRAMES: tuple[Frame, ...] = get_args(Frame)
 
 #: Rate [Hz] at which the page repeats the clutch button's hold message.
 HOLD_HZ = 20.0
@@ -191,17 +163,17 @@ class LiveSettings:
 
 
 class WebSettings:
-    """Thread-safe holder of :class:`LiveSettings` with change callbacks.
+    """Thread-safe holder of :class:`LiveSettings`.
 
-    The page writes it (from viser's threads), the loop reads :attr:`value` (one
-    attribute read: the current frozen snapshot) or registers :meth:`on_change`.
+    The page writes it (from viser's threads); the loop reads :attr:`value` (one
+    attribute read: the current frozen snapshot) or applies :meth:`take_changes`.
     """
 
     def __init__(self, initial: LiveSettings | None = None) -> None:
         self._value = initial or LiveSettings()
         self._value.validate()
+        self._taken = self._value  # the value the last take_changes() handed out
         self._lock = threading.Lock()
-        self._callbacks: list[Callable[[LiveSettings, LiveSettings], None]] = []
 
     @property
     def value(self) -> LiveSettings:
@@ -209,27 +181,30 @@ class WebSettings:
         return self._value
 
     def update(self, **changes: Any) -> LiveSettings:
-        """Change some settings; callbacks get ``(old, new)`` when anything changed.
+        """Change some settings; returns the new value.
 
         Raises:
             ConfigError: A value out of range (nothing is changed then).
             TypeError: An unknown setting name.
         """
         with self._lock:
-            old = self._value
-            new = replace(old, **changes)
+            new = replace(self._value, **changes)
             new.validate()
             self._value = new
-            callbacks = list(self._callbacks)
-        if new != old:
-            for cb in callbacks:
-                cb(old, new)
         return new
 
-    def on_change(self, callback: Callable[[LiveSettings, LiveSettings], None]) -> None:
-        """Call ``callback(old, new)`` after every change."""
+    def take_changes(self) -> dict[str, Any]:
+        """The settings changed since the last call, ``{name: new value}`` (empty: none).
+
+        For the one loop that applies them between its steps: any number of page events
+        between two calls come out as one net change.
+        """
+        if self._value is self._taken:  # the loop's every tick: no lock
+            return {}
         with self._lock:
-            self._callbacks.append(callback)
+            old, new = self._taken, self._value
+            self._taken = new
+        return {name: v for name, v in vars(new).items() if vars(old)[name] != v}
 
 
 def _clutch_key_script(button_id: str, key: str) -> str:

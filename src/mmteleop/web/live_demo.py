@@ -1,9 +1,9 @@
-"""A whole session in real time with the browser as master (``python -m mmteleop.viz.live_demo``).
+"""A whole session in real time with the browser as master (``python -m mmteleop.web.live_demo``).
 
 One process: a loop thread steps a :class:`~mmteleop.runtime.session.Session` (device
 -> master -> channels -> slave -> plant, simulated robot) on the wall clock at the
 physics rate (1 kHz), a view thread draws it at :data:`VIEW_HZ`, and viser serves the
-page. The master device is a :class:`~mmteleop.devices.web.WebDevice`, so the page's
+page. The master device is a :class:`~mmteleop.web.device.WebDevice`, so the page's
 handle drives the simulated robot through the configured delay.
 
 Real time: the loop keeps simulated time ``tick * dt`` level with the wall clock since
@@ -11,14 +11,11 @@ start; when it is late it steps back to back to catch up; when it is more than
 :data:`MAX_LAG` behind (the machine cannot keep up), it lets the backlog go (counted in
 :attr:`LiveDemo.dropped`) so the robot never fast-forwards through a burst of old input.
 
-Live settings (frame, delay, k3, k4) are applied between two steps on the loop thread:
-the master's config is replaced (a frame change also ends the clutch session, because
-the pen-to-ee map changes), the delay lines get the new constant delay. Reset rebuilds
-the session at its start configuration.
-
-Until ``mmteleop master --device web`` exists this is the way to try the browser master::
-
-    python -m mmteleop.viz.live_demo --port 8080 --delay 0.5
+Live settings (frame, delay, k3, k4) are applied between two steps on the loop thread by
+:meth:`Session.retune <mmteleop.runtime.session.Session.retune>` (a frame change also
+ends the clutch session, because the pen-to-ee map changes). Reset rebuilds the session
+at its start configuration with the current settings. ``mmteleop teleop --device web``
+runs the same page as the master of two processes over Zenoh.
 """
 
 from __future__ import annotations
@@ -29,17 +26,11 @@ import time
 from dataclasses import replace
 from typing import Any
 
-import numpy as np
-
-from mmteleop.devices.web import LiveSettings, WebDevice
-from mmteleop.kinematics import MobileManipulator
-from mmteleop.model import load_robot
 from mmteleop.runtime.config import RunConfig, run_config_from_dict
 from mmteleop.runtime.session import Session
-from mmteleop.viz.web_view import WebView
+from mmteleop.web.page import WebPage
+from mmteleop.web.view import VIEW_HZ
 
-#: Rate [Hz] of the view thread.
-VIEW_HZ = 30.0
 #: Largest lag [s] of simulated behind wall time the loop catches up on.
 MAX_LAG = 0.2
 #: A live run's nominal length [s] (the recorder grows past it; the loop runs until stopped).
@@ -60,8 +51,9 @@ class LiveDemo:
         host: Address to serve on (``127.0.0.1``: this machine only).
 
     Attributes:
-        device: The :class:`WebDevice` (its ``server`` serves the page).
-        view: The :class:`WebView`.
+        device: The page's :class:`~mmteleop.web.device.WebDevice` (its ``server``
+            serves the page).
+        view: The page's :class:`~mmteleop.web.view.WebView`.
         session: The running :class:`Session` (replaced on reset).
         dropped: Times the loop let a backlog of more than :data:`MAX_LAG` go.
     """
@@ -69,28 +61,12 @@ class LiveDemo:
     def __init__(self, config: RunConfig, port: int = 8080, host: str = "127.0.0.1") -> None:
         self.config = live_config(config)
         self.config.validate()
-        m = self.config.master
-        delay = self.config.link.channel.delay
-        settings = LiveSettings(frame=m.frame, delay=delay, k3=m.k3, k4=m.k4)
-        # The handle rests on the end-effector's start position, so it previews the goal.
-        robot = MobileManipulator(load_robot(self.config.robot_model or None))
-        q0 = np.asarray(self.config.q0, float) if self.config.q0 else robot.q_home
-        ee0 = robot.fk(q0, m.ee_frame)[:3, 3]
-        self.device = WebDevice(host=host, port=port, anchor=ee0, scale=m.k1, settings=settings)
+        page = WebPage(self.config, port=port, host=host)
+        self.device, self.view = page.device, page.view
         self.session = self._new_session()
-        self.view = WebView(
-            self.device.server,
-            self.session.robot,
-            cylinder=self.config.scene.cylinder,
-            cylinder_height=self.config.scene.cylinder_height,
-            handle_position=lambda: self.device.handle_position,
-        )
         self.dropped = 0
         self.resets = 0
         self._stop = threading.Event()
-        self._pending: list[tuple[LiveSettings, LiveSettings]] = []
-        self._pending_lock = threading.Lock()
-        self.device.settings.on_change(self._on_settings)
         self._snapshot: tuple[float, Any, Any] = (0.0, None, None)
 
     @property
@@ -99,6 +75,7 @@ class LiveDemo:
         return int(self.device.server.get_port())
 
     def _new_session(self) -> Session:
+        self.device.settings.take_changes()  # the new session starts with them all
         s = self.device.settings.value
         link = self.config.link
         cfg = replace(
@@ -109,35 +86,14 @@ class LiveDemo:
         self.device.last_feedback = None
         return Session(cfg, device=self.device)
 
-    def _on_settings(self, old: LiveSettings, new: LiveSettings) -> None:
-        with self._pending_lock:
-            self._pending.append((old, new))
-
     def _apply_settings(self) -> None:
-        with self._pending_lock:
-            pending, self._pending = self._pending, []
-        if not pending:
-            return
-        s = self.session
-        old, new = pending[0][0], pending[-1][1]
-        s.master.config = replace(s.master.config, frame=new.frame, k3=new.k3, k4=new.k4)
-        if new.frame != old.frame:
-            s.master.reset()  # G changes: start a new clutch session
-        if new.delay != old.delay:
-            s.backward.config = replace(s.backward.config, delay=new.delay)
-            if s.config.link.mode == "both" and s.config.watchdog.max_age is None:
-                s.forward.config = replace(s.forward.config, delay=new.delay)
-                fwd = s.forward.config
-                s.watchdog.max_age = fwd.delay + fwd.jitter + s.config.watchdog.timeout
+        changes = self.device.settings.take_changes()
+        if changes:
+            self.session.retune(**changes)
 
     def stop(self) -> None:
         """Ask the loop and view threads to end (:meth:`run` then returns)."""
         self._stop.set()
-
-    @property
-    def stopped(self) -> bool:
-        """Whether :meth:`stop` was called."""
-        return self._stop.is_set()
 
     def _loop(self) -> None:
         dt = self.config.rates.physics_dt
@@ -191,21 +147,8 @@ class LiveDemo:
             self.device.close()
 
 
-def serve_in_process(config: RunConfig, port: int = 8080, host: str = "127.0.0.1") -> None:
-    """Serve the browser master and run the session in real time until Ctrl-C.
-
-    Args:
-        config: The run configuration (``[device]`` is ignored: the page is the device).
-        port: Port of the page (``http://host:port``).
-        host: Address to serve on.
-    """
-    demo = LiveDemo(config, port=port, host=host)
-    print(f"mmteleop browser master: http://{host}:{demo.port}  (Ctrl-C to stop)")
-    demo.run()
-
-
 def main(argv: list[str] | None = None) -> None:
-    """Command line of ``python -m mmteleop.viz.live_demo``."""
+    """Command line of ``python -m mmteleop.web.live_demo``."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--port", type=int, default=8080)
     ap.add_argument("--host", default="127.0.0.1")
@@ -225,7 +168,9 @@ def main(argv: list[str] | None = None) -> None:
         config = load_run_config(args.config, overrides)
     else:
         config = run_config_from_dict({}, overrides)
-    serve_in_process(config, port=args.port, host=args.host)
+    demo = LiveDemo(config, port=args.port, host=args.host)
+    print(f"mmteleop browser master: {demo.device.url}  (Ctrl-C to stop)")
+    demo.run()
 
 
 if __name__ == "__main__":

@@ -1,27 +1,17 @@
 """The browser view of a teleoperation session (viser): robot, target, poses, force.
 
 :class:`WebView` draws, on a viser server (usually the one of
-:class:`~mmteleop.devices.web.WebDevice`):
+:class:`~mmteleop.web.device.WebDevice`; docs/web.md has the table): the robot at the
+*delivered* ``q``, the case-7 cylinder, the delayed-measured end-effector pose and the
+desired one (``p_ee - R_we e``, ``R_we exp(-e_theta)`` with ``e``, ``e_theta`` the
+brackets of (4.13), (4.14)), the force of (4.17) as an arrow at the handle while ``|F| >
+FORCE_THRESHOLD``, and a status label (base mode, ``P_a`` (4.8), feedback age, ``|F|``,
+the master's status). :attr:`WebView.force_visible`, :attr:`WebView.history` and
+:attr:`WebView.status_text` show Python what was drawn.
 
-- the robot as the master sees it, from the *delivered* configuration ``q`` of the
-  feedback: the base box (robot.toml ``base.size``, its top at ``top_plate_height``) and
-  one cylinder per arm link between consecutive DH frame origins
-  (:meth:`MobileManipulator.frames`, radii from ``arm.link_radius``);
-- the case-7 cylinder if the scene has one (floor to ``cylinder_height``);
-- the delayed-measured end-effector pose (``T_world_ee`` of the feedback) and the
-  desired one, ``p_ee - R_we e`` with ``e`` the bracket of (4.13) (exactly the start
-  pose plus the ``k1``-scaled pen change) and orientation ``R_we exp(-e_theta)`` (the
-  bracket of (4.14); exact for rotations about one axis, a display approximation
-  otherwise);
-- the force of (4.17) as an arrow at the handle (``FORCE_SCALE`` m per N, joystick axes
-  mapped to the world by ``JOYSTICK_TO_ROBOT``), shown only while ``|F| >
-  FORCE_THRESHOLD``; :attr:`WebView.force_visible` and :attr:`WebView.history` make that
-  state inspectable from Python;
-- a status label above the end-effector: base mode, ``P_a`` (4.8) and its share of the arm's
-  best 0.026, feedback age, ``|F|`` and the master's status (:attr:`WebView.status_text`).
-
-:meth:`WebView.update` is meant for a view thread at about 30 Hz, never the 1 kHz loop:
-each call queues a few dozen small messages on viser's websocket.
+:meth:`WebView.update` is meant for :data:`VIEW_HZ` (a view thread, or every 33rd tick of a
+1 kHz loop), never every tick: each call queues a few dozen small messages on viser's
+websocket.
 """
 
 from __future__ import annotations
@@ -33,11 +23,14 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from mmteleop.control.master import JOYSTICK_TO_ROBOT
 from mmteleop.kinematics import MobileManipulator
 from mmteleop.model.layout import quat_wxyz
 
+#: Rate [Hz] at which the page is redrawn.
+VIEW_HZ = 30.0
 #: Force arrow length per newton [m/N]: the Omni's 3.3 N peak draws 0.83 m, 0.2 N still
 #: clears the handle's centre.
 FORCE_SCALE = 0.25
@@ -69,15 +62,6 @@ class ViewSample:
     force_norm: float
     error_norm: float
     clutch: bool
-
-
-def _rotvec_to_matrix(r: np.ndarray) -> np.ndarray:
-    th = float(np.linalg.norm(r))
-    if th < 1e-12:
-        return np.eye(3)
-    k = r / th
-    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
-    return np.eye(3) + math.sin(th) * K + (1 - math.cos(th)) * K @ K
 
 
 def _z_to(v: np.ndarray) -> np.ndarray:
@@ -222,7 +206,9 @@ class WebView:
                     self.measured.wxyz = tuple(quat_wxyz(T))
                     if clutch:
                         R = T[:3, :3]
-                        R_des = R @ _rotvec_to_matrix(-np.asarray(master_output.rotation_error))
+                        R_des = (
+                            R @ Rotation.from_rotvec(-np.asarray(master_output.rotation_error)).as_matrix()
+                        )
                         T_des = np.eye(4)
                         T_des[:3, :3] = R_des
                         T_des[:3, 3] = T[:3, 3] - R @ err  # start + k1 p~*_e (4.13)
