@@ -53,11 +53,12 @@ import numpy as np
 sys.path.insert(0, os.path.dirname(__file__))
 from _timing import header, row, time_calls  # noqa: E402
 
-from mmteleop.channel import codec, intake, zenoh_link  # noqa: E402
+from mmteleop.channel import codec, intake  # noqa: E402
 from mmteleop.channel.codec import _HEAD as HEAD  # noqa: E402  (schema, version, seq, t_send)
 from mmteleop.channel.codec import decode, encode  # noqa: E402
 from mmteleop.channel.message import Message  # noqa: E402
-from mmteleop.channel.zenoh_link import MasterLink, SlaveLink, ZenohLinkConfig  # noqa: E402
+from mmteleop.channel.zenoh import MasterLink, SlaveLink, ZenohLinkConfig  # noqa: E402
+from mmteleop.channel.zenoh import endpoint as zenoh_endpoint  # noqa: E402
 from mmteleop.control.messages import MasterCommand, SlaveFeedback  # noqa: E402
 
 FB = SlaveFeedback(
@@ -76,7 +77,7 @@ PLACEMENTS = ("split", "same", "free")
 
 def use_python_codec() -> None:
     """Put codec's Python functions back where the C versions were bound (this process)."""
-    for module in (codec, intake, zenoh_link):
+    for module in (codec, intake, zenoh_endpoint):
         for name, fn in codec.PYTHON_HOT_PATH.items():
             if hasattr(module, name):
                 setattr(module, name, fn)
@@ -165,7 +166,7 @@ def hot_path(n: int) -> None:
     master, slave = MasterLink(ZenohLinkConfig()), SlaveLink(ZenohLinkConfig())
     for link in (master, slave):
         link._data = link._pub = _NoNetwork()
-        link._sync.add(0.0, 0.0, 0.0, 1e-5)  # one exchange: synced, offset 0
+        link.clock_sync.add(0.0, 0.0, 0.0, 1e-5)  # one exchange: synced, offset 0
     master.holds_robot = True
     slave.lock.holder = master.session
     k = 1024

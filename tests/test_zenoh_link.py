@@ -25,7 +25,7 @@ zenoh = pytest.importorskip("zenoh")
 from mmteleop.channel.codec import encode  # noqa: E402
 from mmteleop.channel.message import Delivery, Message  # noqa: E402
 from mmteleop.channel.receiver_guard import MSG_MASTER_REFUSED  # noqa: E402
-from mmteleop.channel.zenoh_link import (  # noqa: E402
+from mmteleop.channel.zenoh import (  # noqa: E402
     MSG_NO_SLAVE,
     MSG_NOT_CONNECTED,
     InjectionConfig,
@@ -269,7 +269,7 @@ SLAVE_PROGRAM = textwrap.dedent(
     """
     import json, sys, time
     import numpy as np
-    from mmteleop.channel.zenoh_link import SlaveLink, ZenohLinkConfig
+    from mmteleop.channel.zenoh import SlaveLink, ZenohLinkConfig
     from mmteleop.control.messages import SlaveFeedback
 
     endpoint, robot, n, limit = sys.argv[1], sys.argv[2], int(sys.argv[3]), float(sys.argv[4])

@@ -20,7 +20,7 @@ from mmteleop.channel.receiver_guard import (
     ReceiverGuard,
 )
 
-#: The Zenoh transport lives in mmteleop.channel.zenoh_link (the optional [live] extra);
+#: The Zenoh transport lives in mmteleop.channel.zenoh (the optional [live] extra);
 #: it imports zenoh only when a link is opened.
 
 __all__ = [

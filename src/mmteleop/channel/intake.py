@@ -62,7 +62,7 @@ class Intake:
         offset: float,
         uncertainty: float,
         holder: int | None,
-        each: Callable[[float, Message[Any]], None] | None = None,
+        each: Callable[[float, Message[Any]], object] | None = None,
     ) -> tuple[Message[Any] | None, float, int]:
         """Check every arrival of ``inbox`` (in order) and empty it.
 

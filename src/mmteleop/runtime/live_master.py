@@ -3,7 +3,7 @@
 One :class:`MasterProcess` reads a master device, runs the
 :class:`~mmteleop.control.master.MasterController` (clutch, desired twist (4.13)-(4.15),
 force (4.17)-(4.18)) on the newest :class:`~mmteleop.control.messages.SlaveFeedback` the
-:class:`~mmteleop.channel.zenoh_link.MasterLink` has delivered, sends the command and
+:class:`~mmteleop.channel.zenoh.MasterLink` has delivered, sends the command and
 writes the force to the device, every ``rates.master_period`` in real time. One tick at
 clock time ``t``:
 
@@ -19,7 +19,7 @@ Phantom Omni through OpenHaptics (its master period must be the servo's 1 ms),
 ``"web"`` the browser device ``mmteleop.devices.web.WebDevice`` (a viser page).
 
 Connecting: the master asks the slave for the robot; if another master holds it the
-slave refuses and :class:`~mmteleop.channel.zenoh_link.MasterRefusedError` says who.
+slave refuses and :class:`~mmteleop.channel.zenoh.MasterRefusedError` says who.
 Stopping (Ctrl-C, SIGTERM or ``duration``): one last command with the clutch released,
 zero force, the device closed, then ``Bye`` (the slave frees the robot at once and its
 watchdog stops the robot).
@@ -37,7 +37,7 @@ from typing import Any, Literal
 
 import numpy as np
 
-from mmteleop.channel.zenoh_link import MasterLink, ZenohLinkConfig
+from mmteleop.channel.zenoh import MasterLink, ZenohLinkConfig
 from mmteleop.control.master import MasterController
 from mmteleop.control.messages import MasterCommand
 from mmteleop.devices import Device, DeviceUnavailableError

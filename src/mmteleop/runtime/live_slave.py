@@ -3,7 +3,7 @@
 One :class:`SlaveProcess` holds the simulated robot (``make_plant(config.plant)``), the
 :class:`~mmteleop.control.slave.SlaveController` and the command
 :class:`~mmteleop.runtime.watchdog.Watchdog`, and listens on a
-:class:`~mmteleop.channel.zenoh_link.SlaveLink`. It runs in real time at
+:class:`~mmteleop.channel.zenoh.SlaveLink`. It runs in real time at
 ``rates.slave_period`` on a :class:`~mmteleop.runtime.clock.WallClock`. One tick:
 
 1. the plant's state at ``t`` is measured;
@@ -39,7 +39,7 @@ from typing import Any
 
 import numpy as np
 
-from mmteleop.channel.zenoh_link import SlaveLink, TransportError, ZenohLinkConfig
+from mmteleop.channel.zenoh import SlaveLink, TransportError, ZenohLinkConfig
 from mmteleop.control.messages import SlaveFeedback
 from mmteleop.control.slave import SlaveController
 from mmteleop.errors import MMTeleopError

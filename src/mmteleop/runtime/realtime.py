@@ -32,7 +32,7 @@ import numpy as np
 
 from mmteleop.channel.config import ChannelConfig
 from mmteleop.channel.receiver_guard import GuardConfig
-from mmteleop.channel.zenoh_link import InjectionConfig, ZenohLinkConfig
+from mmteleop.channel.zenoh import InjectionConfig, ZenohLinkConfig
 from mmteleop.configtools import require
 from mmteleop.runtime.clock import WallClock
 from mmteleop.runtime.config import RunConfig

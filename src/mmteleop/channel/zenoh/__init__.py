@@ -1,0 +1,36 @@
+"""Network transport of the two channels over Zenoh: one endpoint per process.
+
+A :class:`MasterLink` (operator side) sends :class:`MasterCommand` and receives
+:class:`SlaveFeedback`; a :class:`SlaveLink` (robot side) does the opposite. Both have the
+in-process delay line's interface: ``send(t, payload) -> Message``, ``receive(t) ->
+Delivery | None`` (the newest message by sequence number, with its age), ``stats``.
+Key expressions, scouting, what a receiver drops, clocks and delay injection:
+docs/transport.md. Modules: :mod:`.config`, :mod:`.endpoint` (what both ends share: the
+data path), :mod:`.sync` (pings, clock), :mod:`.handshake` (hello, bye, the master lock),
+:mod:`.master`, :mod:`.slave`.
+"""
+
+from mmteleop.channel.zenoh.config import (
+    InjectionConfig,
+    MasterRefusedError,
+    TransportError,
+    ZenohLinkConfig,
+    zenoh_config,
+)
+from mmteleop.channel.zenoh.endpoint import LinkStats
+from mmteleop.channel.zenoh.handshake import MSG_NO_SLAVE
+from mmteleop.channel.zenoh.master import MSG_NOT_CONNECTED, MasterLink
+from mmteleop.channel.zenoh.slave import SlaveLink
+
+__all__ = [
+    "MSG_NOT_CONNECTED",
+    "MSG_NO_SLAVE",
+    "InjectionConfig",
+    "LinkStats",
+    "MasterLink",
+    "MasterRefusedError",
+    "SlaveLink",
+    "TransportError",
+    "ZenohLinkConfig",
+    "zenoh_config",
+]

@@ -1,0 +1,338 @@
+"""What both ends of the Zenoh transport share: session, data path, injection, counts."""
+
+from __future__ import annotations
+
+import math
+import secrets
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any, ClassVar, Generic, Self, TypeVar
+
+from mmteleop._frozen import maker
+from mmteleop.channel.clock_sync import ClockSync
+from mmteleop.channel.codec import encode_fields
+from mmteleop.channel.delay_line import DelayLine
+from mmteleop.channel.intake import Intake
+from mmteleop.channel.message import Delivery, Message
+from mmteleop.channel.receiver_guard import ReceiverGuard
+from mmteleop.channel.zenoh.config import TransportError, ZenohLinkConfig, zenoh_config
+from mmteleop.channel.zenoh.sync import Pinger
+from mmteleop.errors import InvalidInputError
+
+S = TypeVar("S")
+R = TypeVar("R")
+
+MSG_TIME_BACKWARDS = "a finite time [s] not earlier than the previous {what} at {last!r} s"
+_message, _delivery = maker(Message), maker(Delivery)
+_INJECTED = ("lost", "duplicated", "dropped_old")  # the counts the injection's delay line keeps
+
+
+@dataclass(frozen=True)
+class LinkStats:
+    """Counts of one endpoint (the first six as in the in-process delay line's stats).
+
+    Attributes:
+        sent: Messages this endpoint sent.
+        lost, duplicated: Accepted arrivals dropped, copied by the injection.
+        delivered: Distinct messages :meth:`receive` has returned at least once.
+        dropped_old: Accepted messages never used (a newer one became visible first)
+            and duplicates of one in use.
+        reordered: Always 0 (the newest sequence number wins; kept for the same shape).
+        received: Samples that arrived from the network.
+        accepted: Of those, passed by the guard.
+        missing: Sequence numbers skipped between accepted messages (network loss).
+        dropped: Samples the guard dropped, by reason (:class:`DropReason` values).
+    """
+
+    sent: int
+    lost: int
+    duplicated: int
+    delivered: int
+    dropped_old: int
+    reordered: int
+    received: int
+    accepted: int
+    missing: int
+    dropped: dict[str, int]
+
+
+class Endpoint(Generic[S, R]):
+    """One end: opens the session, sends ``S``, receives ``R`` (a role sets the keys)."""
+
+    _send_type: ClassVar[type]
+    _recv_type: ClassVar[type]
+    _role: ClassVar[str]  # "master" (connects) or "slave" (listens); its pings' key
+    _send_suffix: ClassVar[str]
+    _recv_suffix: ClassVar[str]
+    _pong_key: str  # where this end's pongs come (after the prefix)
+
+    def __init__(self, config: ZenohLinkConfig | None, clock: Callable[[], float]) -> None:
+        self.config = config or ZenohLinkConfig()
+        self.config.validate()
+        self.clock = clock
+        self.id = secrets.randbits(63) | 1  # never 0: 0 is MasterCommand's "no session"
+        self._prefix = f"mmteleop/{self.config.robot}"
+        self._guard = ReceiverGuard(self.config.guard)
+        self._intake = Intake(self._guard, self._recv_type)
+        self._pinger = Pinger(self.config, clock, self.id)
+        self._inbox: deque[tuple[float, bytes]] = deque()
+        self._data: Any = None
+        self._line: DelayLine[Message[R]] | None = None  # the injection (None: none)
+        self._current: Message[R] | None = None
+        self._returned = -1  # seq of the message receive() last handed out
+        self._domain_seen = 0
+        self._seq = 0
+        self._last_send = -math.inf
+        self._last_receive = -math.inf
+        self._counts = {k: 0 for k in ("sent", "lost", "duplicated", "delivered", "dropped_old", "received")}
+        self._session: Any = None
+        self._subs: list[Any] = []
+        self._pub: Any = None
+        self._reset()
+
+    # ---------------------------------------------------------------- lifecycle
+
+    def _declare(self) -> Any:
+        raise NotImplementedError  # the role's control subscriber
+
+    def _on_pong(self, sample: Any) -> None:
+        self._pinger.take_pong(sample.payload.to_bytes())
+
+    def _on_ping(self, sample: Any) -> None:
+        raise NotImplementedError
+
+    def open(self) -> Self:
+        """Open the Zenoh session and declare publishers and subscribers."""
+        import zenoh
+
+        c, p = self.config, self._prefix
+        listen = (c.endpoint,) if self._role == "slave" else ()
+        connect = () if listen else (c.endpoint,)
+        s = self._session = zenoh.open(zenoh_config(listen, connect, c.low_latency))
+        cc = zenoh.CongestionControl.BLOCK if c.congestion == "block" else zenoh.CongestionControl.DROP
+        key, rt = f"{p}/{self._send_suffix}", zenoh.Priority.REAL_TIME
+        self._pub = s.declare_publisher(key, express=True, congestion_control=cc, priority=rt)
+        # A ring in Zenoh (Rust) holds arrivals until receive() takes them: no Python
+        # thread on the data path, and a receiver that stops polling loses the oldest
+        # (seen as missing sequence numbers) instead of stalling the session.
+        data_key = f"{p}/{self._recv_suffix}"
+        self._data = s.declare_subscriber(data_key, zenoh.handlers.RingChannel(c.max_inbox))
+        self._subs.append(self._data)
+        # The ping thread's side of wait(): an empty sample that only this session sees.
+        local = zenoh.Locality.SESSION_LOCAL
+        peer = "slave" if self._role == "master" else "master"
+        for key, on in ((self._pong_key, self._on_pong), (f"ping/{peer}", self._on_ping)):
+            self._subs.append(s.declare_subscriber(f"{p}/{key}", on))
+        self._subs.append(self._declare())
+        end_wait = lambda: s.put(data_key, b"", allowed_destination=local)  # noqa: E731
+        self._pinger.start(s, f"{p}/ping/{self._role}", self._ping_target, end_wait)
+        return self
+
+    def close(self) -> None:
+        """Stop pinging, undeclare everything and close the session (idempotent)."""
+        self._pinger.stop()
+        if self._session is not None:
+            self._before_close()
+            for s in self._subs:
+                s.undeclare()
+            self._subs.clear()
+            self._session.close()
+            self._session = None
+
+    def _before_close(self) -> None:
+        pass
+
+    def __enter__(self) -> Self:
+        return self.open() if self._session is None else self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    @property
+    def zenoh_session(self) -> Any:
+        """The endpoint's Zenoh session (``None`` while closed), e.g. for extra keys."""
+        return self._session
+
+    # ---------------------------------------------------------------- clock
+
+    @property
+    def clock_sync(self) -> ClockSync:
+        """The current estimate of the peer's clock offset and round trip."""
+        return self._pinger.sync
+
+    def wait_synced(self, timeout: float | None = None) -> None:
+        """Block until the first ping exchange is in.
+
+        Raises:
+            TransportError: None within ``timeout`` [s] (default ``config.sync_timeout``).
+        """
+        timeout = self.config.sync_timeout if timeout is None else timeout
+        self._pinger.wait_synced(timeout, f"{self._prefix}/{self._pong_key}")
+
+    def _ping_target(self) -> bool:
+        return True
+
+    # ---------------------------------------------------------------- data
+
+    def _take_arrivals(self) -> None:
+        # Stamped with the clock now, not the caller's t: a t read before a descheduled
+        # stretch would make fresh messages look as if they came from the future. The
+        # clock is read once, after the ring is drained, so that no message (not even
+        # one that lands during the drain) is stamped earlier than it arrived.
+        take = self._data.try_recv
+        sample = take()
+        if sample is None:
+            return
+        taken = []
+        while sample is not None:
+            if p := sample.payload:  # empty: a wake-up of wait(), not a message
+                taken.append(p.to_bytes())
+            sample = take()
+        if taken:
+            t = self.clock()
+            self._inbox.extend([(t, b) for b in taken])
+
+    def wait(self, timeout: float) -> bool:
+        """Block until something has arrived; whether something did within ``timeout`` [s].
+
+        For event-driven callers (tests, benchmarks); a fixed-rate loop just calls
+        :meth:`receive` every period. It blocks inside Zenoh without holding the GIL;
+        the ping thread ends a wait that is over by a local, empty sample, so the bound
+        is ``timeout`` plus up to one ping period.
+        """
+        if self._inbox:
+            return True
+        deadline, pinger = time.monotonic() + timeout, self._pinger
+        sample = self._data.try_recv()
+        while sample is None or not sample.payload:
+            if time.monotonic() >= deadline:
+                return False
+            pinger.waiting_until = deadline
+            pinger.wake_for(deadline)
+            try:
+                sample = self._data.recv()
+            finally:
+                pinger.waiting_until = None
+        self._inbox.append((self.clock(), sample.payload.to_bytes()))
+        return True
+
+    def send(self, t: float, payload: S) -> Message[S]:
+        """Send ``payload`` stamped ``t`` [s] (this endpoint's clock); return the message.
+
+        Raises:
+            InvalidInputError: ``payload`` of the wrong type, ``t`` not finite or earlier
+                than the previous send.
+            TransportError: The endpoint is not open (or, for a master, does not hold
+                the robot).
+        """
+        if type(payload) is not self._send_type:
+            raise InvalidInputError("payload", f"a {self._send_type.__name__}", type(payload).__name__)
+        if type(t) is not float or not t >= self._last_send or t - t != 0.0:  # fast path first
+            t = _check_time(t, self._last_send, "send")
+        if self._pub is None:
+            raise TransportError("the link is not open: call open() or use it in a with block")
+        session = self._prepare(payload)
+        self._last_send = t
+        seq = self._seq
+        # The bytes go out first; the envelope returned to the caller is built after the
+        # put, off the path of the message.
+        self._pub.put(encode_fields(seq, t, payload, session))
+        self._seq = seq + 1
+        self._counts["sent"] += 1
+        return _message(seq, t, self._stamped(payload, session))
+
+    def _prepare(self, payload: S) -> int | None:
+        # Checks before a send; returns the session id to stamp into the payload (None: as it is).
+        return None
+
+    def _stamped(self, payload: S, session: int | None) -> S:
+        return payload
+
+    def _holder(self) -> int | None:
+        return None
+
+    def _accepted(self, msg: Message[R], t_arrival: float) -> None:
+        pass
+
+    def _domain(self) -> int:
+        # Changes when the peer's sequence numbers start again (a new master, a reconnect).
+        return 0
+
+    def _reset(self) -> None:
+        # A new domain: the guard's last seq, the message in use and the injection's
+        # messages in flight belong to the old one (the injection's counts are kept).
+        self._guard.reset()
+        self._current, self._returned = None, -1
+        old, inj = self._line, self.config.inject
+        if old is not None:
+            self._counts.update({k: self._counts[k] + getattr(old.stats, k) for k in _INJECTED})
+        self._line = DelayLine(inj.channel()) if inj.active else None
+
+    def receive(self, t: float) -> Delivery[R] | None:
+        """Return the newest message at local time ``t`` [s] with its age (``None`` before any).
+
+        ``t`` must be read from this endpoint's :attr:`clock` (arrivals are stamped with it).
+
+        Raises:
+            InvalidInputError: ``t`` not finite or earlier than the previous receive.
+        """
+        if type(t) is not float or not t >= self._last_receive or t - t != 0.0:  # fast path first
+            t = _check_time(t, self._last_receive, "receive")
+        self._last_receive = t
+        if (domain := self._domain()) != self._domain_seen:
+            self._domain_seen = domain
+            self._reset()
+        self._take_arrivals()
+        sync, inbox, line = self._pinger.sync, self._inbox, self._line
+        if inbox and sync.synced:
+            self._counts["received"] += len(inbox)
+            # Only what the guard checks is read of each arrival; the newest accepted
+            # one is built (with injection every accepted one: each is sent down the
+            # delay line at its arrival time, so each gets its own delay).
+            newest, t_arr, accepted = self._intake.drain(
+                inbox, sync.offset, sync.uncertainty, self._holder(), None if line is None else line.send
+            )
+            if newest is not None:
+                # Stamps do not decrease along the inbox: the last accepted one says it all.
+                self._accepted(newest, t_arr)
+                if line is None:
+                    # Each accepted arrival would have replaced the one before it.
+                    self._counts["dropped_old"] += accepted - 1
+                    self._current = newest
+        if line is not None and sync.synced and (d := line.receive(t)) is not None:
+            self._current = d.message.payload
+        cur = self._current
+        if cur is None:
+            return None
+        if cur.seq != self._returned:
+            self._returned = cur.seq
+            self._counts["delivered"] += 1
+        return _delivery(cur, sync.age(t, cur.t_send))
+
+    @property
+    def stats(self) -> LinkStats:
+        """What this endpoint has done so far."""
+        g, c, line = self._guard, self._counts, self._line
+        inj = {k: c[k] + (0 if line is None else getattr(line.stats, k)) for k in _INJECTED}
+        return LinkStats(
+            sent=c["sent"],
+            delivered=c["delivered"],
+            reordered=0,
+            **inj,
+            received=c["received"],
+            accepted=g.accepted,
+            missing=g.missing,
+            dropped=dict(g.dropped),
+        )
+
+
+def _check_time(t: float, last: float, what: str) -> float:
+    try:
+        t = float(t)
+    except (TypeError, ValueError):
+        raise InvalidInputError("t", "a finite time [s]", repr(t)) from None
+    if not math.isfinite(t) or t < last:
+        raise InvalidInputError("t", MSG_TIME_BACKWARDS.format(what=what, last=last), repr(t))
+    return t

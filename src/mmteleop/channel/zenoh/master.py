@@ -1,0 +1,96 @@
+"""The operator's end of the Zenoh transport: sends commands, receives feedback."""
+
+from __future__ import annotations
+
+import os
+import socket
+import time
+from collections.abc import Callable
+from typing import Any
+
+from mmteleop._frozen import maker
+from mmteleop.channel.receiver_guard import Hello
+from mmteleop.channel.zenoh.config import TransportError, ZenohLinkConfig
+from mmteleop.channel.zenoh.endpoint import Endpoint
+from mmteleop.channel.zenoh.handshake import Greeter
+from mmteleop.control.messages import MasterCommand, SlaveFeedback
+
+MSG_NOT_CONNECTED = "master session {session:#018x} does not hold robot '{robot}': call connect() first"
+
+_command = maker(MasterCommand)
+
+
+class MasterLink(Endpoint[MasterCommand, SlaveFeedback]):
+    """Operator-side endpoint: sends commands, receives the slave's feedback.
+
+    Use: ``with MasterLink(config) as link: link.connect(); link.send(t, cmd); ...``.
+    Every command sent carries this link's session id (a ``MasterCommand`` with another
+    ``session`` is re-stamped).
+
+    Args:
+        config: Endpoint configuration; checked here.
+        clock: The local clock [s] the caller's ``t`` comes from.
+
+    Raises:
+        ConfigError: ``config`` fails its range checks.
+    """
+
+    _send_type = MasterCommand
+    _recv_type = SlaveFeedback
+    _role = "master"
+    _send_suffix = "cmd"
+    _recv_suffix = "state"
+    _greeter: Greeter  # from open() on
+
+    def __init__(
+        self, config: ZenohLinkConfig | None = None, clock: Callable[[], float] = time.monotonic
+    ) -> None:
+        super().__init__(config, clock)
+        self.session = self.id
+        self.name = self.config.name or f"{socket.gethostname()}:{os.getpid()}"
+        self.holds_robot = False
+        self._connects = 0
+        self._pong_key = f"pong/{self.session:016x}"
+
+    def _declare(self) -> Any:
+        self._greeter = Greeter(self._session, self._prefix, Hello(self.session, self.name), self.clock)
+        return self._greeter.subscriber
+
+    def _on_ping(self, sample: Any) -> None:
+        key = f"{self._prefix}/pong/slave"
+        self._pinger.answer(sample.payload.to_bytes(), lambda _: key, self.session)
+
+    def connect(self, timeout: float | None = None) -> None:
+        """Ask the slave for the robot; return once this master holds it and the clock is synced.
+
+        Raises:
+            MasterRefusedError: Another master holds the robot (the message says which).
+            TransportError: No slave answered within ``timeout`` [s] (default
+                ``config.hello_timeout``), or the clock did not synchronise.
+        """
+        if self._session is None:
+            self.open()
+        c = self.config
+        self._greeter.hello(c.hello_timeout if timeout is None else timeout, c.robot, c.endpoint)
+        self.holds_robot = True
+        self._connects += 1  # the slave may have restarted: its seq starts again
+        self.wait_synced()
+
+    def _domain(self) -> int:
+        return self._connects
+
+    def _prepare(self, payload: MasterCommand) -> int | None:
+        if not self.holds_robot:
+            raise TransportError(MSG_NOT_CONNECTED.format(session=self.session, robot=self.config.robot))
+        return self.session
+
+    def _stamped(self, payload: MasterCommand, session: int | None) -> MasterCommand:
+        # Every command sent carries this link's session id.
+        if payload.session != session:
+            payload = _command(payload.twist_ee, payload.clutch, self.session)
+        return payload
+
+    def _before_close(self) -> None:
+        if self.holds_robot:
+            self._greeter.bye()
+            self.holds_robot = False

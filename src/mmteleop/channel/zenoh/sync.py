@@ -1,0 +1,132 @@
+"""The ping loop of one endpoint: pings, pongs, and the clock estimate they feed.
+
+Each end pings its peer and answers the peer's pings; the exchanges feed a
+:class:`~mmteleop.channel.clock_sync.ClockSync` (offset and round trip, NTP style).
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable
+from typing import Any
+
+from mmteleop.channel.clock_sync import ClockSync, Ping, Pong
+from mmteleop.channel.codec import DecodeError, decode, encode
+from mmteleop.channel.message import Message
+from mmteleop.channel.zenoh.config import TransportError, ZenohLinkConfig
+
+MSG_NOT_SYNCED = (
+    "clock of the peer not synchronised within {timeout:g} s (no pong on '{key}'); is the peer running?"
+)
+
+
+class Pinger:
+    """Pings the peer from a thread of its own and keeps the clock estimate.
+
+    The same thread ends an endpoint's ``wait()`` once its deadline :attr:`waiting_until`
+    has passed (the ``end`` given to :meth:`start`): a wait costs no thread of its own.
+
+    Args:
+        config: The endpoint's configuration (periods, window).
+        clock: The endpoint's clock [s].
+        origin: The endpoint's id, sent in each ping.
+    """
+
+    def __init__(self, config: ZenohLinkConfig, clock: Callable[[], float], origin: int) -> None:
+        self.config, self.clock, self.origin = config, clock, origin
+        self.sync = ClockSync(config.sync_window)
+        self.waiting_until: float | None = None  # deadline of a wait() in progress
+        self._next_tick = 0.0  # when the thread wakes next (time.monotonic)
+        self._soon = False  # ask the thread for a ping now
+        self._seq = 0
+        self._stop, self._wake = threading.Event(), threading.Event()
+        self._thread: threading.Thread | None = None
+        self._session: Any = None
+
+    def start(self, session: Any, key: str, target: Callable[[], bool], end: Callable[[], None]) -> None:
+        """Ping on ``key`` whenever ``target()`` says there is a peer; ``end()`` ends a wait."""
+        self._session = session
+        pub = session.declare_publisher(key, express=True)
+        args = (pub, target, end)
+        self._thread = threading.Thread(target=self._loop, args=args, name="mmteleop-ping", daemon=True)
+        self._thread.start()
+
+    def stop(self) -> None:
+        """Stop the thread (idempotent)."""
+        self._stop.set()
+        self._wake.set()
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+            self._thread = None
+
+    def restart(self) -> None:
+        """A new peer: forget the estimate and ping it now."""
+        self.sync = ClockSync(self.config.sync_window)
+        self._soon = True
+        self._wake.set()
+
+    def wake_for(self, deadline: float) -> None:
+        """A wait ends at ``deadline`` (time.monotonic): end it then (set :attr:`waiting_until`)."""
+        if deadline < self._next_tick:
+            self._wake.set()  # the thread sleeps past this deadline: let it know
+
+    def wait_synced(self, timeout: float, key: str) -> None:
+        """Block until the first exchange is in.
+
+        Raises:
+            TransportError: None within ``timeout`` [s] (no pong on ``key``).
+        """
+        deadline = time.monotonic() + timeout
+        while not self.sync.synced:
+            if time.monotonic() > deadline:
+                raise TransportError(MSG_NOT_SYNCED.format(timeout=timeout, key=key))
+            time.sleep(0.002)
+
+    def _loop(self, pub: Any, target: Callable[[], bool], wait_over: Callable[[], None]) -> None:
+        # Pings go out every 10 ms until sync_min exchanges are in, then every
+        # ping_period; in between the thread sleeps, waking early only to end a wait()
+        # whose deadline has passed (no extra pings then: each exchange costs both
+        # processes a callback and a send, which would land on the data path).
+        next_ping = 0.0
+        while not self._stop.is_set():
+            now = time.monotonic()
+            if self._soon:
+                self._soon, next_ping = False, now
+            if now >= next_ping:
+                if target():
+                    self._seq += 1
+                    pub.put(encode(Message(self._seq, self.clock(), Ping(self.origin))))
+                fast = self.sync.count < self.config.sync_min
+                next_ping = now + (0.01 if fast else self.config.ping_period)
+            tick = next_ping
+            until = self.waiting_until
+            if until is not None:
+                if time.monotonic() >= until:
+                    wait_over()
+                tick = min(tick, max(until, now + 0.001))
+            self._next_tick = tick
+            self._wake.wait(max(tick - time.monotonic(), 0.0))
+            self._wake.clear()
+
+    def answer(self, data: bytes, key: Callable[[Ping], str], answerer: int) -> Ping | None:
+        """Answer the ping ``data`` on ``key(ping)``; return it (``None``: it did not decode)."""
+        t1 = self.clock()
+        try:
+            msg = decode(data, Ping)
+        except DecodeError:
+            return None
+        pong = Message(msg.seq, self.clock(), Pong(msg.seq, msg.t_send, t1, answerer))
+        self._session.put(key(msg.payload), encode(pong), express=True)
+        return msg.payload  # type: ignore[no-any-return]
+
+    def take_pong(self, data: bytes, answerer: int | None = None) -> None:
+        """Add the exchange of the pong ``data`` (only ``answerer``'s, if given)."""
+        t3 = self.clock()
+        try:
+            msg = decode(data, Pong)
+        except DecodeError:
+            return
+        p: Pong = msg.payload
+        if answerer is None or p.answerer == answerer:
+            self.sync.add(p.t0, p.t1, msg.t_send, t3)
