@@ -238,6 +238,39 @@ def test_injected_loss_and_duplication_follow_the_seed(cfg: ZenohLinkConfig) -> 
     assert st.duplicated == int(((u[:, 2] < 0.2) & ~lost).sum())
 
 
+def test_a_new_master_never_sees_the_old_ones_held_back_messages(cfg: ZenohLinkConfig) -> None:
+    # Messages still held back by the injection when the robot changes hands belong to
+    # the old master: never shown. The injected counts carry on over the change, and
+    # each holder's injection starts from the seed.
+    inj = InjectionConfig(delay=0.3, loss=0.3, seed=5)
+    n = 40
+    kept = np.random.default_rng(5).random((n, 4))[:, 0] >= 0.3
+    with SlaveLink(replace(cfg, inject=inj)) as slave:
+        for k, who in enumerate(("alice", "carol"), start=1):
+            with MasterLink(replace(cfg, name=who)) as master:
+                master.connect()
+                slave.wait_synced()
+                for i in range(n):
+                    master.send(master.clock(), cmd(float(i)))
+                deadline = time.monotonic() + 2.0
+                while slave.stats.accepted < k * n and time.monotonic() < deadline:
+                    slave.wait(0.01)
+                    d = slave.receive(slave.clock())
+                    assert d is None or d.message.payload.session == master.session
+                if who == "carol":  # alice's messages were due before carol's: none shows
+                    seen = []
+                    deadline = time.monotonic() + 2.0
+                    while (not seen or seen[-1] < np.flatnonzero(kept)[-1]) and time.monotonic() < deadline:
+                        time.sleep(0.005)
+                        d = slave.receive(slave.clock())
+                        if d is not None:
+                            assert d.message.payload.session == master.session
+                            seen.append(d.message.seq)
+                    assert seen and seen[-1] == np.flatnonzero(kept)[-1]
+        st = slave.stats
+    assert st.accepted == 2 * n and st.lost == 2 * int((~kept).sum())
+
+
 def test_misuse_gets_clear_errors(cfg: ZenohLinkConfig) -> None:
     with pytest.raises(ConfigError, match="'robot': expected a non-empty name without any of"):
         MasterLink(replace(cfg, robot="a/b"))

@@ -10,27 +10,13 @@ data path), :mod:`.sync` (pings, clock), :mod:`.handshake` (hello, bye, the mast
 :mod:`.master`, :mod:`.slave`.
 """
 
-from mmteleop.channel.zenoh.config import (
-    InjectionConfig,
-    MasterRefusedError,
-    TransportError,
-    ZenohLinkConfig,
-    zenoh_config,
-)
-from mmteleop.channel.zenoh.endpoint import LinkStats
-from mmteleop.channel.zenoh.handshake import MSG_NO_SLAVE
-from mmteleop.channel.zenoh.master import MSG_NOT_CONNECTED, MasterLink
-from mmteleop.channel.zenoh.slave import SlaveLink
-
-__all__ = [
-    "MSG_NOT_CONNECTED",
-    "MSG_NO_SLAVE",
-    "InjectionConfig",
-    "LinkStats",
-    "MasterLink",
-    "MasterRefusedError",
-    "SlaveLink",
-    "TransportError",
-    "ZenohLinkConfig",
-    "zenoh_config",
-]
+from mmteleop.channel.zenoh.config import InjectionConfig as InjectionConfig
+from mmteleop.channel.zenoh.config import MasterRefusedError as MasterRefusedError
+from mmteleop.channel.zenoh.config import TransportError as TransportError
+from mmteleop.channel.zenoh.config import ZenohLinkConfig as ZenohLinkConfig
+from mmteleop.channel.zenoh.config import zenoh_config as zenoh_config
+from mmteleop.channel.zenoh.endpoint import LinkStats as LinkStats
+from mmteleop.channel.zenoh.handshake import MSG_NO_SLAVE as MSG_NO_SLAVE
+from mmteleop.channel.zenoh.master import MSG_NOT_CONNECTED as MSG_NOT_CONNECTED
+from mmteleop.channel.zenoh.master import MasterLink as MasterLink
+from mmteleop.channel.zenoh.slave import SlaveLink as SlaveLink

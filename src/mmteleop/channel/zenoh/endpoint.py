@@ -59,16 +59,24 @@ class LinkStats:
 
 
 class Endpoint(Generic[S, R]):
-    """One end: opens the session, sends ``S``, receives ``R`` (a role sets the keys)."""
+    """One end: sends ``S``, receives ``R``; a role (:attr:`_role`) sets the keys.
+
+    Args:
+        config: Endpoint configuration; checked here.
+        clock: The local clock [s] the caller's ``t`` comes from.
+
+    Raises:
+        ConfigError: ``config`` fails its range checks.
+    """
 
     _send_type: ClassVar[type]
     _recv_type: ClassVar[type]
-    _role: ClassVar[str]  # "master" (connects) or "slave" (listens); its pings' key
-    _send_suffix: ClassVar[str]
-    _recv_suffix: ClassVar[str]
+    _role: ClassVar[str]  # "master" (connects, sends on cmd) or "slave" (listens, sends on state)
     _pong_key: str  # where this end's pongs come (after the prefix)
 
-    def __init__(self, config: ZenohLinkConfig | None, clock: Callable[[], float]) -> None:
+    def __init__(
+        self, config: ZenohLinkConfig | None = None, clock: Callable[[], float] = time.monotonic
+    ) -> None:
         self.config = config or ZenohLinkConfig()
         self.config.validate()
         self.clock = clock
@@ -92,8 +100,6 @@ class Endpoint(Generic[S, R]):
         self._pub: Any = None
         self._reset()
 
-    # ---------------------------------------------------------------- lifecycle
-
     def _declare(self) -> Any:
         raise NotImplementedError  # the role's control subscriber
 
@@ -107,22 +113,22 @@ class Endpoint(Generic[S, R]):
         """Open the Zenoh session and declare publishers and subscribers."""
         import zenoh
 
-        c, p = self.config, self._prefix
-        listen = (c.endpoint,) if self._role == "slave" else ()
-        connect = () if listen else (c.endpoint,)
+        c, p, master = self.config, self._prefix, self._role == "master"
+        listen, connect = ((), (c.endpoint,)) if master else ((c.endpoint,), ())
         s = self._session = zenoh.open(zenoh_config(listen, connect, c.low_latency))
         cc = zenoh.CongestionControl.BLOCK if c.congestion == "block" else zenoh.CongestionControl.DROP
-        key, rt = f"{p}/{self._send_suffix}", zenoh.Priority.REAL_TIME
-        self._pub = s.declare_publisher(key, express=True, congestion_control=cc, priority=rt)
+        send, recv, peer = ("cmd", "state", "slave") if master else ("state", "cmd", "master")
+        self._pub = s.declare_publisher(
+            f"{p}/{send}", express=True, congestion_control=cc, priority=zenoh.Priority.REAL_TIME
+        )
         # A ring in Zenoh (Rust) holds arrivals until receive() takes them: no Python
         # thread on the data path, and a receiver that stops polling loses the oldest
         # (seen as missing sequence numbers) instead of stalling the session.
-        data_key = f"{p}/{self._recv_suffix}"
+        data_key = f"{p}/{recv}"
         self._data = s.declare_subscriber(data_key, zenoh.handlers.RingChannel(c.max_inbox))
         self._subs.append(self._data)
         # The ping thread's side of wait(): an empty sample that only this session sees.
         local = zenoh.Locality.SESSION_LOCAL
-        peer = "slave" if self._role == "master" else "master"
         for key, on in ((self._pong_key, self._on_pong), (f"ping/{peer}", self._on_ping)):
             self._subs.append(s.declare_subscriber(f"{p}/{key}", on))
         self._subs.append(self._declare())
@@ -155,8 +161,6 @@ class Endpoint(Generic[S, R]):
         """The endpoint's Zenoh session (``None`` while closed), e.g. for extra keys."""
         return self._session
 
-    # ---------------------------------------------------------------- clock
-
     @property
     def clock_sync(self) -> ClockSync:
         """The current estimate of the peer's clock offset and round trip."""
@@ -173,8 +177,6 @@ class Endpoint(Generic[S, R]):
 
     def _ping_target(self) -> bool:
         return True
-
-    # ---------------------------------------------------------------- data
 
     def _take_arrivals(self) -> None:
         # Stamped with the clock now, not the caller's t: a t read before a descheduled

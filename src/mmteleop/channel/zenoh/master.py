@@ -26,20 +26,12 @@ class MasterLink(Endpoint[MasterCommand, SlaveFeedback]):
     Use: ``with MasterLink(config) as link: link.connect(); link.send(t, cmd); ...``.
     Every command sent carries this link's session id (a ``MasterCommand`` with another
     ``session`` is re-stamped).
-
-    Args:
-        config: Endpoint configuration; checked here.
-        clock: The local clock [s] the caller's ``t`` comes from.
-
-    Raises:
-        ConfigError: ``config`` fails its range checks.
+    Arguments and errors: as :class:`~mmteleop.channel.zenoh.endpoint.Endpoint`.
     """
 
     _send_type = MasterCommand
     _recv_type = SlaveFeedback
     _role = "master"
-    _send_suffix = "cmd"
-    _recv_suffix = "state"
     _greeter: Greeter  # from open() on
 
     def __init__(

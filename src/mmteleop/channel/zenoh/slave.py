@@ -22,20 +22,12 @@ class SlaveLink(Endpoint[SlaveFeedback, MasterCommand]):
     robot (or the holder has been silent for ``config.lock_timeout``), refused with
     :data:`~mmteleop.channel.receiver_guard.MSG_MASTER_REFUSED` otherwise. Commands of
     any other session are dropped (reason ``"not_holder"``).
-
-    Args:
-        config: Endpoint configuration; checked here.
-        clock: The local clock [s] the caller's ``t`` comes from.
-
-    Raises:
-        ConfigError: ``config`` fails its range checks.
+    Arguments and errors: as :class:`~mmteleop.channel.zenoh.endpoint.Endpoint`.
     """
 
     _send_type = SlaveFeedback
     _recv_type = MasterCommand
     _role = "slave"
-    _send_suffix = "state"
-    _recv_suffix = "cmd"
     _pong_key = "pong/slave"
 
     def __init__(

@@ -1,8 +1,4 @@
-"""The ping loop of one endpoint: pings, pongs, and the clock estimate they feed.
-
-Each end pings its peer and answers the peer's pings; the exchanges feed a
-:class:`~mmteleop.channel.clock_sync.ClockSync` (offset and round trip, NTP style).
-"""
+"""The ping loop of one endpoint: its pings, the peer's pongs, and the clock estimate they feed."""
 
 from __future__ import annotations
 
@@ -22,7 +18,7 @@ MSG_NOT_SYNCED = (
 
 
 class Pinger:
-    """Pings the peer from a thread of its own and keeps the clock estimate.
+    """Pings the peer from a thread of its own and keeps the clock estimate (:class:`ClockSync`).
 
     The same thread ends an endpoint's ``wait()`` once its deadline :attr:`waiting_until`
     has passed (the ``end`` given to :meth:`start`): a wait costs no thread of its own.
