@@ -4,10 +4,9 @@ A :class:`MasterLink` (operator side) sends :class:`MasterCommand` and receives
 :class:`SlaveFeedback`; a :class:`SlaveLink` (robot side) does the opposite. Both have the
 in-process delay line's interface: ``send(t, payload) -> Message``, ``receive(t) ->
 Delivery | None`` (the newest message by sequence number, with its age), ``stats``.
-Key expressions, scouting, what a receiver drops, clocks and delay injection:
-docs/transport.md. Modules: :mod:`.config`, :mod:`.endpoint` (what both ends share: the
-data path), :mod:`.sync` (pings, clock), :mod:`.handshake` (hello, bye, the master lock),
-:mod:`.master`, :mod:`.slave`.
+Keys, scouting, drops, clocks, injection: docs/transport.md. Modules: :mod:`.config`,
+:mod:`.endpoint` (what both ends share), :mod:`.sync` (pings, clock), :mod:`.handshake`
+(hello, bye, the master lock), :mod:`.master`, :mod:`.slave`.
 """
 
 from mmteleop.channel.zenoh.config import InjectionConfig as InjectionConfig

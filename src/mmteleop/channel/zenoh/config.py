@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass, field
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
 from typing import Any, Literal
 
 from mmteleop.channel.config import ChannelConfig
@@ -11,8 +12,7 @@ from mmteleop.channel.receiver_guard import GuardConfig
 from mmteleop.configtools import require
 from mmteleop.errors import MMTeleopError
 
-Congestion = Literal["block", "drop"]
-_BAD_KEY_CHARS = set("/*$?#")
+Clock = Callable[[], float]  # a clock [s]
 
 
 class TransportError(MMTeleopError, RuntimeError):
@@ -55,8 +55,7 @@ class InjectionConfig:
 
     def channel(self) -> ChannelConfig:
         """The delay line's configuration: the same numbers, policy ``"ordered"``."""
-        d, j, lo, du = self.delay, self.jitter, self.loss, self.duplicate
-        return ChannelConfig(delay=d, jitter=j, loss=lo, duplicate=du, policy="ordered", seed=self.seed)
+        return ChannelConfig(policy="ordered", **asdict(self))
 
     def validate(self) -> None:
         """Range checks: the delay line's own (:class:`ChannelConfig`), one set of rules.
@@ -110,7 +109,7 @@ class ZenohLinkConfig:
     sync_timeout: float = 5.0
     hello_timeout: float = 2.0
     lock_timeout: float = 1.0
-    congestion: Congestion = "block"
+    congestion: Literal["block", "drop"] = "block"
     max_inbox: int = 100_000
     low_latency: bool = False
     guard: GuardConfig = field(default_factory=GuardConfig)
@@ -123,7 +122,7 @@ class ZenohLinkConfig:
             ConfigError: An empty robot name or one with a key-expression character, a
                 non-positive period or timeout, a ping period not below the lock timeout.
         """
-        ok = bool(self.robot) and not (_BAD_KEY_CHARS & set(self.robot))
+        ok = bool(self.robot) and not (set("/*$?#") & set(self.robot))
         require(ok, "robot", f"expected a non-empty name without any of '/*$?#', got {self.robot!r}")
         e = self.endpoint
         require("/" in e, "endpoint", f"expected a locator like 'tcp/127.0.0.1:7447', got {e!r}")

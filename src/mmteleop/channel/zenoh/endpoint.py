@@ -6,7 +6,6 @@ import math
 import secrets
 import time
 from collections import deque
-from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, ClassVar, Generic, Self, TypeVar
 
@@ -17,7 +16,7 @@ from mmteleop.channel.delay_line import DelayLine
 from mmteleop.channel.intake import Intake
 from mmteleop.channel.message import Delivery, Message
 from mmteleop.channel.receiver_guard import ReceiverGuard
-from mmteleop.channel.zenoh.config import TransportError, ZenohLinkConfig, zenoh_config
+from mmteleop.channel.zenoh.config import Clock, TransportError, ZenohLinkConfig, zenoh_config
 from mmteleop.channel.zenoh.sync import Pinger
 from mmteleop.errors import InvalidInputError
 
@@ -40,8 +39,7 @@ class LinkStats:
         dropped_old: Accepted messages never used (a newer one became visible first)
             and duplicates of one in use.
         reordered: Always 0 (the newest sequence number wins; kept for the same shape).
-        received: Samples that arrived from the network.
-        accepted: Of those, passed by the guard.
+        received, accepted: Samples that arrived from the network; of those, passed by the guard.
         missing: Sequence numbers skipped between accepted messages (network loss).
         dropped: Samples the guard dropped, by reason (:class:`DropReason` values).
     """
@@ -74,9 +72,7 @@ class Endpoint(Generic[S, R]):
     _role: ClassVar[str]  # "master" (connects, sends on cmd) or "slave" (listens, sends on state)
     _pong_key: str  # where this end's pongs come (after the prefix)
 
-    def __init__(
-        self, config: ZenohLinkConfig | None = None, clock: Callable[[], float] = time.monotonic
-    ) -> None:
+    def __init__(self, config: ZenohLinkConfig | None = None, clock: Clock = time.monotonic) -> None:
         self.config = config or ZenohLinkConfig()
         self.config.validate()
         self.clock = clock
@@ -180,18 +176,10 @@ class Endpoint(Generic[S, R]):
 
     def _take_arrivals(self) -> None:
         # Stamped with the clock now, not the caller's t: a t read before a descheduled
-        # stretch would make fresh messages look as if they came from the future. The
-        # clock is read once, after the ring is drained, so that no message (not even
-        # one that lands during the drain) is stamped earlier than it arrived.
-        take = self._data.try_recv
-        sample = take()
-        if sample is None:
-            return
-        taken = []
-        while sample is not None:
-            if p := sample.payload:  # empty: a wake-up of wait(), not a message
-                taken.append(p.to_bytes())
-            sample = take()
+        # stretch would make fresh messages look as if they came from the future. Read
+        # once, after the ring is drained: no message (not even one that lands during the
+        # drain) is stamped earlier than it arrived. An empty sample is a wait()'s wake-up.
+        taken = [p.to_bytes() for sample in iter(self._data.try_recv, None) if (p := sample.payload)]
         if taken:
             t = self.clock()
             self._inbox.extend([(t, b) for b in taken])

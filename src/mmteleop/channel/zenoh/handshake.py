@@ -15,7 +15,7 @@ from typing import Any
 from mmteleop.channel.codec import DecodeError, decode, encode
 from mmteleop.channel.message import Message
 from mmteleop.channel.receiver_guard import Bye, Hello, HelloReply, MasterLock
-from mmteleop.channel.zenoh.config import MasterRefusedError, TransportError
+from mmteleop.channel.zenoh.config import Clock, MasterRefusedError, TransportError
 
 MSG_NO_SLAVE = (
     "no slave answered the hello on '{key}' within {timeout:g} s; is the slave of robot "
@@ -26,7 +26,7 @@ MSG_NO_SLAVE = (
 class Greeter:
     """The master's side, on the open Zenoh session ``zs``: ask for the robot, give it up."""
 
-    def __init__(self, zs: Any, prefix: str, hello: Hello, clock: Callable[[], float]) -> None:
+    def __init__(self, zs: Any, prefix: str, hello: Hello, clock: Clock) -> None:
         self._zs, self._key, self._hello, self._clock = zs, f"{prefix}/control/hello", hello, clock
         self._reply: HelloReply | None = None
         self._replied = threading.Event()
@@ -65,10 +65,9 @@ class Greeter:
             if time.monotonic() > deadline:
                 msg = MSG_NO_SLAVE.format(key=self._key, timeout=timeout, robot=robot, endpoint=endpoint)
                 raise TransportError(msg)
-        reply = self._reply
+        reply = self._reply  # set before the event
         if reply is None or not reply.accepted:
-            holder = reply.holder if reply is not None else 0
-            raise MasterRefusedError(reply.reason if reply else "refused", holder)
+            raise MasterRefusedError(reply.reason if reply else "refused", reply.holder if reply else 0)
 
     def bye(self) -> None:
         """Give the robot up."""
@@ -76,12 +75,7 @@ class Greeter:
 
 
 def serve_hellos(
-    zs: Any,
-    prefix: str,
-    lock: MasterLock,
-    mutex: threading.Lock,
-    clock: Callable[[], float],
-    on_grant: Callable[[], None],
+    zs: Any, prefix: str, lock: MasterLock, mutex: threading.Lock, clock: Clock, on_grant: Callable[[], None]
 ) -> Any:
     """The slave's side: answer hellos with ``lock`` (under ``mutex``), take byes; return the subscriber.
 

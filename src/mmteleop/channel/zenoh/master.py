@@ -5,12 +5,11 @@ from __future__ import annotations
 import os
 import socket
 import time
-from collections.abc import Callable
 from typing import Any
 
 from mmteleop._frozen import maker
 from mmteleop.channel.receiver_guard import Hello
-from mmteleop.channel.zenoh.config import TransportError, ZenohLinkConfig
+from mmteleop.channel.zenoh.config import Clock, TransportError, ZenohLinkConfig
 from mmteleop.channel.zenoh.endpoint import Endpoint
 from mmteleop.channel.zenoh.handshake import Greeter
 from mmteleop.control.messages import MasterCommand, SlaveFeedback
@@ -34,9 +33,7 @@ class MasterLink(Endpoint[MasterCommand, SlaveFeedback]):
     _role = "master"
     _greeter: Greeter  # from open() on
 
-    def __init__(
-        self, config: ZenohLinkConfig | None = None, clock: Callable[[], float] = time.monotonic
-    ) -> None:
+    def __init__(self, config: ZenohLinkConfig | None = None, clock: Clock = time.monotonic) -> None:
         super().__init__(config, clock)
         self.session = self.id
         self.name = self.config.name or f"{socket.gethostname()}:{os.getpid()}"

@@ -4,12 +4,11 @@ from __future__ import annotations
 
 import threading
 import time
-from collections.abc import Callable
 from typing import Any
 
 from mmteleop.channel.message import Message
 from mmteleop.channel.receiver_guard import MasterLock
-from mmteleop.channel.zenoh.config import ZenohLinkConfig
+from mmteleop.channel.zenoh.config import Clock, ZenohLinkConfig
 from mmteleop.channel.zenoh.endpoint import Endpoint
 from mmteleop.channel.zenoh.handshake import serve_hellos
 from mmteleop.control.messages import MasterCommand, SlaveFeedback
@@ -30,9 +29,7 @@ class SlaveLink(Endpoint[SlaveFeedback, MasterCommand]):
     _role = "slave"
     _pong_key = "pong/slave"
 
-    def __init__(
-        self, config: ZenohLinkConfig | None = None, clock: Callable[[], float] = time.monotonic
-    ) -> None:
+    def __init__(self, config: ZenohLinkConfig | None = None, clock: Clock = time.monotonic) -> None:
         super().__init__(config, clock)
         self.lock = MasterLock(self.config.robot, self.config.lock_timeout)
         self._lock_mutex = threading.Lock()

@@ -10,7 +10,7 @@ from typing import Any
 from mmteleop.channel.clock_sync import ClockSync, Ping, Pong
 from mmteleop.channel.codec import DecodeError, decode, encode
 from mmteleop.channel.message import Message
-from mmteleop.channel.zenoh.config import TransportError, ZenohLinkConfig
+from mmteleop.channel.zenoh.config import Clock, TransportError, ZenohLinkConfig
 
 MSG_NOT_SYNCED = (
     "clock of the peer not synchronised within {timeout:g} s (no pong on '{key}'); is the peer running?"
@@ -29,7 +29,7 @@ class Pinger:
         origin: The endpoint's id, sent in each ping.
     """
 
-    def __init__(self, config: ZenohLinkConfig, clock: Callable[[], float], origin: int) -> None:
+    def __init__(self, config: ZenohLinkConfig, clock: Clock, origin: int) -> None:
         self.config, self.clock, self.origin = config, clock, origin
         self.sync = ClockSync(config.sync_window)
         self.waiting_until: float | None = None  # deadline of a wait() in progress
