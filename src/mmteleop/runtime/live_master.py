@@ -3,7 +3,7 @@
 One :class:`MasterProcess` reads a master device, runs the
 :class:`~mmteleop.control.master.MasterController` (clutch, desired twist (4.13)-(4.15),
 force (4.17)-(4.18)) on the newest :class:`~mmteleop.control.messages.SlaveFeedback` the
-:class:`~mmteleop.channel.zenoh_link.MasterLink` has delivered, sends the command and
+:class:`~mmteleop.channel.zenoh.MasterLink` has delivered, sends the command and
 writes the force to the device, every ``rates.master_period`` in real time. One tick at
 clock time ``t``:
 
@@ -21,7 +21,7 @@ else a run needs each tick (a simulated operator watching the robot, the browser
 this module knows no device beyond the :class:`~mmteleop.devices.Device` protocol.
 
 Connecting: the master asks the slave for the robot; if another master holds it the
-slave refuses and :class:`~mmteleop.channel.zenoh_link.MasterRefusedError` says who.
+slave refuses and :class:`~mmteleop.channel.zenoh.MasterRefusedError` says who.
 Stopping (Ctrl-C, SIGTERM or ``duration``): one last command with the clutch released,
 zero force, the device closed, then ``Bye`` (the slave frees the robot at once and its
 watchdog stops the robot).
@@ -40,7 +40,7 @@ from typing import Any
 import numpy as np
 
 from mmteleop.channel.message import Delivery
-from mmteleop.channel.zenoh_link import MasterLink, ZenohLinkConfig
+from mmteleop.channel.zenoh import MasterLink, ZenohLinkConfig
 from mmteleop.control.master import MasterController, MasterOutput
 from mmteleop.control.messages import MasterCommand, SlaveFeedback
 from mmteleop.devices import Device
