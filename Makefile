@@ -9,7 +9,7 @@ STAMP := $(VENV)/.installed
 $(STAMP): pyproject.toml setup.py src/mmteleop/channel/_wire.c
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e '.[dev,experiments,live]'
+	$(BIN)/python -m pip install --quiet -e '.[dev,experiments,live,cluster]'
 	touch $(STAMP)
 
 demo: $(STAMP)

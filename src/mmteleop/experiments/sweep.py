@@ -1,0 +1,417 @@
+"""Sweeps: one case run over a grid (or a random sample) of configuration values (docs/sweeps.md).
+
+A sweep is a :class:`SweepSpec`: a target (a case, or a run configuration TOML), the swept
+keys (``--grid key=start:stop:count`` or ``key=v1,v2,...``, any ``--set`` key of
+``mmteleop run``), fixed overrides and a plant. :func:`plan` turns it into one validated
+:class:`RunConfig` per point, each keyed by the hash of its full configuration (the
+``config.toml`` ``mmteleop run`` would write), so a resumed sweep knows what it has.
+
+:func:`run_rows` is the unit of work: a list of configurations in, a list of table rows
+out (the scalar entries of ``metrics.json``, verdict first). The local process pool and a
+Dask cluster (:func:`execute`) both call it on chunks of runs, so a batched runner that
+runs many sessions in one compiled call replaces this one function.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import itertools
+import os
+import time
+import tomllib
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import tomli_w
+
+from mmteleop.errors import ConfigError
+from mmteleop.experiments.cases import CASES, case_tables
+from mmteleop.runtime.config import RunConfig, dump_run_config, run_config_from_dict
+
+SPEC_FILE = "sweep.toml"
+
+
+@dataclass(frozen=True)
+class Axis:
+    """One swept key.
+
+    Attributes:
+        key: Dotted configuration key, e.g. ``master.k3``.
+        values: The grid's values (a linspace, or the listed values).
+        span: ``(start, stop)`` of a range (random samples are drawn from it); None for a
+            list of values.
+        text: The ``key=...`` text it was parsed from.
+    """
+
+    key: str
+    values: tuple[Any, ...]
+    span: tuple[float, float] | None
+    text: str
+
+
+def _number(text: str, piece: str) -> float | int:
+    from mmteleop.configtools import parse_value
+
+    v = parse_value(text.strip())
+    if isinstance(v, bool) or not isinstance(v, int | float) or not np.isfinite(v):
+        raise ConfigError("--grid", f"{piece}: {text.strip()!r} is not a finite number")
+    return v
+
+
+def parse_axis(text: str) -> Axis:
+    """``key=start:stop:count`` (linspace), ``key=start:stop`` (for ``--sample``) or ``key=v1,v2,...``.
+
+    A range of whole numbers whose step is whole gives integers (``device.seed=0:9:10``).
+
+    Raises:
+        ConfigError: No ``=``, an empty key or value, a count < 1, start > stop, or a
+            bound that is not a number; the message names the bad piece.
+    """
+    from mmteleop.configtools import parse_value
+
+    key, eq, rhs = text.partition("=")
+    key, rhs = key.strip(), rhs.strip()
+    if not eq or not key or not rhs:
+        raise ConfigError("--grid", f"{text!r}: expected KEY=START:STOP:COUNT or KEY=V1,V2,...")
+    if ":" not in rhs:
+        return Axis(key, tuple(parse_value(v.strip()) for v in rhs.split(",")), None, text)
+    parts = rhs.split(":")
+    if len(parts) not in (2, 3):
+        raise ConfigError("--grid", f"{text!r}: a range is START:STOP:COUNT, got {len(parts)} parts")
+    lo, hi = _number(parts[0], f"{key} start"), _number(parts[1], f"{key} stop")
+    if lo > hi:
+        raise ConfigError("--grid", f"{text!r}: start {lo} > stop {hi}")
+    if len(parts) == 2:
+        return Axis(key, (), (float(lo), float(hi)), text)
+    count = _number(parts[2], f"{key} count")
+    if not isinstance(count, int) or count < 1:
+        raise ConfigError("--grid", f"{text!r}: count must be an integer >= 1, got {parts[2].strip()}")
+    values: tuple[Any, ...] = tuple(float(v) for v in np.linspace(lo, hi, count))
+    if isinstance(lo, int) and isinstance(hi, int) and (count == 1 or (hi - lo) % (count - 1) == 0):
+        values = tuple(int(round(v)) for v in values)
+    return Axis(key, values, (float(lo), float(hi)), text)
+
+
+@dataclass(frozen=True)
+class SweepSpec:
+    """What a sweep runs (the content of a sweep TOML, see :func:`load_spec`).
+
+    Attributes:
+        target: A case name, or the path of a run configuration TOML.
+        grid: The ``--grid`` texts, one per swept key (parsed by :func:`parse_axis`).
+        overrides: ``--set key=value`` texts applied to every run (before the point).
+        plant: ``"kinematic"`` or ``"mujoco"``; None keeps the target's.
+        sample: 0: the full grid (the product of the axes). N > 0: N random points, each
+            key uniform over its range (or one of its listed values).
+        seed: Seed of the random points.
+    """
+
+    target: str
+    grid: tuple[str, ...]
+    overrides: tuple[str, ...] = ()
+    plant: str | None = None
+    sample: int = 0
+    seed: int = 0
+
+    def axes(self) -> list[Axis]:
+        """The parsed axes; refuses a key swept twice, or set and swept.
+
+        Raises:
+            ConfigError: A bad axis, a repeated key, or a range without a count outside
+                ``--sample``.
+        """
+        if not self.grid:
+            raise ConfigError("--grid", "a sweep needs at least one --grid KEY=...")
+        axes = [parse_axis(g) for g in self.grid]
+        fixed = {o.partition("=")[0].strip() for o in self.overrides}
+        seen: set[str] = set()
+        for a in axes:
+            if a.key in seen or a.key in fixed:
+                raise ConfigError("--grid", f"{a.key!r} is swept twice, or both swept and --set")
+            seen.add(a.key)
+            if not a.values and not self.sample:
+                raise ConfigError("--grid", f"{a.text!r}: a range without a count needs --sample N")
+        if self.sample < 0:
+            raise ConfigError("--sample", f"expected a number of runs >= 1, got {self.sample}")
+        return axes
+
+    def to_toml(self) -> str:
+        """The sweep file of this spec (what :func:`load_spec` reads)."""
+        d: dict[str, Any] = {"target": self.target, "grid": list(self.grid), "set": list(self.overrides)}
+        d |= {"sample": self.sample, "seed": self.seed} | ({"plant": self.plant} if self.plant else {})
+        return tomli_w.dumps(d)
+
+
+def load_spec(path: Path) -> SweepSpec | None:
+    """Read a sweep TOML (None for a TOML without ``target``: a run configuration).
+
+    Keys: ``target`` (a case, or a run TOML; a relative path is taken from the file's
+    folder), ``grid`` (a list of ``--grid`` texts), optional ``set`` (a list of ``--set``
+    texts), ``plant``, ``sample``, ``seed``: the command line's options.
+
+    Raises:
+        ConfigError: Not TOML, an unknown key, or a wrong type.
+    """
+    try:
+        d = tomllib.loads(path.read_text())
+    except (OSError, tomllib.TOMLDecodeError) as e:
+        raise ConfigError("<file>", f"cannot read '{path}': {e}") from None
+    if "target" not in d:
+        return None
+    known = {"target", "grid", "set", "plant", "sample", "seed"}
+    for k in d:
+        if k not in known:
+            raise ConfigError(k, f"unknown key of a sweep file; valid keys: {sorted(known)}")
+    if not all(isinstance(d.get(k, []), list) for k in ("grid", "set")):
+        raise ConfigError("grid", f"'{path}': grid and set are lists of 'KEY=...' texts")
+    target = str(d["target"])
+    if target not in CASES and not Path(target).is_absolute():
+        target = str((path.parent / target).resolve())
+    sample, seed = d.get("sample", 0), d.get("seed", 0)
+    if not (isinstance(sample, int) and isinstance(seed, int)):
+        raise ConfigError("sample", f"'{path}': sample and seed are integers, got {sample!r}, {seed!r}")
+    grid, sets = tuple(str(g) for g in d.get("grid", [])), tuple(str(s) for s in d.get("set", []))
+    return SweepSpec(target, grid, sets, d.get("plant"), sample, seed)
+
+
+def base_tables(target: str) -> dict[str, Any]:
+    """The configuration tables a sweep starts from: a case's, or a run TOML's.
+
+    Raises:
+        ConfigError: Neither a known case nor a readable TOML file.
+    """
+    if target in CASES:
+        return case_tables(target)
+    try:
+        return tomllib.loads(Path(target).read_text())
+    except (OSError, tomllib.TOMLDecodeError) as e:
+        raise ConfigError(
+            "case", f"{target!r} is neither a case ({', '.join(CASES)}) nor a TOML file: {e}"
+        ) from None
+
+
+def points(spec: SweepSpec) -> list[dict[str, Any]]:
+    """The swept values of every run: the grid's product, or ``spec.sample`` random points."""
+    axes = spec.axes()
+    if not spec.sample:
+        return [
+            dict(zip([a.key for a in axes], vs, strict=True))
+            for vs in itertools.product(*(a.values for a in axes))
+        ]
+    rng = np.random.default_rng(spec.seed)
+    out = []
+    for _ in range(spec.sample):
+        p: dict[str, Any] = {}
+        for a in axes:
+            if a.span is None:
+                p[a.key] = a.values[int(rng.integers(len(a.values)))]
+            elif all(isinstance(v, int) for v in a.values) and a.values:
+                p[a.key] = int(rng.integers(int(a.span[0]), int(a.span[1]) + 1))
+            else:
+                p[a.key] = float(rng.uniform(*a.span))
+        out.append(p)
+    return out
+
+
+def _literal(value: Any) -> str:
+    """``value`` as the TOML text an override carries (exact for floats)."""
+    return tomli_w.dumps({"v": value}).partition("=")[2].strip()
+
+
+@dataclass(frozen=True)
+class SweepRun:
+    """One run of a sweep.
+
+    Attributes:
+        key: Hash of the run's full configuration (:func:`config_key`).
+        point: The swept keys' values.
+        config: The validated configuration.
+    """
+
+    key: str
+    point: dict[str, Any]
+    config: RunConfig = field(repr=False)
+
+
+def config_key(config: RunConfig) -> str:
+    """The first 16 hex digits of the SHA-256 of the run's ``config.toml`` text."""
+    return hashlib.sha256(dump_run_config(config).encode()).hexdigest()[:16]
+
+
+def plan(spec: SweepSpec) -> list[SweepRun]:
+    """Every run of the sweep, validated before anything runs (repeated points once).
+
+    Raises:
+        ConfigError: A bad axis or override, an unknown key (named), a value out of range,
+            or a simulated-operator target (its verdict needs the operator's own stop).
+    """
+    tables = base_tables(spec.target)
+    fixed = [*([f"plant.kind={spec.plant}"] if spec.plant else []), *spec.overrides]
+    runs: dict[str, SweepRun] = {}
+    for p in points(spec):
+        config = run_config_from_dict(tables, [*fixed, *(f"{k}={_literal(v)}" for k, v in p.items())])
+        if config.device.kind != "scripted":
+            raise ConfigError("device.kind", "a sweep runs scripted inputs (cases 1-6); got 'operator'")
+        key = config_key(config)
+        runs.setdefault(key, SweepRun(key, p, config))
+    return list(runs.values())
+
+
+def scalar_columns(metrics: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    """The scalar entries of a nested metrics dict, as ``a.b.c`` columns (lists left out)."""
+    out: dict[str, Any] = {}
+    for k, v in metrics.items():
+        if isinstance(v, dict):
+            out |= scalar_columns(v, f"{prefix}{k}.")
+        elif v is None or isinstance(v, bool | int | float | str):
+            out[f"{prefix}{k}"] = v
+    return out
+
+
+def run_rows(configs: Sequence[RunConfig]) -> list[dict[str, Any]]:
+    """Run each configuration headless; one row per run, in order.
+
+    A row holds the scalar entries of what ``mmteleop run`` writes to ``metrics.json``
+    (the same functions on the same data: ``stability.*`` is the verdict and the linear
+    prediction of experiments/verdict.py) and ``wall_time`` [s] of the run and its
+    metrics. The one function a batched runner replaces.
+    """
+    from mmteleop.experiments.metrics import compute_metrics
+    from mmteleop.experiments.report_data import metrics_config
+    from mmteleop.experiments.verdict import loop_from_config
+    from mmteleop.runtime.session import run_session
+
+    rows = []
+    for config in configs:
+        t0 = time.perf_counter()
+        _, data = run_session(config)
+        cfg = tomllib.loads(dump_run_config(config))  # what metrics.json is computed from
+        metrics = compute_metrics(data, metrics_config(cfg), loop_from_config(cfg))
+        rows.append({**scalar_columns(metrics), "wall_time": time.perf_counter() - t0})
+    return rows
+
+
+def _quiet_worker() -> None:
+    """Pool workers leave Ctrl-C to the parent, which cancels what has not started."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def execute(
+    chunks: Sequence[Sequence[RunConfig]], workers: int | None = None, cluster: str | None = None
+) -> Iterator[tuple[int, list[dict[str, Any]]]]:
+    """``(chunk index, run_rows(chunk))`` for every chunk, in the order they finish.
+
+    Args:
+        chunks: Lists of configurations, one task each.
+        workers: Local processes (default: the CPUs; 1 runs here, in this process).
+        cluster: Address of a Dask scheduler (``tcp://host:8786``): the chunks go to its
+            workers instead (docs/sweeps.md, "On a cluster").
+
+    Raises:
+        ConfigError: The scheduler cannot be reached, or Dask is not installed.
+    """
+    if cluster:
+        yield from _on_dask(chunks, cluster)
+        return
+    n = min(workers or os.cpu_count() or 1, len(chunks))
+    if n <= 1:
+        for i, chunk in enumerate(chunks):
+            yield i, run_rows(chunk)
+        return
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    pool = ProcessPoolExecutor(max_workers=n, initializer=_quiet_worker)
+    try:
+        futures = {pool.submit(run_rows, c): i for i, c in enumerate(chunks)}
+        for fut in as_completed(futures):
+            yield futures[fut], fut.result()
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _on_dask(
+    chunks: Sequence[Sequence[RunConfig]], address: str
+) -> Iterator[tuple[int, list[dict[str, Any]]]]:
+    try:
+        from distributed import Client, as_completed
+    except ImportError:
+        raise ConfigError("--cluster", "needs Dask: pip install 'mmteleop[cluster]'") from None
+    try:
+        client = Client(address, timeout=30)
+    except (OSError, TimeoutError) as e:
+        raise ConfigError("--cluster", f"cannot reach a Dask scheduler at {address!r}: {e}") from None
+    futures = []
+    try:
+        futures = [client.submit(run_rows, c, pure=False) for c in chunks]
+        index = {f.key: i for i, f in enumerate(futures)}
+        for fut in as_completed(futures):
+            yield index[fut.key], fut.result()
+    finally:
+        client.cancel(futures)
+        client.close()
+
+
+def _row(run: SweepRun, metrics: dict[str, Any]) -> dict[str, Any]:
+    """A table row: the key, the swept values (a swept ``duration`` wins over the metric's)."""
+    return {"key": run.key, **run.point, **{k: v for k, v in metrics.items() if k not in run.point}}
+
+
+@dataclass
+class SweepResult:
+    """What :func:`run_sweep` did.
+
+    Attributes:
+        runs: Every run of the plan.
+        done_before: How many were already in the table (skipped).
+        wall: Wall time of the new runs [s].
+    """
+
+    runs: list[SweepRun]
+    done_before: int
+    wall: float
+
+
+def run_sweep(
+    spec: SweepSpec,
+    runs: list[SweepRun],
+    out: Path,
+    workers: int | None = None,
+    cluster: str | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> SweepResult:
+    """Run what of ``runs`` (:func:`plan` of ``spec``) the table in ``out`` lacks, row by row.
+
+    Writes ``out/sweep.toml`` (this spec: ``mmteleop sweep out/sweep.toml`` resumes it)
+    and the table (:class:`~mmteleop.experiments.sweep_table.SweepTable`). An interrupt
+    keeps every finished row; the runs in flight are done again by the next call.
+
+    Args:
+        spec: The sweep (written to ``out/sweep.toml``).
+        runs: Its runs.
+        out: The sweep folder (exists).
+        workers: Local processes (:func:`execute`).
+        cluster: A Dask scheduler's address instead (:func:`execute`).
+        progress: Called as ``progress(finished, to_do)`` as runs finish.
+    """
+    from mmteleop.experiments.sweep_table import SweepTable
+
+    (out / SPEC_FILE).write_text(spec.to_toml())
+    table = SweepTable(out)
+    todo = [r for r in runs if r.key not in table.keys]
+    t0 = time.perf_counter()
+    chunks = [todo[i : i + 1] for i in range(len(todo))]  # one run a task until batching lands
+    finished = 0
+    try:
+        for i, rows in execute([[r.config for r in c] for c in chunks], workers, cluster):
+            table.append([_row(r, row) for r, row in zip(chunks[i], rows, strict=True)])
+            finished += len(rows)
+            if progress is not None:
+                progress(finished, len(todo))
+    finally:
+        table.write()
+    return SweepResult(runs, len(runs) - len(todo), time.perf_counter() - t0)

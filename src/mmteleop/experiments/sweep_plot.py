@@ -1,0 +1,169 @@
+"""Stability maps of a sweep: the verdict and one metric over two swept keys (docs/sweeps.md).
+
+Over ``master.k3`` and a key that sets the delay, the map also shows the delayed
+integrator's boundary ``k3 T = pi/2`` (experiments/verdict.py; ``T`` is each run's own
+``stability.linear.round_trip``, so the linear model's reading of delay, jitter and
+``link.mode`` is used as it is) and the measured critical gain of each delay column
+(:func:`critical_gains`), also written to ``critical.csv`` and ``critical.json``.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from matplotlib.axes import Axes
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.colors import BoundaryNorm, ListedColormap
+from matplotlib.figure import Figure
+from matplotlib.patches import Patch
+
+from mmteleop.errors import ConfigError
+
+K3, ROUND_TRIP, STABLE, RATE = (
+    "master.k3",
+    "stability.linear.round_trip",
+    "stability.stable",
+    "stability.rate",
+)
+MAP_FILE, CRITICAL_CSV, CRITICAL_JSON = "map.png", "critical.csv", "critical.json"
+#: The verdict's labels (experiments/verdict.py) and their colours on the map.
+VERDICTS = ("stable, at rest", "stable, converging", "marginal", "unstable", "undetermined")
+COLORS = ("#1a9850", "#a6d96a", "#fdae61", "#d73027", "#bdbdbd")
+
+
+def _crossing(lo: dict[str, Any], hi: dict[str, Any]) -> float:
+    """k3 between the last stable and the first unstable run of a column.
+
+    Where the verdict's envelope rate changes sign between them, the zero of its linear
+    interpolation (the dominant root crosses the imaginary axis at the boundary); else
+    the midpoint.
+    """
+    k0, k1, r0, r1 = lo[K3], hi[K3], lo.get(RATE), hi.get(RATE)
+    if r0 is not None and r1 is not None and r0 < 0 < r1:
+        return float(k0 + (k1 - k0) * -r0 / (r1 - r0))
+    return 0.5 * float(k0 + k1)
+
+
+def critical_gains(rows: Sequence[dict[str, Any]], delay_key: str) -> list[dict[str, Any]]:
+    """The measured critical k3 of each value of ``delay_key``.
+
+    In each column (rows of one ``delay_key`` value, by k3): the smallest unstable k3
+    (verdict stable = false), the stable k3 just below it, the critical gain between them
+    (:func:`_crossing`) and ``k3 T`` there against pi/2. None where the column has no
+    unstable run, or is unstable from its smallest k3.
+    """
+    by: dict[Any, list[dict[str, Any]]] = {}
+    for r in rows:
+        if r.get(K3) is not None and r.get(delay_key) is not None:
+            by.setdefault(r[delay_key], []).append(r)
+    out = []
+    for d in sorted(by):
+        col = sorted(by[d], key=lambda r: r[K3])
+        T = float(np.mean([r[ROUND_TRIP] for r in col if r.get(ROUND_TRIP) is not None] or [math.nan]))
+        e: dict[str, Any] = {delay_key: d, "round_trip": T, "k3_stable": None, "k3_unstable": None}
+        e |= {"k3_critical": None, "k3T_critical": None, "k3T_over_pi_2": None}
+        first = next((i for i, r in enumerate(col) if r.get(STABLE) is False), None)
+        if first is not None:
+            e["k3_unstable"] = col[first][K3]
+        if first:
+            k = _crossing(col[first - 1], col[first])
+            e |= {"k3_stable": col[first - 1][K3], "k3_critical": k, "k3T_critical": k * T}
+            e["k3T_over_pi_2"] = k * T / (math.pi / 2)
+        out.append(e)
+    return out
+
+
+def _numbers(rows: Sequence[dict[str, Any]], key: str) -> np.ndarray:
+    try:
+        return np.array([math.nan if r.get(key) is None else float(r[key]) for r in rows])
+    except (TypeError, ValueError):
+        raise ConfigError("--plot", f"{key!r} does not hold numbers; a map needs two numeric keys") from None
+
+
+def _cells(ax: Axes, x: np.ndarray, y: np.ndarray, v: np.ndarray, **style: Any) -> Any:
+    """A cell per run on a full grid (one run per (x, y), 2+ values each way), else dots."""
+    ux, uy = np.unique(x), np.unique(y)
+    if len(ux) >= 2 and len(uy) >= 2 and len(set(zip(x, y, strict=True))) == len(x):
+        z = np.full((len(uy), len(ux)), np.nan)
+        z[np.searchsorted(uy, y), np.searchsorted(ux, x)] = v
+        return ax.pcolormesh(ux, uy, z, shading="nearest", **style)
+    return ax.scatter(x, y, c=v, marker="s", s=40, **style)
+
+
+def map_figure(rows: Sequence[dict[str, Any]], x: str, y: str, metric: str = "lag.combined") -> Figure:
+    """Verdict (left) and ``metric`` (right) of every run over the swept keys ``x``, ``y``.
+
+    Raises:
+        ConfigError: A key that is not a column of the table, or not numeric.
+    """
+    for k in (x, y, metric):
+        if not any(k in r for r in rows):
+            raise ConfigError("--plot", f"{k!r} is not a column of the sweep's table")
+    fig = Figure(figsize=(12.0, 5.0), layout="constrained")
+    FigureCanvasAgg(fig)
+    ax_v, ax_m = fig.subplots(1, 2, sharex=True, sharey=True)
+    xs, ys = _numbers(rows, x), _numbers(rows, y)
+    codes = np.array([VERDICTS.index(r.get("stability.label", "undetermined")) for r in rows], dtype=float)
+    _cells(ax_v, xs, ys, codes, cmap=ListedColormap(COLORS), norm=BoundaryNorm(np.arange(-0.5, 5), 5))
+    fig.colorbar(_cells(ax_m, xs, ys, _numbers(rows, metric), cmap="viridis"), ax=ax_m, label=metric)
+    handles = [Patch(color=c, label=v) for v, c in zip(VERDICTS, COLORS, strict=True)]
+    if K3 in (x, y):
+        other = y if x == K3 else x
+        _boundary(ax_v, rows, other, k3_on_x=x == K3)
+        handles = ax_v.get_legend_handles_labels()[0] + handles
+    ax_v.legend(handles=handles, fontsize=7)
+    ax_v.set_title("stability verdict")
+    ax_m.set_title(metric)
+    for ax in (ax_v, ax_m):
+        ax.set_xlabel(x)
+    ax_v.set_ylabel(y)
+    return fig
+
+
+def _boundary(ax: Axes, rows: Sequence[dict[str, Any]], other: str, k3_on_x: bool) -> None:
+    """The delayed integrator's ``k3 = pi / (2 T)`` and the measured critical gains."""
+    crit = [c for c in critical_gains(rows, other) if c["round_trip"] > 0]
+    lims = ax.get_xlim(), ax.get_ylim()
+    d = np.array([float(c[other]) for c in crit])
+    T = np.array([c["round_trip"] for c in crit])
+    if len(d) >= 2:  # T is affine in a delay or a jitter (verdict.loop_from_config): a smooth curve
+        a, b = np.polyfit(d, T, 1)
+        d_fine = np.linspace(d.min(), d.max(), 200)
+        d, T = d_fine, np.where(a * d_fine + b > 0, a * d_fine + b, np.nan)
+    k_meas = [math.nan if c["k3_critical"] is None else c["k3_critical"] for c in crit]
+    d_meas = [float(c[other]) for c in crit]
+    for dd, k, style, label in (
+        (d, math.pi / 2 / T, "k--", "k3 T = pi/2 (delayed integrator)"),
+        (d_meas, k_meas, "b^-", "measured critical k3"),
+    ):
+        ax.plot(*((k, dd) if k3_on_x else (dd, k)), style, lw=1.5, ms=5, label=label)
+    ax.set_xlim(lims[0])
+    ax.set_ylim(lims[1])
+
+
+def write_map(
+    out: Path, rows: Sequence[dict[str, Any]], x: str, y: str, metric: str = "lag.combined"
+) -> list[Path]:
+    """Draw ``map.png`` into ``out``; with ``master.k3`` on an axis also ``critical.csv/json``.
+
+    Returns:
+        The files written.
+    """
+    from mmteleop.viz.figures import save
+
+    files = [save(map_figure(rows, x, y, metric), out / MAP_FILE)]
+    if K3 in (x, y):
+        crit = critical_gains(rows, y if x == K3 else x)
+        (out / CRITICAL_JSON).write_text(json.dumps(crit, indent=2) + "\n")
+        with (out / CRITICAL_CSV).open("w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=list(crit[0]) if crit else [])
+            w.writeheader()
+            w.writerows(crit)
+        files += [out / CRITICAL_CSV, out / CRITICAL_JSON]
+    return files
