@@ -32,6 +32,8 @@ from mmteleop.experiments.cases import CASES, case_tables
 from mmteleop.runtime.config import RunConfig, dump_run_config, run_config_from_dict
 
 SPEC_FILE = "sweep.toml"
+#: How long [s] to try to reach a cluster's scheduler (Dask's own default).
+CONNECT_TIMEOUT_S = 30.0
 
 
 @dataclass(frozen=True)
@@ -342,7 +344,7 @@ def _on_dask(
     except ImportError:
         raise ConfigError("--cluster", "needs Dask: pip install 'mmteleop[cluster]'") from None
     try:
-        client = Client(address, timeout=30)
+        client = Client(address, timeout=CONNECT_TIMEOUT_S)
     except (OSError, TimeoutError) as e:
         raise ConfigError("--cluster", f"cannot reach a Dask scheduler at {address!r}: {e}") from None
     futures = []

@@ -54,9 +54,9 @@ def critical_gains(rows: Sequence[dict[str, Any]], delay_key: str) -> list[dict[
     """The measured critical k3 of each value of ``delay_key``.
 
     In each column (rows of one ``delay_key`` value, by k3): the smallest unstable k3
-    (verdict stable = false), the stable k3 just below it, the critical gain between them
-    (:func:`_crossing`) and ``k3 T`` there against pi/2. None where the column has no
-    unstable run, or is unstable from its smallest k3.
+    (verdict stable = false) above the column's smallest stable one, the k3 just below
+    it, the critical gain between them (:func:`_crossing`) and ``k3 T`` there against
+    pi/2. None where the column has no unstable run, or no stable one.
     """
     by: dict[Any, list[dict[str, Any]]] = {}
     for r in rows:
@@ -68,13 +68,16 @@ def critical_gains(rows: Sequence[dict[str, Any]], delay_key: str) -> list[dict[
         T = float(np.mean([r[ROUND_TRIP] for r in col if r.get(ROUND_TRIP) is not None] or [math.nan]))
         e: dict[str, Any] = {delay_key: d, "round_trip": T, "k3_stable": None, "k3_unstable": None}
         e |= {"k3_critical": None, "k3T_critical": None, "k3T_over_pi_2": None}
-        first = next((i for i, r in enumerate(col) if r.get(STABLE) is False), None)
-        if first is not None:
-            e["k3_unstable"] = col[first][K3]
-        if first:
+        # from the first stable run up: a gain too small to settle in the tail reads marginal
+        s0 = next((i for i, r in enumerate(col) if r.get(STABLE) is True), None)
+        if s0 is None:  # no stable run: unstable (or undetermined) from the smallest k3 on
+            e["k3_unstable"] = next((r[K3] for r in col if r.get(STABLE) is False), None)
+        elif (
+            first := next((i for i in range(s0 + 1, len(col)) if col[i].get(STABLE) is False), None)
+        ) is not None:
             k = _crossing(col[first - 1], col[first])
-            e |= {"k3_stable": col[first - 1][K3], "k3_critical": k, "k3T_critical": k * T}
-            e["k3T_over_pi_2"] = k * T / (math.pi / 2)
+            e |= {"k3_stable": col[first - 1][K3], "k3_unstable": col[first][K3], "k3_critical": k}
+            e |= {"k3T_critical": k * T, "k3T_over_pi_2": k * T / (math.pi / 2)}
         out.append(e)
     return out
 
