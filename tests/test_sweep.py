@@ -113,26 +113,23 @@ def test_a_seeded_sample_is_reproducible_and_inside_its_ranges():
 
 
 def test_a_sweep_file_holds_the_same_as_the_command_line(tmp_path):
-    run_toml = tmp_path / "base.toml"
-    run_toml.write_text('name = "mine"\n[master]\nk3 = 0.4\n')
     sweep = tmp_path / "s.toml"
     sweep.write_text(
-        'target = "base.toml"\ngrid = ["master.k3=0.5,1", "link.channel.delay=0.5"]\n'
+        'target = "case3"\ngrid = ["master.k3=0.5,1", "link.channel.delay=0.5"]\n'
         'set = ["duration=14"]\nplant = "kinematic"\n'
     )
     spec = load_spec(sweep)
-    assert spec is not None and spec.target == str(run_toml.resolve())
-    same = SweepSpec(
-        str(run_toml), ("master.k3=0.5,1", "link.channel.delay=0.5"), ("duration=14",), "kinematic"
-    )
-    assert [r.key for r in plan(spec)] == [r.key for r in plan(same)]
-    assert load_spec(run_toml) is None  # a run configuration, not a sweep
-    again = tmp_path / "again.toml"
-    again.write_text(spec.to_toml())
-    assert load_spec(again) == spec
-    sweep.write_text('target = "case2"\ngrids = []\n')
-    with pytest.raises(ConfigError, match="grids"):
-        load_spec(sweep)
+    same = SweepSpec("case3", ("master.k3=0.5,1", "link.channel.delay=0.5"), ("duration=14",), "kinematic")
+    assert spec == same and [r.key for r in plan(spec)] == [r.key for r in plan(same)]
+    sweep.write_text(spec.to_toml())
+    assert load_spec(sweep) == spec
+    for bad, key in (('target = "case2"\ngrids = []\n', "grids"), ('grid = ["master.k3=1"]\n', "target")):
+        sweep.write_text(bad)
+        with pytest.raises(ConfigError, match=f"'{key}'"):
+            load_spec(sweep)
+    sweep.write_text('target = "case9"\ngrid = ["master.k3=1"]\n')
+    with pytest.raises(ConfigError, match="unknown case 'case9'"):
+        plan(load_spec(sweep))
 
 
 # --- the table ----------------------------------------------------------------------------

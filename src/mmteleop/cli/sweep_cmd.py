@@ -18,11 +18,11 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p = sub.add_parser(
         "sweep",
         help="run a case over a grid of configuration values: one table row per run, a stability map",
-        description="Run a case (" + ", ".join(CASES) + "), a run configuration TOML or a sweep TOML "
-        "over a grid or a random sample of configuration values (docs/sweeps.md). Rerunning the "
-        "same command on the same --out goes on where it stopped.",
+        description="Run a case (" + ", ".join(CASES) + ") or a sweep TOML over a grid or a random "
+        "sample of configuration values (docs/sweeps.md). Rerunning the same command on the same "
+        "--out goes on where it stopped.",
     )
-    p.add_argument("target", metavar="CASE_OR_FILE", help="a case name, a run configuration or a sweep TOML")
+    p.add_argument("target", metavar="CASE_OR_FILE", help="a case name or a sweep TOML")
     p.add_argument(
         "--grid",
         action="append",
@@ -53,9 +53,8 @@ def build_spec(args: argparse.Namespace):  # type: ignore[no-untyped-def]
     """The sweep of a command line: a sweep file's, with the options added (or replacing)."""
     from mmteleop.experiments.sweep import SweepSpec, load_spec
 
-    path = Path(args.target)
-    base = load_spec(path) if args.target not in CASES and path.suffix == ".toml" else None
-    base = base or SweepSpec(args.target, ())
+    file = args.target.endswith(".toml")
+    base = load_spec(Path(args.target)) if file else SweepSpec(args.target, ())
     return dataclasses.replace(
         base,
         grid=(*base.grid, *args.grid),
@@ -81,7 +80,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         raise ConfigError("--plot", f"expected two different keys X,Y, got {args.plot!r}")
     if args.workers is not None and args.workers < 1:
         raise ConfigError("--workers", f"expected a number of processes >= 1, got {args.workers}")
-    name = runs[0].config.name if args.target in CASES else Path(args.target).stem
+    name = Path(args.target).stem
     out = prepare_out_dir(args.out or Path("runs") / f"sweep_{name}")
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
     bar = tqdm(desc="sweep", unit="run")

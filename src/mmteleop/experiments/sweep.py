@@ -1,6 +1,6 @@
 """Sweeps: one case run over a grid (or a random sample) of configuration values (docs/sweeps.md).
 
-A sweep is a :class:`SweepSpec`: a target (a case, or a run configuration TOML), the swept
+A sweep is a :class:`SweepSpec`: a case, the swept
 keys (``--grid key=start:stop:count`` or ``key=v1,v2,...``, any ``--set`` key of
 ``mmteleop run``), fixed overrides and a plant. :func:`plan` turns it into one validated
 :class:`RunConfig` per point, each keyed by the hash of its full configuration (the
@@ -28,7 +28,7 @@ import numpy as np
 import tomli_w
 
 from mmteleop.errors import ConfigError
-from mmteleop.experiments.cases import CASES, case_tables
+from mmteleop.experiments.cases import case_tables
 from mmteleop.runtime.config import RunConfig, dump_run_config, run_config_from_dict
 
 SPEC_FILE = "sweep.toml"
@@ -102,7 +102,7 @@ class SweepSpec:
     """What a sweep runs (the content of a sweep TOML, see :func:`load_spec`).
 
     Attributes:
-        target: A case name, or the path of a run configuration TOML.
+        target: A case name (experiments/cases.py).
         grid: The ``--grid`` texts, one per swept key (parsed by :func:`parse_axis`).
         overrides: ``--set key=value`` texts applied to every run (before the point).
         plant: ``"kinematic"`` or ``"mujoco"``; None keeps the target's.
@@ -147,52 +147,29 @@ class SweepSpec:
         return tomli_w.dumps(d)
 
 
-def load_spec(path: Path) -> SweepSpec | None:
-    """Read a sweep TOML (None for a TOML without ``target``: a run configuration).
+def load_spec(path: Path) -> SweepSpec:
+    """Read a sweep TOML: the command line's options as keys.
 
-    Keys: ``target`` (a case, or a run TOML; a relative path is taken from the file's
-    folder), ``grid`` (a list of ``--grid`` texts), optional ``set`` (a list of ``--set``
-    texts), ``plant``, ``sample``, ``seed``: the command line's options.
+    ``target`` (a case), ``grid`` (a list of ``--grid`` texts) and optional ``set`` (a
+    list of ``--set`` texts), ``plant``, ``sample``, ``seed``.
 
     Raises:
-        ConfigError: Not TOML, an unknown key, or a wrong type.
+        ConfigError: Not TOML, an unknown or missing key, or a wrong type.
     """
     try:
         d = tomllib.loads(path.read_text())
     except (OSError, tomllib.TOMLDecodeError) as e:
-        raise ConfigError("<file>", f"cannot read '{path}': {e}") from None
+        raise ConfigError("<file>", f"cannot read the sweep file '{path}': {e}") from None
+    kinds = {"target": str, "grid": list, "set": list, "plant": str, "sample": int, "seed": int}
+    for k, v in d.items():
+        if k not in kinds or not isinstance(v, kinds[k]):
+            raise ConfigError(
+                k, f"'{path}': expected {', '.join(f'{n} ({t.__name__})' for n, t in kinds.items())}"
+            )
     if "target" not in d:
-        return None
-    known = {"target", "grid", "set", "plant", "sample", "seed"}
-    for k in d:
-        if k not in known:
-            raise ConfigError(k, f"unknown key of a sweep file; valid keys: {sorted(known)}")
-    if not all(isinstance(d.get(k, []), list) for k in ("grid", "set")):
-        raise ConfigError("grid", f"'{path}': grid and set are lists of 'KEY=...' texts")
-    target = str(d["target"])
-    if target not in CASES and not Path(target).is_absolute():
-        target = str((path.parent / target).resolve())
-    sample, seed = d.get("sample", 0), d.get("seed", 0)
-    if not (isinstance(sample, int) and isinstance(seed, int)):
-        raise ConfigError("sample", f"'{path}': sample and seed are integers, got {sample!r}, {seed!r}")
+        raise ConfigError("target", f"'{path}': a sweep file names its case: target = \"case2\"")
     grid, sets = tuple(str(g) for g in d.get("grid", [])), tuple(str(s) for s in d.get("set", []))
-    return SweepSpec(target, grid, sets, d.get("plant"), sample, seed)
-
-
-def base_tables(target: str) -> dict[str, Any]:
-    """The configuration tables a sweep starts from: a case's, or a run TOML's.
-
-    Raises:
-        ConfigError: Neither a known case nor a readable TOML file.
-    """
-    if target in CASES:
-        return case_tables(target)
-    try:
-        return tomllib.loads(Path(target).read_text())
-    except (OSError, tomllib.TOMLDecodeError) as e:
-        raise ConfigError(
-            "case", f"{target!r} is neither a case ({', '.join(CASES)}) nor a TOML file: {e}"
-        ) from None
+    return SweepSpec(d["target"], grid, sets, d.get("plant"), d.get("sample", 0), d.get("seed", 0))
 
 
 def points(spec: SweepSpec) -> list[dict[str, Any]]:
@@ -250,7 +227,7 @@ def plan(spec: SweepSpec) -> list[SweepRun]:
         ConfigError: A bad axis or override, an unknown key (named), a value out of range,
             or a simulated-operator target (its verdict needs the operator's own stop).
     """
-    tables = base_tables(spec.target)
+    tables = case_tables(spec.target)
     fixed = [*([f"plant.kind={spec.plant}"] if spec.plant else []), *spec.overrides]
     runs: dict[str, SweepRun] = {}
     for p in points(spec):
@@ -312,7 +289,7 @@ def execute(
         chunks: Lists of configurations, one task each.
         workers: Local processes (default: the CPUs; 1 runs here, in this process).
         cluster: Address of a Dask scheduler (``tcp://host:8786``): the chunks go to its
-            workers instead (docs/sweeps.md, "On a cluster").
+            workers instead (docs/sweeps.md, "Cluster").
 
     Raises:
         ConfigError: The scheduler cannot be reached, or Dask is not installed.
