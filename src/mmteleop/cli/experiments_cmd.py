@@ -3,8 +3,7 @@
 from __future__ import annotations
 
 import argparse
-import signal
-import sys
+import os
 from pathlib import Path
 
 from mmteleop.cli.run_cmd import add_overrides_argument, prepare_out_dir
@@ -56,19 +55,21 @@ def print_summary(result) -> None:  # type: ignore[no-untyped-def]
 
 def cmd_experiments(args: argparse.Namespace) -> int:
     """Run the suite; print the summary table, the wall time and the report path."""
-    from mmteleop.experiments.suite import parse_cases, parse_methods, run_suite
-    from mmteleop.runtime.config import run_config_from_dict
+    from mmteleop.experiments.pool import check_workers
+    from mmteleop.experiments.suite import check_jobs, parse_cases, parse_methods, plan_jobs, run_suite
 
     cases = parse_cases(args.cases)
     methods = parse_methods(args.methods)
-    # refuse bad overrides and an unwritable folder before anything runs
-    run_config_from_dict({}, [*args.overrides, f"plant.kind={args.plant}"])
+    check_workers(args.workers)
+    # refuse bad overrides, runs that cannot work and an unwritable folder before anything runs
+    jobs = plan_jobs(cases, args.plant, args.overrides, methods)
+    check_jobs(jobs, args.workers or min(len(jobs), os.cpu_count() or 1))
     out = prepare_out_dir(args.out)
-    signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
     result = run_suite(
         cases, out, plant=args.plant, overrides=args.overrides, workers=args.workers, methods=methods
     )
     print_summary(result)
-    print(f"\nsuite wall time: {result.wall:.1f} s for {len(result.metrics)} runs")
+    compiled = f", of which {result.compile:.1f} s compiling (first run only)" if result.compile > 2 else ""
+    print(f"\nsuite wall time: {result.wall:.1f} s for {len(result.metrics)} runs{compiled}")
     print(f"report: {result.report} (and {out / 'report.html'})")
     return 0

@@ -8,7 +8,7 @@ from pathlib import Path
 
 from mmteleop.errors import ConfigError
 from mmteleop.experiments.cases import CASES, case_tables
-from mmteleop.runtime.config import RunConfig, load_run_config, run_config_from_dict
+from mmteleop.runtime.config import RunConfig, load_run_config, preflight, run_config_from_dict
 
 
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
@@ -22,6 +22,23 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     add_overrides_argument(p)
     p.add_argument("--out", type=Path, default=None, help="output folder (default: runs/<name>)")
     p.set_defaults(func=cmd_run)
+    w = sub.add_parser("warmup", help="compile the simulation's kernels now (make's install step runs it)")
+    w.set_defaults(func=cmd_warmup)
+
+
+def cmd_warmup(args: argparse.Namespace) -> int:
+    """Compile (or load from numba's cache) the kernels of every case on both plants and methods."""
+    from mmteleop.experiments.run_folder import warm_up
+
+    configs = [
+        run_config_from_dict(case_tables(c), [f"plant.kind={p}", f"slave.method={m}", f"link.channel.policy={o}"])
+        for c in CASES
+        for p in ("mujoco", "kinematic")
+        for m in ("smooth", "thesis")
+        for o in ("thesis", "ordered")
+    ]
+    print(f"kernels ready in {warm_up(configs):.1f} s")
+    return 0
 
 
 def add_overrides_argument(p: argparse.ArgumentParser, every_run: bool = False) -> None:
@@ -45,18 +62,20 @@ def resolve_config(target: str, overrides: list[str]) -> RunConfig:
     """
     if target in CASES:
         return run_config_from_dict(case_tables(target), overrides)
-    path = Path(target)
-    if path.suffix == ".toml" or path.exists():
-        return load_run_config(path, overrides)
+    if target.endswith(".toml") or Path(target).exists():
+        return load_run_config(Path(target), overrides)
     raise ConfigError("case", f"unknown case {target!r}; known cases: {', '.join(CASES)} (or a .toml file)")
 
 
 def prepare_out_dir(out: Path) -> Path:
-    """Create ``out`` and check it is writable, before anything runs.
+    """Check that ``out`` can be created and written, before anything runs.
+
+    Folders it had to create are removed again: a run that never starts leaves none.
 
     Raises:
         ConfigError: The folder cannot be created or written.
     """
+    made = [p for p in (out, *out.parents) if not p.exists()]  # deepest first
     try:
         out.mkdir(parents=True, exist_ok=True)
         probe = out / ".write-test"
@@ -64,6 +83,8 @@ def prepare_out_dir(out: Path) -> Path:
         probe.unlink()
     except OSError as e:
         raise ConfigError("--out", f"cannot write to '{out}': {e.strerror or e}") from None
+    for p in made:
+        p.rmdir()
     return out
 
 
@@ -74,15 +95,17 @@ def cmd_run(args: argparse.Namespace) -> int:
     far is saved and logged as a complete, readable MCAP file, and the command says where.
     """
     from mmteleop.experiments.report_data import MCAP_FILE
-    from mmteleop.experiments.run_folder import run_into, verdict_line
+    from mmteleop.experiments.run_folder import run_into, verdict_line, warm_up
 
     config = resolve_config(args.target, args.overrides)
+    preflight(config)  # a run that cannot work or fit is refused before its folder exists
     out = prepare_out_dir(args.out or Path("runs") / config.name)
     stop = {"signal": None}
 
     def _on_signal(signum, _frame):  # type: ignore[no-untyped-def]
         stop["signal"] = signal.Signals(signum).name
 
+    warm_up([config])  # compiling is not the run: it stays out of the run's timing
     old = {s: signal.signal(s, _on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         outcome = run_into(config, out, should_stop=lambda: stop["signal"] is not None)

@@ -8,16 +8,23 @@ either way leaves the same files (docs/metrics.md, "Files a run writes"):
 - ``timeseries.npz``, ``run.mcap``: what was recorded;
 - ``operator.json``: what a simulated operator reported (case 7);
 - ``metrics.json`` and the figures (:func:`~mmteleop.experiments.report_data.analyse_run`);
-- ``timing.json``: wall time and real-time factor. Kept apart from ``metrics.json``,
-  which holds only what the saved data determine, so it is the same on every machine.
+- ``timing.json``: wall time and real-time factor of the simulation alone (compiling
+  the kernels is :func:`warm_up`'s, before). Kept apart from ``metrics.json``, which
+  holds only what the saved data determine, so it is the same on every machine.
+
+A run is written into a hidden temporary folder beside ``folder`` and moved into place
+when complete, so a run folder is complete or absent (:func:`remove_partial` clears what
+a killed process left).
 """
 
 from __future__ import annotations
 
 import json
+import os
+import shutil
 import time
-from collections.abc import Callable
-from dataclasses import dataclass
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -68,12 +75,83 @@ def run_into(
             was stopped early: its metrics would describe a run that did not happen;
             ``mmteleop report FOLDER`` still analyses it on request).
     """
+    folder.parent.mkdir(parents=True, exist_ok=True)
+    partial = folder.parent / f".{folder.name}.partial-{os.getpid()}"
+    shutil.rmtree(partial, ignore_errors=True)
+    partial.mkdir()
+    try:
+        outcome = _run_in(config, partial, should_stop, analyse)
+        if folder.is_dir() and not any(folder.iterdir()):
+            folder.rmdir()
+        if folder.exists():  # a folder given on the command line: replace file by file
+            for f in partial.iterdir():
+                os.replace(f, folder / f.name)
+            partial.rmdir()
+        else:
+            partial.rename(folder)
+    except BaseException:
+        shutil.rmtree(partial, ignore_errors=True)
+        raise
+    outcome.folder = folder
+    return outcome
+
+
+def remove_partial(folder: Path) -> None:
+    """Remove the temporary folders of runs into ``folder`` that never completed."""
+    for p in folder.parent.glob(f".{folder.name}.partial-*"):
+        shutil.rmtree(p, ignore_errors=True)
+
+
+def warm_up(configs: Iterable[RunConfig], show: bool = True) -> float:
+    """Compile the kernels the runs of ``configs`` use, so no run's timing counts compiling.
+
+    Runs a few ticks of each distinct kind of run (plant, slave method, device, channel
+    policy, link mode). Numba compiles once per machine (its cache), so only a first
+    run takes long; while it compiles, a bar on standard error says so and counts the
+    functions compiled. Returns the wall time [s].
+    """
+    from numba.core import event
+
+    from mmteleop.runtime.session import Session
+
+    bar: Any = None
+
+    class _Count(event.Listener):  # numba's compile event fires only on a cache miss
+        def on_start(self, e: event.Event) -> None:
+            nonlocal bar
+            if bar is None and show:
+                from tqdm import tqdm
+
+                bar = tqdm(desc="compiling (first run only)", unit=" functions")
+
+        def on_end(self, e: event.Event) -> None:
+            if bar is not None:
+                bar.update(1)
+                bar.set_postfix_str(e.data["dispatcher"].py_func.__name__)
+
+    kinds = {}
+    for c in configs:
+        key = (c.plant.kind, c.slave.method, c.device.kind, c.link.channel.policy, c.link.mode)
+        kinds.setdefault(key, replace(c, duration=10 * c.rates.physics_dt))
+    t0 = time.perf_counter()
+    with event.install_listener("numba:compile", _Count()):
+        try:
+            for c in kinds.values():
+                Session(c).run()
+        finally:
+            if bar is not None:
+                bar.close()
+    return time.perf_counter() - t0
+
+
+def _run_in(
+    config: RunConfig, folder: Path, should_stop: Callable[[], bool] | None, analyse: bool
+) -> RunOutcome:
     from mmteleop.experiments.case7 import write_operator
     from mmteleop.experiments.report_data import MCAP_FILE, analyse_run
     from mmteleop.runtime.mcap_log import write_mcap
     from mmteleop.runtime.session import Session
 
-    folder.mkdir(parents=True, exist_ok=True)
     text = dump_run_config(config)
     (folder / "config.toml").write_text(text)
     session = Session(config)

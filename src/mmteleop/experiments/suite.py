@@ -2,21 +2,26 @@
 
 Each job is one headless run written to its own folder (``config.toml``,
 ``timeseries.npz``, ``run.mcap``, ``metrics.json``, figures); jobs run in parallel
-processes. :func:`run_suite` returns the metrics of every job and writes the report.
+processes (:mod:`mmteleop.experiments.pool`). :func:`run_suite` returns the metrics of
+every job and writes the report; stopped, it writes the report of the jobs that finished.
 """
 
 from __future__ import annotations
 
+import functools
 import os
 import time
 from collections.abc import Callable, Sequence
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from mmteleop.errors import ConfigError
 from mmteleop.experiments.cases import CASES, case_tables
+from mmteleop.experiments.pool import Interrupted, check_workers, run_pool
+
+if TYPE_CHECKING:
+    from mmteleop.runtime.config import RunConfig
 
 #: Cases whose thesis and ordered channel policies are compared (the ripple of 7.3.1).
 POLICY_CASES = ("case3", "case6")
@@ -45,12 +50,14 @@ class SuiteResult:
         out: Output folder.
         metrics: Job name -> its metrics.
         wall: Wall time of the whole suite [s].
+        compile: Of that, the wall time [s] of warming (compiling) the kernels.
         report: Path of report.md.
     """
 
     out: Path
     metrics: dict[str, dict[str, Any]] = field(default_factory=dict)
     wall: float = 0.0
+    compile: float = 0.0
     report: Path | None = None
 
 
@@ -120,6 +127,32 @@ def parse_methods(text: str | None) -> list[str]:
     return names
 
 
+def job_config(job: Job) -> RunConfig:
+    """The validated configuration of ``job``.
+
+    Raises:
+        ConfigError: A bad override.
+    """
+    from mmteleop.runtime.config import run_config_from_dict
+
+    return run_config_from_dict({**case_tables(job.case), "name": job.name}, list(job.overrides))
+
+
+def check_jobs(jobs: Sequence[Job], workers: int) -> list[RunConfig]:
+    """Every job's configuration, each refused (:func:`~mmteleop.runtime.config.preflight`)
+    unless it can run, ``workers`` of them side by side; nothing is written.
+
+    Raises:
+        ConfigError: A bad override, or a run that cannot work or fit in memory.
+    """
+    from mmteleop.runtime.config import preflight
+
+    configs = [job_config(j) for j in jobs]
+    for c in configs:
+        preflight(c, share=workers)
+    return configs
+
+
 def run_job(job: Job, out: Path) -> dict[str, Any]:
     """Run one job into ``out / job.name`` (as ``mmteleop run`` would); returns its metrics.
 
@@ -127,10 +160,8 @@ def run_job(job: Job, out: Path) -> dict[str, Any]:
     and its wall time and real-time factor (``timing.json``).
     """
     from mmteleop.experiments.run_folder import run_into
-    from mmteleop.runtime.config import run_config_from_dict
 
-    config = run_config_from_dict({**case_tables(job.case), "name": job.name}, list(job.overrides))
-    outcome = run_into(config, out / job.name)
+    outcome = run_into(job_config(job), out / job.name)
     metrics = outcome.metrics
     assert metrics is not None
     metrics["run"]["wall_time"] = outcome.wall
@@ -151,6 +182,9 @@ def run_suite(
 ) -> SuiteResult:
     """Run ``cases`` (plus the policy twins) in parallel and write the report.
 
+    The kernels are compiled first (:func:`~mmteleop.experiments.run_folder.warm_up`),
+    once, so no run's timing counts it and the workers start compiled.
+
     Args:
         cases: Case names.
         out: Output folder (one subfolder per job).
@@ -158,47 +192,61 @@ def run_suite(
         overrides: ``key=value`` overrides for every job.
         workers: Parallel processes (default: the number of CPUs, at most the jobs).
         progress: Called with a line per finished job.
-        show_bar: Show a progress bar (tqdm) on standard error.
+        show_bar: Show progress bars (tqdm) on standard error.
         methods: Slave methods to run every case with (:func:`plan_jobs`); empty: the
             configured one.
-    """
-    from mmteleop.experiments.report import write_report
 
-    jobs = plan_jobs(cases, plant, overrides, methods)
+    Raises:
+        ConfigError: Bad workers or overrides, or a run that cannot work (:func:`check_jobs`).
+        Interrupted: Ctrl-C or SIGTERM: the workers are stopped, unfinished run folders
+            removed, and the report of the finished runs written; the message says so.
+    """
+    from mmteleop.experiments.run_folder import remove_partial, warm_up
+
+    check_workers(workers)
+    order = plan_jobs(cases, plant, overrides, methods)
+    n = workers or min(len(order), os.cpu_count() or 1)
+    configs = check_jobs(order, n)
     # Long jobs first, so the last process is not left alone with a 32 s case.
-    jobs.sort(key=lambda j: -float(CASES[j.case]["duration"]))
+    jobs = sorted(order, key=lambda j: -float(CASES[j.case]["duration"]))
     result = SuiteResult(out=out)
-    n = workers or min(len(jobs), os.cpu_count() or 1)
     t0 = time.perf_counter()
     bar = None
-    if show_bar:
-        from tqdm import tqdm
-
-        bar = tqdm(total=len(jobs), desc="experiments", unit="run")
     try:
-        if n <= 1:
-            for job in jobs:
-                result.metrics[job.name] = run_job(job, out)
-                _done(job, result, bar, progress)
-        else:
-            with ProcessPoolExecutor(max_workers=n) as pool:
-                futures = {pool.submit(run_job, job, out): job for job in jobs}
-                for fut in as_completed(futures):
-                    job = futures[fut]
-                    result.metrics[job.name] = fut.result()
-                    _done(job, result, bar, progress)
+        result.compile = warm_up(configs, show=show_bar)
+        if show_bar:
+            from tqdm import tqdm
+
+            bar = tqdm(total=len(jobs), desc="experiments", unit="run")
+        run_pool(functools.partial(run_job, out=out), jobs, n, lambda j, m: _done(j, m, result, bar, progress))
+    except KeyboardInterrupt as e:
+        for j in jobs:
+            remove_partial(out / j.name)
+        _finish(result, order, t0, plant)
+        raise Interrupted(
+            e, f"interrupted after {len(result.metrics)} of {len(jobs)} runs; report of those: {result.report}"
+        ) from None
     finally:
         if bar is not None:
             bar.close()
+    return _finish(result, order, t0, plant)
+
+
+def _finish(result: SuiteResult, order: list[Job], t0: float, plant: str) -> SuiteResult:
+    from mmteleop.experiments.report import write_report
+
     result.wall = time.perf_counter() - t0
-    order = {j.name: i for i, j in enumerate(plan_jobs(cases, plant, overrides, methods))}
-    result.metrics = dict(sorted(result.metrics.items(), key=lambda kv: order[kv[0]]))
-    result.report = write_report(out, result.metrics, result.wall, plant)
+    rank = {j.name: i for i, j in enumerate(order)}
+    result.out.mkdir(parents=True, exist_ok=True)
+    result.metrics = dict(sorted(result.metrics.items(), key=lambda kv: rank[kv[0]]))
+    result.report = write_report(result.out, result.metrics, result.wall, plant)
     return result
 
 
-def _done(job: Job, result: SuiteResult, bar: Any, progress: Callable[[str], None] | None) -> None:
-    m = result.metrics[job.name]
+def _done(
+    job: Job, m: dict[str, Any], result: SuiteResult, bar: Any, progress: Callable[[str], None] | None
+) -> None:
+    result.metrics[job.name] = m
     if bar is not None:
         bar.update(1)
         bar.set_postfix_str(job.name)

@@ -35,6 +35,10 @@ if TYPE_CHECKING:
     from mmteleop.experiments.metrics import MetricsConfig
 
 
+#: Largest measured change [m] that still counts as none at all: the feedback never showed motion.
+NO_MOTION = 1e-9
+
+
 @dataclass(frozen=True)
 class Verdict:
     """Stability verdict of a run (docs/metrics.md, "Stability verdict").
@@ -42,12 +46,12 @@ class Verdict:
     Attributes:
         stable: True, False, or None when the data cannot tell.
         label: ``"stable, converging"``, ``"stable, at rest"``, ``"marginal"``,
-            ``"unstable"`` or ``"undetermined"``.
+            ``"unstable"``, ``"no response"`` or ``"undetermined"``.
         reason: One sentence with the numbers behind the label (growth rate, or the
             oscillation's period and amplitude).
         mode: What the signal shows: ``"at rest"``, ``"converging"``, ``"diverged"``,
-            ``"growing"``, ``"limit cycle"`` (a sustained oscillation), ``"drift"`` or
-            ``"undetermined"``.
+            ``"growing"``, ``"limit cycle"`` (a sustained oscillation), ``"drift"``,
+            ``"no response"`` or ``"undetermined"``.
         period: Oscillation period [s] seen after the input stops (None: no oscillation).
         rate: Growth (> 0) or decay (< 0) rate [1/s] of the motion amplitude over the
             rest tail (None where not measured).
@@ -244,7 +248,9 @@ def stability_verdict(
 
     In order: (1) a watched signal turning non-finite after it was finite, or the error
     exceeding ``blowup_factor`` times the largest desired change: unstable (diverged).
-    (2) Less than ``2 envelope_window`` of data after the input stops: undetermined.
+    (1b) A measured change that never leaves zero while the desired change goes beyond
+    ``settle_abs``: no response (nothing to judge: the feedback of a moving robot never
+    reached the master). (2) Less than ``2 envelope_window`` of data after the input stops: undetermined.
     (3) Error norm never above ``settle_abs`` after the stop: stable, at rest. (4) The
     rest tail in thirds, motion amplitudes ``a1, a2, a3``: ``a3 <= max(converged_fraction
     max(a_i), settle_abs / 2)``: stable (converging, or at rest with an offset when the
@@ -285,7 +291,8 @@ def stability_verdict(
                     mode="diverged",
                 )
     mag = np.linalg.norm(e, axis=1)
-    scale = max(float(np.nanmax(np.linalg.norm(d, axis=1))) if np.isfinite(d).any() else 0.0, 0.01)
+    reach = float(np.nanmax(np.linalg.norm(d, axis=1))) if np.isfinite(d).any() else 0.0
+    scale = max(reach, 0.01)
     limit = config.blowup_factor * scale
     over = np.nonzero(mag > limit)[0]
     if over.size:
@@ -295,6 +302,16 @@ def stability_verdict(
             f"error norm {mag[over[0]]:.3g} m exceeded {config.blowup_factor:g} x the largest "
             f"desired change ({limit:.3g} m) at t = {t[over[0]]:.3f} s",
             mode="diverged",
+        )
+    measured = np.abs(d - e)
+    moved = float(np.nanmax(measured)) if np.isfinite(measured).any() else 0.0
+    if moved <= NO_MOTION and reach > config.settle_abs:
+        return Verdict(
+            None,
+            "no response",
+            f"the measured change stays {moved:.2g} m over the whole run while the desired change "
+            f"reaches {reach:.3g} m: no feedback of a moving robot reached the master",
+            mode="no response",
         )
     tail_len = t[-1] - t_stop
     if tail_len < 2 * config.envelope_window:

@@ -5,11 +5,14 @@ A run's TOML has one table per part (``[master]``, ``[slave]``, ``[plant]``, ``[
 frozen config dataclass of its layer, so the defaults and their reasons are documented
 where the code that uses them lives. :func:`load_run_config` reads a file or a table,
 applies ``--set key=value`` overrides, and refuses unknown keys, wrong types, negative
-delays and rates that are not whole multiples of the physics step.
+delays and rates that are not whole multiples of the physics step. :func:`preflight`
+refuses, before anything is allocated, a run that cannot fit in memory or in which the
+master could never see the robot respond.
 """
 
 from __future__ import annotations
 
+import os
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -25,6 +28,20 @@ from mmteleop.errors import ConfigError
 from mmteleop.sim import PlantConfig
 
 MSG_MULTIPLE = "must be a whole multiple of rates.physics_dt = {dt} s, got {value} s"
+MSG_NAME = "expected one folder name (no '/', '\\', '..', leading '.' or control characters), got {value!r}"
+MSG_MEMORY = (
+    "the run would need about {total} of memory ({need} for {what}), more than {pct:.0%} of the "
+    "{avail} available{share}; expected a smaller {key}"
+)
+MSG_NO_RESPONSE = (
+    "a round-trip delay of {rt:g} s is not shorter than the run (duration = {duration:g} s): "
+    "the master would never see the robot respond; expected a delay below {limit:g} s"
+)
+#: Share of the available memory a run (or all of a suite's parallel runs) may take.
+MEMORY_FRACTION = 0.5
+#: Copies of the recorder's store alive at the peak: the store itself, its trimmed copy
+#: (Recorder.arrays), and the working copies of saving, the MCAP log and the analysis.
+RECORDER_COPIES = 4
 
 
 @dataclass(frozen=True)
@@ -179,7 +196,14 @@ class RunConfig:
     scene: SceneConfig = field(default_factory=SceneConfig)
 
     def validate(self) -> None:
-        """Cross-part checks: duration, q0 length, one ee frame, the plant's step."""
+        """Cross-part checks: a folder-safe name, duration, q0 length, one ee frame, the plant's step."""
+        require(
+            self.name not in ("", ".", "..")
+            and not self.name.startswith(".")
+            and not any(c in "/\\" or not c.isprintable() for c in self.name),
+            "name",
+            MSG_NAME.format(value=self.name),
+        )
         require(self.duration > 0, "duration", f"must be positive, got {self.duration} s")
         require(len(self.q0) in (0, 10), "q0", f"expected 10 values or none, got {len(self.q0)}")
         require(
@@ -204,6 +228,90 @@ class RunConfig:
             return self.watchdog.max_age
         fwd = self.link.forward()
         return fwd.delay + fwd.jitter + self.watchdog.timeout
+
+
+def memory_needs(config: RunConfig) -> dict[str, int]:
+    """Bytes a headless run of ``config`` allocates for what scales with it, by the key that sets it.
+
+    ``duration`` (over ``rates.log_period``): the recorder's rows, :data:`RECORDER_COPIES`
+    times; ``link.channel.delay`` or ``link.channel.jitter`` (whichever is the larger
+    part of the largest delay): the two delay lines' rings, sized as the compiled loop
+    sizes them (:func:`mmteleop.channel._line_kernel.capacity`).
+    """
+    from mmteleop.channel._line_kernel import capacity
+    from mmteleop.runtime._fused_kernel import BW_WIDTH, FW_WIDTH
+    from mmteleop.runtime.recorder import ROW_WIDTH
+
+    r = config.rates
+    rows = int(round(config.duration / r.physics_dt)) // r.ticks(r.log_period) + 1
+    between = max(r.ticks(r.master_period), r.ticks(r.slave_period))
+    line = 0
+    for c, width in ((config.link.forward(), FW_WIDTH), (config.link.backward(), BW_WIDTH)):
+        # per slot: time, sequence, payload row, used flag; the arrival heap has two per slot
+        line += capacity(c.max_delay, r.physics_dt, between) * (8 + 8 + 8 * width + 1 + 2 * 3 * 8)
+    ch = config.link.channel
+    return {
+        "duration": RECORDER_COPIES * rows * ROW_WIDTH * 8,
+        "link.channel.jitter" if ch.jitter > ch.delay else "link.channel.delay": line,
+    }
+
+
+def available_memory() -> int:
+    """Bytes of memory available to a new allocation (``MemAvailable`` of /proc/meminfo)."""
+    try:
+        for line in Path("/proc/meminfo").read_text().splitlines():
+            if line.startswith("MemAvailable:"):
+                return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+
+
+def _size(n: float) -> str:
+    for unit in ("B", "kB", "MB", "GB", "TB"):
+        if n < 1000 or unit == "TB":
+            return f"{n:.3g} {unit}"
+        n /= 1000
+    raise AssertionError("unreachable")
+
+
+def preflight(config: RunConfig, share: int = 1, available: int | None = None) -> None:
+    """Refuse a run that cannot work, before anything is allocated or written.
+
+    Args:
+        config: A validated configuration.
+        share: Runs that will run side by side; each may take 1/share of the budget.
+        available: Bytes available (default: :func:`available_memory`).
+
+    Raises:
+        ConfigError: The round-trip delay (forward + feedback, constant parts) is at least
+            the duration, so no response could ever reach the master; or the run needs
+            more than :data:`MEMORY_FRACTION` of the available memory (the message names
+            the key that makes it big).
+    """
+    rt = config.link.forward().delay + config.link.backward().delay
+    if rt >= config.duration:
+        paths = 2 if config.link.mode == "both" else 1
+        limit = config.duration / paths
+        raise ConfigError("link.channel.delay", MSG_NO_RESPONSE.format(rt=rt, duration=config.duration, limit=limit))
+    needs = memory_needs(config)
+    avail = available_memory() if available is None else available
+    budget = MEMORY_FRACTION * avail / share
+    if sum(needs.values()) > budget:
+        key = max(needs, key=lambda k: needs[k])
+        what = "its record" if key == "duration" else "its delay lines"
+        raise ConfigError(
+            key,
+            MSG_MEMORY.format(
+                what=what,
+                need=_size(needs[key]),
+                total=_size(sum(needs.values())),
+                pct=MEMORY_FRACTION,
+                avail=_size(avail),
+                share=f" shared by {share} parallel runs" if share > 1 else "",
+                key=key,
+            ),
+        )
 
 
 def run_config_from_dict(data: dict[str, Any], overrides: list[str] | tuple[str, ...] = ()) -> RunConfig:
