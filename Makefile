@@ -10,6 +10,8 @@ $(STAMP): pyproject.toml setup.py src/mmteleop/channel/_wire.c
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet -e '.[dev,experiments,live]'
+	# compile the simulation's kernels into numba's cache now, once, not in the first run
+	$(BIN)/mmteleop warmup
 	touch $(STAMP)
 
 demo: $(STAMP)

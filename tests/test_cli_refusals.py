@@ -34,8 +34,8 @@ from mmteleop.runtime.config import (
 E = "mmteleop: error: configuration "
 NO_RESPONSE = "a round-trip delay of {} s is not shorter than the run (duration = 30 s)"
 MEMORY = re.compile(
-    r"the run would need about [\d.]+ [kMGT]?B of memory \([\d.]+ [kMGT]?B for its (delay lines|record)\), "
-    r"more than 50% of the [\d.]+ [kMGT]?B available.*; expected a smaller (\S+)$"
+    r"the run would need about [\d.e+]+ GB of memory \([\d.e+]+ GB for its (delay lines|record)\), "
+    r"more than 50% of the [\d.]+ GB available.*; expected a smaller (\S+)$"
 )
 
 

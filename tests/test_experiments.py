@@ -170,7 +170,8 @@ def test_interrupted_run_leaves_a_readable_mcap(tmp_path):
     )
     try:
         deadline = time.time() + 60
-        while not (out / "config.toml").exists() and time.time() < deadline:
+        # the run is written beside its folder and moved in when complete
+        while not any(tmp_path.glob(".run.partial-*/config.toml")) and time.time() < deadline:
             time.sleep(0.1)
         time.sleep(2.0)
         p.send_signal(signal.SIGTERM)
@@ -183,3 +184,18 @@ def test_interrupted_run_leaves_a_readable_mcap(tmp_path):
     assert n > 100
     data = np.load(out / "timeseries.npz")
     assert len(data["t"]) == n
+
+
+def test_a_run_whose_feedback_never_shows_motion_is_no_response():
+    """Desired change moves, measured change stays 0 (the feedback never arrived): no
+    response, whatever the error after the input stops; a nanometre more is judged."""
+    from mmteleop.experiments.metrics import MetricsConfig, stability_verdict
+
+    t = np.arange(0.0, 20.0, 0.001)
+    d = np.zeros((t.size, 3))
+    d[:, 0] = np.where(t < 12.0, 0.2 * np.sin(np.pi * t / 12.0), 0.0)
+    v = stability_verdict(t, d, d, 12.0, MetricsConfig())
+    assert (v.stable, v.label, v.mode) == (None, "no response", "no response")
+    assert v.reason.startswith("the measured change stays 0 m over the whole run while the desired change reaches 0.2 m")
+    m = d * (1.0 - np.exp(-t))[:, None]  # the robot follows: measured = desired, lagging
+    assert stability_verdict(t, d - m, d, 12.0, MetricsConfig()).label != "no response"

@@ -62,40 +62,25 @@ def _convert(tp: Any, value: Any, key: str) -> Any:
         args = get_args(tp)
         if value is None and type(None) in args:
             return None
-        errors = []
-        for a in args:
-            if a is type(None):
-                continue
+        for a in (a for a in args if a is not type(None)):
             try:
                 return _convert(a, value, key)
-            except ConfigError as e:
-                errors.append(e)
+            except ConfigError:
+                pass
         raise ConfigError(key, MSG_TYPE.format(expected=_describe(tp), value=value))
     if origin is tuple:
         args = get_args(tp)
-        if not isinstance(value, list | tuple):
-            raise ConfigError(key, MSG_TYPE.format(expected=_describe(tp), value=value))
-        if len(args) == 2 and args[1] is Ellipsis:
-            return tuple(_convert(args[0], v, f"{key}[{i}]") for i, v in enumerate(value))
-        if len(value) != len(args):
+        if len(args) == 2 and args[1] is Ellipsis and isinstance(value, list | tuple):
+            args = (args[0],) * len(value)
+        if not isinstance(value, list | tuple) or len(value) != len(args):
             raise ConfigError(key, MSG_TYPE.format(expected=_describe(tp), value=value))
         return tuple(_convert(a, v, f"{key}[{i}]") for i, (a, v) in enumerate(zip(args, value, strict=True)))
-    if tp is bool:
-        if not isinstance(value, bool):
-            raise ConfigError(key, MSG_TYPE.format(expected="true or false", value=value))
-        return value
-    if tp is int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise ConfigError(key, MSG_TYPE.format(expected="an integer", value=value))
-        return value
-    if tp is float:
-        if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
-            raise ConfigError(key, MSG_TYPE.format(expected="a finite number", value=value))
-        return float(value)
-    if tp is str:
-        if not isinstance(value, str):
-            raise ConfigError(key, MSG_TYPE.format(expected="a string", value=value))
-        return value
+    if tp in (bool, int, float, str):
+        # bool is an int to Python, never to a configuration; a float must be finite
+        ok = isinstance(value, (int, float) if tp is float else tp) and (tp is bool or not isinstance(value, bool))
+        if not ok or (tp is float and not math.isfinite(value)):
+            raise ConfigError(key, MSG_TYPE.format(expected=_describe(tp), value=value))
+        return float(value) if tp is float else value
     return value
 
 

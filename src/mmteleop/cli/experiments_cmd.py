@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import os
 from pathlib import Path
 
 from mmteleop.cli.run_cmd import add_overrides_argument, prepare_out_dir
@@ -55,16 +54,11 @@ def print_summary(result) -> None:  # type: ignore[no-untyped-def]
 
 def cmd_experiments(args: argparse.Namespace) -> int:
     """Run the suite; print the summary table, the wall time and the report path."""
-    from mmteleop.experiments.pool import check_workers
-    from mmteleop.experiments.suite import check_jobs, parse_cases, parse_methods, plan_jobs, run_suite
+    from mmteleop.experiments.suite import parse_cases, parse_methods, run_suite
 
     cases = parse_cases(args.cases)
     methods = parse_methods(args.methods)
-    check_workers(args.workers)
-    # refuse bad overrides, runs that cannot work and an unwritable folder before anything runs
-    jobs = plan_jobs(cases, args.plant, args.overrides, methods)
-    check_jobs(jobs, args.workers or min(len(jobs), os.cpu_count() or 1))
-    out = prepare_out_dir(args.out)
+    out = prepare_out_dir(args.out)  # leaves nothing; run_suite refuses bad runs before it writes
     result = run_suite(
         cases, out, plant=args.plant, overrides=args.overrides, workers=args.workers, methods=methods
     )

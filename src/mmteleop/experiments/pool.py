@@ -8,7 +8,7 @@ The one runner ``experiments`` uses, and the one a ``sweep`` or ``campaign`` sho
         run_pool(run_job, jobs, workers, on_result=lambda job, result: ...)
     except KeyboardInterrupt as e:
         ...  # report what on_result received, then
-        raise Interrupted(e, f"stopped after {k} of {n} runs; report: {path}") from None
+        raise Interrupted(f"stopped after {k} of {n} runs; report: {path}", getattr(e, "code", 130))
 
 Workers ignore SIGINT (a terminal's Ctrl-C reaches the whole process group), so only
 the parent decides: on Ctrl-C, SIGTERM (through :func:`interrupt_on_sigterm`) or an
@@ -32,33 +32,25 @@ R = TypeVar("R")
 
 
 class Interrupted(KeyboardInterrupt):
-    """A run stopped by SIGINT or SIGTERM, with what the person is to be told.
+    """Ctrl-C or SIGTERM, with the one line to tell and the exit status (130 or 143)."""
 
-    Attributes:
-        code: Exit status: 130 (SIGINT) or 143 (SIGTERM).
-        message: One line: what stopped and what was kept.
-    """
-
-    def __init__(self, cause: BaseException | None = None, message: str = "interrupted") -> None:
-        self.code = cause.code if isinstance(cause, Interrupted) else 130
-        self.message = message
+    def __init__(self, message: str = "interrupted", code: int = 130) -> None:
         super().__init__(message)
+        self.message, self.code = message, code
+
+
+def _on_sigterm(*_: Any) -> None:
+    raise Interrupted("terminated (SIGTERM)", 143)
 
 
 def interrupt_on_sigterm() -> None:
     """Make SIGTERM raise :class:`Interrupted` (exit 143), as Ctrl-C raises KeyboardInterrupt."""
-
-    def _raise(*_: Any) -> None:
-        e = Interrupted(message="terminated (SIGTERM)")
-        e.code = 143
-        raise e
-
-    signal.signal(signal.SIGTERM, _raise)
+    signal.signal(signal.SIGTERM, _on_sigterm)
 
 
 def check_workers(workers: int | None) -> None:
     """Refuse a process count that is not a whole number >= 1 (None: the default)."""
-    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
+    if workers is not None and not (type(workers) is int and workers >= 1):
         raise ConfigError("--workers", f"expected a whole number of processes >= 1, got {workers!r}")
 
 

@@ -223,9 +223,8 @@ def run_suite(
         for j in jobs:
             remove_partial(out / j.name)
         _finish(result, order, t0, plant)
-        raise Interrupted(
-            e, f"interrupted after {len(result.metrics)} of {len(jobs)} runs; report of those: {result.report}"
-        ) from None
+        done = f"interrupted after {len(result.metrics)} of {len(jobs)} runs; report of those: {result.report}"
+        raise Interrupted(done, getattr(e, "code", 130)) from None
     finally:
         if bar is not None:
             bar.close()

@@ -267,12 +267,8 @@ def available_memory() -> int:
     return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
 
 
-def _size(n: float) -> str:
-    for unit in ("B", "kB", "MB", "GB", "TB"):
-        if n < 1000 or unit == "TB":
-            return f"{n:.3g} {unit}"
-        n /= 1000
-    raise AssertionError("unreachable")
+def _gb(n: float) -> str:
+    return f"{n / 1e9:.3g} GB"
 
 
 def preflight(config: RunConfig, share: int = 1, available: int | None = None) -> None:
@@ -304,10 +300,10 @@ def preflight(config: RunConfig, share: int = 1, available: int | None = None) -
             key,
             MSG_MEMORY.format(
                 what=what,
-                need=_size(needs[key]),
-                total=_size(sum(needs.values())),
+                need=_gb(needs[key]),
+                total=_gb(sum(needs.values())),
                 pct=MEMORY_FRACTION,
-                avail=_size(avail),
+                avail=_gb(avail),
                 share=f" shared by {share} parallel runs" if share > 1 else "",
                 key=key,
             ),
