@@ -42,8 +42,16 @@ MEMORY = re.compile(
 @pytest.mark.parametrize(
     ("argv", "key", "message"),
     [
-        (["run", "case1", "--set", "link.channel.delay=1e9"], "link.channel.delay", NO_RESPONSE.format("1e+09")),
-        (["run", "case1", "--set", "link.channel.delay=1e5"], "link.channel.delay", NO_RESPONSE.format(100000)),
+        (
+            ["run", "case1", "--set", "link.channel.delay=1e9"],
+            "link.channel.delay",
+            NO_RESPONSE.format("1e+09"),
+        ),
+        (
+            ["run", "case1", "--set", "link.channel.delay=1e5"],
+            "link.channel.delay",
+            NO_RESPONSE.format(100000),
+        ),
         (["run", "case1", "--set", "link.channel.delay=100"], "link.channel.delay", NO_RESPONSE.format(100)),
         (
             ["experiments", "--set", "link.channel.delay=20", "--set", "link.mode=both"],
@@ -54,7 +62,11 @@ MEMORY = re.compile(
         (["run", "case1", "--set", "duration=1e7"], "duration", MEMORY),
         (["experiments", "--set", "link.channel.jitter=1e6"], "link.channel.jitter", MEMORY),
         (["experiments", "--workers", "0"], "--workers", "expected a whole number of processes >= 1, got 0"),
-        (["experiments", "--workers", "-3"], "--workers", "expected a whole number of processes >= 1, got -3"),
+        (
+            ["experiments", "--workers", "-3"],
+            "--workers",
+            "expected a whole number of processes >= 1, got -3",
+        ),
     ],
 )
 def test_nonsense_is_refused_in_one_line_before_anything_is_written(
@@ -100,7 +112,8 @@ def test_the_memory_estimate_is_what_a_session_allocates():
     assert needs["duration"] == RECORDER_COPIES * s.recorder.buffer.nbytes
     ring = 0
     for line, width in ((s.forward, FW_WIDTH), (s.backward, BW_WIDTH)):
-        a = line.to_arrays(width, lambda p: np.zeros(width), capacity(line.config.max_delay, 0.001, 1), 0)
+        cap = capacity(line.config.max_delay, 0.001, 1)  # 1 ms periods: a receive every send
+        a = line.to_arrays(width, lambda p, w=width: np.zeros(w), cap, 0)
         ring += sum(x.nbytes for x in (a.times, a.seqs, a.rows, a.used, a.ha, a.hs, a.hc))
     assert needs["link.channel.delay"] == ring
 
@@ -190,7 +203,9 @@ def test_ctrl_c_during_experiments_stops_the_workers_and_keeps_only_complete_run
         p.kill()
     assert p.returncode == 130
     last = err.last_line()
-    assert re.fullmatch(r"mmteleop: interrupted after (\d) of 8 runs; report of those: .*report\.md", last), last
+    assert re.fullmatch(r"mmteleop: interrupted after (\d) of 8 runs; report of those: .*report\.md", last), (
+        last
+    )
     assert "Traceback" not in err.text
     assert not [w for w in workers if _alive(w)]
     complete = set()
@@ -227,7 +242,9 @@ def test_ctrl_c_while_importing_or_compiling_is_one_line(tmp_path):
 
 
 def test_ctrl_c_while_importing_is_one_line(tmp_path):
-    p = subprocess.Popen([sys.executable, "-m", "mmteleop", "model", "show"], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    p = subprocess.Popen(
+        [sys.executable, "-m", "mmteleop", "model", "show"], stdout=subprocess.PIPE, stderr=subprocess.PIPE
+    )
     try:
         err = _Stderr(p)
         deadline = time.monotonic() + 60
@@ -246,11 +263,16 @@ def test_ctrl_c_while_importing_is_one_line(tmp_path):
 def test_a_closed_pipe_ends_report_quietly(tmp_path):
     from mmteleop.experiments.run_folder import run_into
 
-    run_into(run_config_from_dict(case_tables("case1"), ["duration=0.5", "plant.kind=kinematic"]), tmp_path / "r")
+    run_into(
+        run_config_from_dict(case_tables("case1"), ["duration=0.5", "plant.kind=kinematic"]), tmp_path / "r"
+    )
     r, w = os.pipe()
     os.close(r)  # the reader has gone before anything is written, as `| head` after one line
     p = subprocess.run(
-        [sys.executable, "-m", "mmteleop", "report", str(tmp_path / "r")], stdout=w, stderr=subprocess.PIPE, timeout=120
+        [sys.executable, "-m", "mmteleop", "report", str(tmp_path / "r")],
+        stdout=w,
+        stderr=subprocess.PIPE,
+        timeout=120,
     )
     os.close(w)
     assert p.returncode == 141 and p.stderr == b""

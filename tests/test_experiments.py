@@ -196,6 +196,8 @@ def test_a_run_whose_feedback_never_shows_motion_is_no_response():
     d[:, 0] = np.where(t < 12.0, 0.2 * np.sin(np.pi * t / 12.0), 0.0)
     v = stability_verdict(t, d, d, 12.0, MetricsConfig())
     assert (v.stable, v.label, v.mode) == (None, "no response", "no response")
-    assert v.reason.startswith("the measured change stays 0 m over the whole run while the desired change reaches 0.2 m")
+    assert v.reason.startswith(
+        "the measured change stays 0 m over the whole run while the desired change reaches 0.2 m"
+    )
     m = d * (1.0 - np.exp(-t))[:, None]  # the robot follows: measured = desired, lagging
     assert stability_verdict(t, d - m, d, 12.0, MetricsConfig()).label != "no response"

@@ -77,7 +77,9 @@ def _convert(tp: Any, value: Any, key: str) -> Any:
         return tuple(_convert(a, v, f"{key}[{i}]") for i, (a, v) in enumerate(zip(args, value, strict=True)))
     if tp in (bool, int, float, str):
         # bool is an int to Python, never to a configuration; a float must be finite
-        ok = isinstance(value, (int, float) if tp is float else tp) and (tp is bool or not isinstance(value, bool))
+        ok = isinstance(value, (int, float) if tp is float else tp) and (
+            tp is bool or not isinstance(value, bool)
+        )
         if not ok or (tp is float and not math.isfinite(value)):
             raise ConfigError(key, MSG_TYPE.format(expected=_describe(tp), value=value))
         return float(value) if tp is float else value

@@ -31,7 +31,9 @@ def cmd_warmup(args: argparse.Namespace) -> int:
     from mmteleop.experiments.run_folder import warm_up
 
     configs = [
-        run_config_from_dict(case_tables(c), [f"plant.kind={p}", f"slave.method={m}", f"link.channel.policy={o}"])
+        run_config_from_dict(
+            case_tables(c), [f"plant.kind={p}", f"slave.method={m}", f"link.channel.policy={o}"]
+        )
         for c in CASES
         for p in ("mujoco", "kinematic")
         for m in ("smooth", "thesis")

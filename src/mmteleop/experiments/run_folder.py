@@ -81,14 +81,12 @@ def run_into(
     partial.mkdir()
     try:
         outcome = _run_in(config, partial, should_stop, analyse)
-        if folder.is_dir() and not any(folder.iterdir()):
-            folder.rmdir()
-        if folder.exists():  # a folder given on the command line: replace file by file
+        if folder.is_dir() and any(folder.iterdir()):  # a folder given to `run`: file by file
             for f in partial.iterdir():
                 os.replace(f, folder / f.name)
             partial.rmdir()
-        else:
-            partial.rename(folder)
+        else:  # one rename, onto nothing or an empty folder: complete or absent
+            os.replace(partial, folder)
     except BaseException:
         shutil.rmtree(partial, ignore_errors=True)
         raise
@@ -129,7 +127,7 @@ def warm_up(configs: Iterable[RunConfig], show: bool = True) -> float:
                 bar.update(1)
                 bar.set_postfix_str(e.data["dispatcher"].py_func.__name__)
 
-    kinds = {}
+    kinds: dict[tuple[str, ...], RunConfig] = {}
     for c in configs:
         key = (c.plant.kind, c.slave.method, c.device.kind, c.link.channel.policy, c.link.mode)
         kinds.setdefault(key, replace(c, duration=10 * c.rates.physics_dt))

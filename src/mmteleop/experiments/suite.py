@@ -139,8 +139,9 @@ def job_config(job: Job) -> RunConfig:
 
 
 def check_jobs(jobs: Sequence[Job], workers: int) -> list[RunConfig]:
-    """Every job's configuration, each refused (:func:`~mmteleop.runtime.config.preflight`)
-    unless it can run, ``workers`` of them side by side; nothing is written.
+    """Every job's configuration, refused unless it can run, ``workers`` of them side by side.
+
+    Nothing is written (:func:`~mmteleop.runtime.config.preflight`).
 
     Raises:
         ConfigError: A bad override, or a run that cannot work or fit in memory.
@@ -218,12 +219,16 @@ def run_suite(
             from tqdm import tqdm
 
             bar = tqdm(total=len(jobs), desc="experiments", unit="run")
-        run_pool(functools.partial(run_job, out=out), jobs, n, lambda j, m: _done(j, m, result, bar, progress))
+        run_pool(
+            functools.partial(run_job, out=out), jobs, n, lambda j, m: _done(j, m, result, bar, progress)
+        )
     except KeyboardInterrupt as e:
         for j in jobs:
             remove_partial(out / j.name)
         _finish(result, order, t0, plant)
-        done = f"interrupted after {len(result.metrics)} of {len(jobs)} runs; report of those: {result.report}"
+        done = (
+            f"interrupted after {len(result.metrics)} of {len(jobs)} runs; report of those: {result.report}"
+        )
         raise Interrupted(done, getattr(e, "code", 130)) from None
     finally:
         if bar is not None:

@@ -289,7 +289,9 @@ def preflight(config: RunConfig, share: int = 1, available: int | None = None) -
     if rt >= config.duration:
         paths = 2 if config.link.mode == "both" else 1
         limit = config.duration / paths
-        raise ConfigError("link.channel.delay", MSG_NO_RESPONSE.format(rt=rt, duration=config.duration, limit=limit))
+        raise ConfigError(
+            "link.channel.delay", MSG_NO_RESPONSE.format(rt=rt, duration=config.duration, limit=limit)
+        )
     needs = memory_needs(config)
     avail = available_memory() if available is None else available
     budget = MEMORY_FRACTION * avail / share
