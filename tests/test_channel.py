@@ -191,8 +191,8 @@ def test_receiver_keeps_newest_and_age_grows() -> None:
 def test_history_is_pruned() -> None:
     line = DelayLine(ChannelConfig(delay=0.01, jitter=0.01, policy="thesis"))
     run(line, 20000)
-    assert len(line._times) - line._start < 40
-    assert len(line._times) < 5000
+    assert len(line) < 40  # what a look-up can still reach: about max_delay / dt
+    assert line.state.rows.shape[0] <= 64  # the ring did not grow with the run
 
 
 def test_link_feedback_mode_leaves_forward_ideal() -> None:

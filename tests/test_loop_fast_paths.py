@@ -1,9 +1,8 @@
-"""The loop's fast paths give the same results as the paths they shortcut.
+"""The delay line's fast path gives the same results as the path it shortcuts.
 
-- ``Session(config)`` (no timers) and ``Session(config, profile=True)`` (each part timed)
-  record the same time series; only the profiled run fills the per-part timings.
-- A "thesis" delay line with no loss and no duplication (appends without reading its
-  send draws) delivers the same messages, ages and counts as the general path.
+A "thesis" delay line with no loss and no duplication appends without reading its send
+draws (the kernel's plain flag); it must deliver the same messages, ages and counts as
+the general path, which reads them.
 """
 
 from __future__ import annotations
@@ -12,27 +11,8 @@ import numpy as np
 import pytest
 
 from mmteleop.channel import DelayLine
+from mmteleop.channel import _line_kernel as K
 from mmteleop.channel.config import ChannelConfig
-from mmteleop.experiments.cases import case_tables
-from mmteleop.runtime.config import run_config_from_dict
-from mmteleop.runtime.session import Session
-
-PARTS = ("device", "master", "channel", "slave", "physics", "logging")
-
-
-@pytest.mark.parametrize("case", ["case2", "case3"])
-def test_plain_and_profiled_steps_record_the_same_series(case: str) -> None:
-    config = run_config_from_dict(case_tables(case), ["duration=1.5", "plant.kind=kinematic"])
-    plain, profiled = Session(config), Session(config, profile=True)
-    a, b = plain.run().arrays(), profiled.run().arrays()
-    assert sorted(a) == sorted(b)
-    for name in a:
-        np.testing.assert_array_equal(a[name], b[name], err_msg=name)
-    assert np.ptp(a["ee_pos"][:, 0]) > 0.01  # the run really moves
-    assert plain.timings.ticks == profiled.timings.ticks == plain.n_ticks
-    assert all(getattr(plain.timings, p) == 0.0 for p in PARTS)
-    assert all(getattr(profiled.timings, p) > 0.0 for p in PARTS)
-    assert plain.slave.base_moving == profiled.slave.base_moving
 
 
 @pytest.mark.parametrize("seed", [0, 1, 7])
@@ -40,8 +20,8 @@ def test_plain_and_profiled_steps_record_the_same_series(case: str) -> None:
 def test_plain_thesis_line_matches_the_general_path(seed: int, jitter: float) -> None:
     cfg = ChannelConfig(delay=0.02, jitter=jitter, policy="thesis", seed=seed)
     fast, general = DelayLine(cfg), DelayLine(cfg)
-    assert fast._plain
-    general._plain = False  # the path that reads the loss and duplicate draws
+    assert fast.state.li[K.I_PLAIN]
+    general.state.li[K.I_PLAIN] = 0  # the path that reads the loss and duplicate draws
     rng = np.random.default_rng(seed)
     t = 0.0
     for k in range(3000):

@@ -1,4 +1,4 @@
-"""The watchdog's stale-command rule in whole runs: headless, compiled and live.
+"""The watchdog's stale-command rule in whole runs: headless (run and step) and live.
 
 Commands arrive steadily (one per master tick, so the silence timeout never trips) but
 each is older than ``watchdog.max_age``: the link's delay exceeds it. The rule (DESIGN.md
@@ -36,16 +36,19 @@ def _config(max_age: float, *extra: str):
     )  # fmt: skip
 
 
-def _run(max_age: float, compiled: bool):
-    s = Session(_config(max_age), compiled=compiled)
-    if compiled:
-        assert s.compiled_unsupported is None, s.compiled_unsupported
-    return s, s.run().arrays()
+def _run(max_age: float, stretches: bool):
+    s = Session(_config(max_age))
+    assert s.compiled_unsupported is None, s.compiled_unsupported
+    if stretches:
+        return s, s.run().arrays()
+    while s.tick < s.n_ticks:
+        s.step()
+    return s, s.recorder.arrays()
 
 
-@pytest.mark.parametrize("compiled", [False, True], ids=["headless", "compiled"])
-def test_steady_but_stale_commands_give_zero_velocity_and_say_so(compiled: bool) -> None:
-    s, d = _run(0.1, compiled)
+@pytest.mark.parametrize("stretches", [False, True], ids=["step", "run"])
+def test_steady_but_stale_commands_give_zero_velocity_and_say_so(stretches: bool) -> None:
+    s, d = _run(0.1, stretches)
     t = d["t"]
     arrived = np.isfinite(d["fwd_age"])
     assert arrived.any() and t[arrived][0] == pytest.approx(DELAY, abs=2e-3)
@@ -63,9 +66,9 @@ def test_steady_but_stale_commands_give_zero_velocity_and_say_so(compiled: bool)
     assert STALE.fullmatch(s.watchdog.reason), s.watchdog.reason
 
 
-@pytest.mark.parametrize("compiled", [False, True], ids=["headless", "compiled"])
-def test_the_same_commands_within_max_age_move_the_robot(compiled: bool) -> None:
-    s, d = _run(0.5, compiled)
+@pytest.mark.parametrize("stretches", [False, True], ids=["step", "run"])
+def test_the_same_commands_within_max_age_move_the_robot(stretches: bool) -> None:
+    s, d = _run(0.5, stretches)
     t = d["t"]
     late = t > DELAY + 0.01
     assert np.all(d["watchdog"][late] == 0.0)

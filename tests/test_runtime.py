@@ -123,14 +123,14 @@ def test_watchdog_stops_the_slave_when_commands_stop():
     s = Session(config)
     while s.tick < 1000:
         s.step()
-    assert np.abs(s._u_cmd).max() > 1e-3  # moving at t = 1 s
+    assert np.abs(s.recorder.arrays()["u_cmd"][-1]).max() > 1e-3  # moving at t = 1 s
     # The master goes silent: the forward line delivers nothing new from now on.
-    s._k_master = 10**9
-    timeout_ticks = int(config.watchdog.timeout / config.rates.physics_dt)
-    for _ in range(timeout_ticks + 2):
-        s.step()
-    assert s._watchdog_hold
-    assert np.all(s._u_cmd == 0.0)
+    s.forward.set_delay(100.0)
+    s.run()
+    d = s.recorder.arrays()
+    late = d["t"] > 1.0 + config.watchdog.timeout + 0.002
+    assert np.all(d["watchdog"][late] == 1.0)
+    assert np.all(d["u_cmd"][-100:] == 0.0)  # stopped (under the hold rule: tests/test_hold_rule.py)
 
 
 class _GlitchyDevice:

@@ -1,23 +1,24 @@
-"""The delay line of :mod:`mmteleop.channel.delay_line` on arrays, for a compiled loop.
+"""The delay line's state and its compiled send and receive (the only implementation).
 
-:class:`~mmteleop.channel.delay_line.DelayLine` keeps Python messages; the fused loop of
-:mod:`mmteleop.runtime._fused` needs the same line inside one compiled call. These
-kernels do exactly what ``DelayLine.send`` and ``DelayLine.receive`` do (same policies,
-same random stream, same counters, same floating-point expressions), with each payload a
-row of floats. :class:`~mmteleop.channel.delay_line.LineArrays` moves a line's state
-between the two forms, so either can carry on where the other stopped.
+:class:`~mmteleop.channel.delay_line.DelayLine` is the typed face over these arrays; the
+session's compiled tick (:mod:`mmteleop.runtime.tick`) calls the same two kernels on the
+same arrays. A payload travels as a row of floats (its codec's, or none: the face then
+keeps the object itself by sequence number).
 
 State of one line (:data:`N_LF` floats ``lf``, :data:`N_LI` ints ``li``):
 
 - message store: ring of ``cap`` slots (``cap`` a power of two). ``"thesis"``: the
   history, slot of logical index ``i`` is ``i & (cap - 1)``, entries ``[start, n)``
-  live. ``"ordered"``: slot ``seq & (cap - 1)`` holds the payload of message ``seq``
-  while it is in flight. ``times`` (send times), ``seqs``, ``rows`` (payloads), ``used``
-  (``"thesis"``: whether the message of a slot was delivered before);
+  live; ``used[slot]`` tells whether that message was delivered before. ``"ordered"``:
+  slot ``seq & (cap - 1)`` holds message ``seq`` while ``used[slot]`` (its copies in
+  flight) is not zero. ``times`` (send times), ``seqs``, ``rows`` (payloads);
 - the message in use: ``cur_row`` with its seq and send time in ``li`` / ``lf``;
-- ``"ordered"``: the flight heap, ordered by ``(arrival, seq, copy)`` as Python's
-  ``heapq`` orders the tuples of ``DelayLine``;
+- ``"ordered"``: the flight heap, ordered by ``(arrival, seq, copy)``;
 - ``uniforms``: the line's stream of U(0, 1) draws, used in order from ``li[I_UNEXT]``.
+
+Random draws: every send takes exactly four uniforms (loss, delay, duplicate, delay of
+the duplicate) and every thesis look-up one, whatever the outcome, so one seed gives one
+run and changing ``loss`` does not reshuffle the delays.
 """
 
 from __future__ import annotations
@@ -25,7 +26,9 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-#: Slack [s] on arrival times; the value of ``delay_line.TIME_EPS``.
+#: Slack [s] on arrival times: ``t_send + delay`` computed in floating point may land a
+#: hair after the receiver's ``t = k dt``; without it a 1 s delay at 1 ms steps would
+#: sometimes cost a whole extra step.
 TIME_EPS = 1e-9
 
 # float state lf
@@ -37,8 +40,9 @@ N_LF = 8
 N_LI = 15
 
 #: Codes returned by :func:`line_send` / :func:`line_receive` besides a seq or "nothing".
-FULL = -2  # the store or the uniforms ran out (the caller sized them too small)
+FULL = -2  # the store or the uniforms ran out: nothing changed (make room, call again)
 NONE = -1  # nothing delivered
+BACKWARDS = -3  # t not finite, or earlier than the previous send / receive: nothing changed
 
 
 @njit(cache=True)
@@ -94,21 +98,20 @@ def _heap_pop(ha, hs, hc, size):  # type: ignore[no-untyped-def]
 
 @njit(cache=True)
 def line_send(t, row, lf, li, times, seqs, rows, used, ha, hs, hc, uniforms):  # type: ignore[no-untyped-def]
-    """``DelayLine.send(t, payload)`` with the payload ``row``; returns its seq or FULL.
-
-    The caller guarantees ``t`` finite and not earlier than the previous send.
-    """
+    """``DelayLine.send(t, payload)`` with the payload ``row``; returns its seq or FULL."""
+    if not (t >= lf[F_LAST_SEND] and abs(t) < np.inf):
+        return BACKWARDS
     i = li[I_UNEXT]
     cap = li[I_CAP]
     mask = cap - 1
+    seq = li[I_SEQ]
     if i + 4 > uniforms.shape[0]:
         return FULL
     if li[I_ORDERED]:
-        if li[I_HEAP] + 2 > ha.shape[0]:
+        if li[I_HEAP] + 2 > ha.shape[0] or used[seq & mask] != 0:
             return FULL
     elif li[I_N] - li[I_START] >= cap:
         return FULL
-    seq = li[I_SEQ]
     lf[F_LAST_SEND] = t
     li[I_SEQ] = seq + 1
     li[I_SENT] += 1
@@ -128,6 +131,7 @@ def line_send(t, row, lf, li, times, seqs, rows, used, ha, hs, hc, uniforms):  #
         times[s] = t
         seqs[s] = seq
         rows[s, :] = row
+        used[s] = 2 if duplicate else 1
         li[I_HEAP] = _heap_push(ha, hs, hc, li[I_HEAP], t + (lf[F_DELAY] + lf[F_JITTER] * u_delay), seq, 0)
         if duplicate:
             li[I_HEAP] = _heap_push(
@@ -150,8 +154,9 @@ def line_receive(t, lf, li, times, seqs, rows, used, ha, hs, hc, uniforms, cur_r
 
     The message's payload is then in ``cur_row``, its send time in ``lf[F_CUR_TSEND]``.
 
-    The caller guarantees ``t`` finite and not earlier than the previous receive.
     """
+    if not (t >= lf[F_LAST_RECEIVE] and abs(t) < np.inf):
+        return BACKWARDS
     if not li[I_ORDERED] and li[I_UNEXT] >= uniforms.shape[0]:
         return FULL
     lf[F_LAST_RECEIVE] = t
@@ -165,9 +170,8 @@ def line_receive(t, lf, li, times, seqs, rows, used, ha, hs, hc, uniforms, cur_r
         size = li[I_HEAP]
         while size > 0 and ha[0] <= t + TIME_EPS:
             seq = hs[0]
-            if seqs[seq & mask] != seq:
-                return FULL  # its payload was overwritten: the ring is too small
             size = _heap_pop(ha, hs, hc, size)
+            used[seq & mask] -= 1
             if newest >= 0 and seq <= newest:
                 li[I_DROPPED_OLD] += 1
             else:
@@ -182,7 +186,7 @@ def line_receive(t, lf, li, times, seqs, rows, used, ha, hs, hc, uniforms, cur_r
             li[I_DELIVERED] += 1
             li[I_CUR_SEQ] = newest
             lf[F_CUR_TSEND] = times[newest_slot]
-            cur_row[:] = rows[newest_slot]
+            cur_row[:] = rows[newest_slot]  # (its slot may be reused once used is 0)
         return newest
     # _lookup (thesis): the newest message sent at or before t - T
     n = li[I_N]

@@ -25,38 +25,37 @@ Two delivery policies (:class:`~mmteleop.channel.config.ChannelConfig`):
     in use is dropped (:attr:`ChannelStats.dropped_old`). The receiver keeps using the
     newest message until a newer one arrives, and the age in the :class:`Delivery` grows.
 
-Random draws: every :meth:`DelayLine.send` takes exactly four uniforms (loss, delay,
-duplicate, delay of the duplicate) and every thesis look-up one, whatever the outcome, so
-one seed gives one run and changing ``loss`` does not reshuffle the delays.
+The line's state is the arrays of :mod:`mmteleop.channel._line_kernel` (its
+:attr:`DelayLine.state`) and both calls are that module's kernels, which the session's
+compiled tick calls on the same arrays. Any payload object can travel: a line with a row
+codec (commands, feedback) carries payloads as rows; every object handed to
+:meth:`DelayLine.send` is also kept by sequence number until it can no longer be
+delivered, so :meth:`DelayLine.receive` gives back the very object that was sent.
 """
 
 from __future__ import annotations
 
-import bisect
-import heapq
 import math
-from collections.abc import Callable
-from dataclasses import dataclass
-from typing import Generic, NamedTuple, TypeVar
+from dataclasses import dataclass, replace
+from typing import Generic, NamedTuple, Protocol, TypeVar
 
 import numpy as np
 
 from mmteleop._frozen import maker
-from mmteleop.channel import _line_kernel as _lk
+from mmteleop.channel import _line_kernel as K
 from mmteleop.channel.config import ChannelConfig
 from mmteleop.channel.message import Delivery, Message
 from mmteleop.errors import InvalidInputError
 
 P = TypeVar("P")
 
-#: Slack [s] on arrival times: ``t_send + delay`` computed in floating point may land a
-#: hair after the receiver's ``t = k dt``; without it a 1 s delay at 1 ms steps would
-#: sometimes cost a whole extra step.
-TIME_EPS = 1e-9
+#: Slack [s] on arrival times (see the kernel module).
+TIME_EPS = K.TIME_EPS
 
 MSG_TIME_BACKWARDS = "a finite time [s] not earlier than the previous {what} at {last!r} s"
 
-#: Uniforms drawn from the generator at a time.
+#: Uniforms drawn from the generator at a time (the stream is the same whatever the
+#: block: numpy fills a block draw by draw).
 _BLOCK = 1024
 
 
@@ -83,8 +82,22 @@ class ChannelStats:
     reordered: int = 0
 
 
-class LineArrays(NamedTuple):
-    """A delay line's state as the arrays of :mod:`mmteleop.channel._line_kernel`."""
+class RowCodec(Protocol[P]):
+    """How a payload type travels as a row of floats inside compiled code."""
+
+    width: int
+
+    def encode(self, payload: P, row: np.ndarray) -> None:
+        """Write ``payload`` into ``row`` (width,)."""
+        ...
+
+    def decode(self, row: np.ndarray) -> P:
+        """The payload of ``row`` (a new object)."""
+        ...
+
+
+class LineState(NamedTuple):
+    """A delay line's arrays, in the argument order of the line kernels."""
 
     lf: np.ndarray
     li: np.ndarray
@@ -101,6 +114,7 @@ class LineArrays(NamedTuple):
 
 _message = maker(Message)
 _delivery = maker(Delivery)
+_NO_ROW = np.zeros(0)
 
 
 class DelayLine(Generic[P]):
@@ -108,62 +122,98 @@ class DelayLine(Generic[P]):
 
     Args:
         config: Delay, jitter, loss, duplication, policy and seed; checked here.
+        codec: How payloads travel as rows (needed where compiled code sends on the
+            line); ``None``: rows are empty and payloads are kept as objects.
 
     Raises:
         ConfigError: ``config`` fails its range checks.
     """
 
-    def __init__(self, config: ChannelConfig | None = None) -> None:
+    def __init__(self, config: ChannelConfig | None = None, codec: RowCodec[P] | None = None) -> None:
         self.config = config or ChannelConfig()
         self.config.validate()
+        self.codec = codec
         c = self.config
         self._rng = np.random.default_rng(c.seed)
-        # Uniforms are drawn from the generator in blocks and used in order: the stream
-        # is the one single draws would give (numpy fills a block draw by draw), at a
-        # fraction of the cost per number.
-        self._uniforms: list[float] = []
-        self._u_next = 0
-        self._thesis = c.policy == "thesis"
-        self._delay0, self._jitter = c.delay, c.jitter
-        self._loss, self._dup = c.loss, c.duplicate
+        width = codec.width if codec is not None else 0
+        lf, li = np.zeros(K.N_LF), np.zeros(K.N_LI, dtype=np.int64)
+        lf[K.F_LAST_SEND] = lf[K.F_LAST_RECEIVE] = -math.inf
+        li[K.I_ORDERED] = c.policy == "ordered"
+        li[K.I_CUR_SEQ] = -1
+        self.state = LineState(lf, li, *_store(0, width), np.zeros(0), np.zeros(width))  # type: ignore[call-arg]
+        self._set_channel(c)
+        self._row = np.zeros(width)
+        self._objects: dict[int, Message[P]] = {}  # seq -> message sent here, while deliverable
+        self._prune_at = 64
+        self._msg: Message[P] | None = None  # the last message built from a row
+        self.reserve(64)
+
+    def _set_channel(self, c: ChannelConfig) -> None:
+        lf, li = self.state.lf, self.state.li
+        lf[K.F_DELAY], lf[K.F_JITTER], lf[K.F_LOSS], lf[K.F_DUP] = c.delay, c.jitter, c.loss, c.duplicate
+        lf[K.F_MAX_DELAY] = c.max_delay
         # thesis policy, nothing lost or duplicated: a send only appends (its four draws
         # are still consumed, so the stream of the look-ups is the same)
-        self._plain = self._thesis and c.loss <= 0.0 and c.duplicate <= 0.0
-        self._max_delay = c.max_delay
-        self._seq = 0
-        self._last_send = -math.inf
-        self._last_receive = -math.inf
-        self._current: Message[P] | None = None
-        self._used: set[int] = set()  # seqs used at least once (for "delivered")
-        self._delivered_before = 0  # delivered, not in _used (a compiled run's, see to_arrays)
-        # "thesis": history, sorted by t_send; entries before _start are pruned lazily.
-        self._times: list[float] = []
-        self._history: list[Message[P]] = []
-        self._start = 0
-        # "ordered": (arrival, seq, copy, message) in flight.
-        self._flight: list[tuple[float, int, int, Message[P]]] = []
-        self._sent = self._lost = self._duplicated = self._dropped_old = self._reordered = 0
+        li[K.I_PLAIN] = c.policy == "thesis" and c.loss <= 0.0 and c.duplicate <= 0.0
 
     @property
     def stats(self) -> ChannelStats:
         """What the line has done so far."""
-        return ChannelStats(
-            sent=self._sent,
-            lost=self._lost,
-            duplicated=self._duplicated,
-            delivered=self._delivered_before + len(self._used),
-            dropped_old=self._dropped_old,
-            reordered=self._reordered,
+        li = self.state.li
+        return ChannelStats(*(int(li[i]) for i in (K.I_SENT, K.I_LOST, K.I_DUPLICATED, K.I_DELIVERED,
+                                                   K.I_DROPPED_OLD, K.I_REORDERED)))  # fmt: skip
+
+    def __len__(self) -> int:
+        """Messages the line holds (a look-up can still reach, or in flight)."""
+        li = self.state.li
+        return int(li[K.I_HEAP] if li[K.I_ORDERED] else li[K.I_N] - li[K.I_START])
+
+    def set_delay(self, delay: float, jitter: float | None = None) -> None:
+        """Change the delay [s] (and the jitter [s], if given) from the next send or look-up on.
+
+        Raises:
+            InvalidInputError: ``delay`` or ``jitter`` not a finite number >= 0.
+        """
+        check_delay("delay", delay)
+        check_delay("jitter", jitter)
+        c = self.config
+        self.config = replace(c, delay=float(delay), jitter=c.jitter if jitter is None else float(jitter))
+        self._set_channel(self.config)
+
+    def reserve(self, cap: int) -> None:
+        """Make the ring hold at least ``cap`` live messages (rounded up to a power of two)."""
+        st = self.state
+        old = int(st.li[K.I_CAP])
+        if old >= cap:
+            return
+        new = max(old, 1)
+        while new < cap:
+            new *= 2
+        times, seqs, rows, used, ha, hs, hc = _store(new, st.rows.shape[1])
+        li = st.li
+        if li[K.I_ORDERED]:
+            src = np.nonzero(st.used)[0]
+            dst = st.seqs[src] & (new - 1)
+            h = int(li[K.I_HEAP])
+            ha[:h], hs[:h], hc[:h] = st.ha[:h], st.hs[:h], st.hc[:h]
+        else:
+            logical = np.arange(li[K.I_START], li[K.I_N])
+            src, dst = logical & (old - 1), logical & (new - 1)
+        for a, b in ((times, st.times), (seqs, st.seqs), (rows, st.rows), (used, st.used)):
+            a[dst] = b[src]
+        li[K.I_CAP] = new
+        self.state = st._replace(times=times, seqs=seqs, rows=rows, used=used, ha=ha, hs=hs, hc=hc)
+
+    def ensure_uniforms(self, n: int) -> None:
+        """Make at least ``n`` unused uniforms available (the next of the line's stream)."""
+        st = self.state
+        used = int(st.li[K.I_UNEXT])
+        if st.uniforms.shape[0] - used >= n:
+            return
+        st.li[K.I_UNEXT] = 0
+        self.state = st._replace(
+            uniforms=np.concatenate([st.uniforms[used:], self._rng.random(max(n, _BLOCK))])
         )
-
-    def _delay(self, u: float) -> float:
-        return self._delay0 + self._jitter * u
-
-    def _refill(self, n: int) -> None:
-        """Make at least ``n`` unused uniforms available."""
-        rest = self._uniforms[self._u_next :]
-        self._uniforms = rest + self._rng.random(max(_BLOCK, n)).tolist()
-        self._u_next = 0
 
     def send(self, t: float, payload: P) -> Message[P]:
         """Send ``payload`` at time ``t`` [s]; return the message with its sequence number.
@@ -171,39 +221,20 @@ class DelayLine(Generic[P]):
         Raises:
             InvalidInputError: ``t`` is not finite or earlier than the previous send.
         """
-        if not (type(t) is float and math.isfinite(t) and t >= self._last_send):
-            t = self._check_time(t, self._last_send, "send", "t")
-        self._last_send = t
-        seq = self._seq
+        if type(t) is not float:
+            t = _as_time(t)
+        row = self._row
+        if self.codec is not None:
+            self.codec.encode(payload, row)
+        seq = K.line_send(t, row, *self.state[:-1])
+        while seq < 0:
+            self._make_room(seq, t, "send", K.F_LAST_SEND)
+            seq = K.line_send(t, row, *self.state[:-1])
         msg = _message(seq, t, payload)
-        self._seq = seq + 1
-        self._sent += 1
-        i = self._u_next
-        if i + 4 > len(self._uniforms):
-            self._refill(4)
-            i = 0
-        if self._plain:  # u < 0 never holds for u in [0, 1): no loss, no duplicate
-            self._u_next = i + 4
-            self._times.append(t)
-            self._history.append(msg)
-            return msg
-        u = self._uniforms
-        u_loss, u_delay, u_dup, u_dup_delay = u[i], u[i + 1], u[i + 2], u[i + 3]
-        self._u_next = i + 4
-        if u_loss < self._loss:
-            self._lost += 1
-            return msg
-        duplicate = u_dup < self._dup
-        if duplicate:
-            self._duplicated += 1
-        if self._thesis:
-            # t_send is non-decreasing, so appending keeps the history sorted.
-            self._times.append(t)
-            self._history.append(msg)
-        else:
-            heapq.heappush(self._flight, (t + self._delay(u_delay), seq, 0, msg))
-            if duplicate:
-                heapq.heappush(self._flight, (t + self._delay(u_dup_delay), seq, 1, msg))
+        objects = self._objects
+        objects[seq] = msg
+        if len(objects) > self._prune_at:
+            self._prune()
         return msg
 
     def receive(self, t: float) -> Delivery[P] | None:
@@ -212,178 +243,68 @@ class DelayLine(Generic[P]):
         Raises:
             InvalidInputError: ``t`` is not finite or earlier than the previous receive.
         """
-        if not (type(t) is float and math.isfinite(t) and t >= self._last_receive):
-            t = self._check_time(t, self._last_receive, "receive", "t")
-        self._last_receive = t
-        msg = self._lookup(t) if self._thesis else self._arrivals(t)
-        if msg is None:
+        if type(t) is not float:
+            t = _as_time(t)
+        seq = K.line_receive(t, *self.state)
+        while seq < K.NONE:
+            self._make_room(seq, t, "receive", K.F_LAST_RECEIVE)
+            seq = K.line_receive(t, *self.state)
+        return None if seq == K.NONE else self.in_use(t)
+
+    def in_use(self, t: float) -> Delivery[P] | None:
+        """The message the receiver used at its last look-up, aged at ``t`` [s] (no new look-up)."""
+        st = self.state
+        seq = int(st.li[K.I_CUR_SEQ])
+        if seq < 0:
             return None
-        cur = self._current
-        if cur is not None and msg.seq < cur.seq:
-            self._reordered += 1
-        if msg is not cur:  # the same message again is already counted
-            self._current = msg
-            self._used.add(msg.seq)
-        return _delivery(msg, t - msg.t_send)
+        m = self._objects.get(seq) or self._msg
+        if m is None or m.seq != seq:  # sent by compiled code: the row is the payload
+            payload = self.codec.decode(st.cur_row.copy())  # type: ignore[union-attr]
+            m = self._msg = _message(seq, float(st.lf[K.F_CUR_TSEND]), payload)
+        return _delivery(m, t - m.t_send)
 
-    def _lookup(self, t: float) -> Message[P] | None:
-        times = self._times
-        horizon = t - self._max_delay + TIME_EPS
-        # Keep the newest message at or before the horizon: every later look-up reaches
-        # at least that far back, so anything older can never be used again.
-        start = self._start
-        n = len(times)
-        while start + 1 < n and times[start + 1] <= horizon:
-            start += 1
-        self._start = start
-        if start > 1024 and start > n // 2:  # amortised compaction
-            del times[:start], self._history[:start]
-            self._start = start = 0
-        i = self._u_next
-        if i >= len(self._uniforms):
-            self._refill(1)
-            i = 0
-        self._u_next = i + 1
-        T = self._delay0 + self._jitter * self._uniforms[i]
-        j = bisect.bisect_right(times, t - T + TIME_EPS, lo=start) - 1
-        if j < start:
-            return self._current
-        return self._history[j]
-
-    def _arrivals(self, t: float) -> Message[P] | None:
-        newest = self._current
-        flight = self._flight
-        while flight and flight[0][0] <= t + TIME_EPS:
-            _, seq, _, msg = heapq.heappop(flight)
-            if newest is not None and seq <= newest.seq:
-                self._dropped_old += 1
-            else:
-                if newest is not None and newest is not self._current:
-                    # Arrived in the same step as a newer one: never used, dropped.
-                    self._dropped_old += 1
-                newest = msg
-        return newest
-
-    # ------------------------------------------------------------ compiled runs
-
-    def to_arrays(
-        self, width: int, row_of: Callable[[P], np.ndarray], cap: int, n_uniforms: int
-    ) -> LineArrays:
-        """The line's state in the array form of :mod:`mmteleop.channel._line_kernel`.
-
-        Args:
-            width: Floats per payload row.
-            row_of: Payload -> row (width,).
-            cap: Ring slots, a power of two larger than the live messages.
-            n_uniforms: Uniforms to make available (drawn from the line's own stream).
-        """
-        K = _lk
-        if cap & (cap - 1) or cap < 1:
-            raise ValueError(f"cap must be a power of two, got {cap}")
-        c = self.config
-        lf = np.zeros(K.N_LF)
-        li = np.zeros(K.N_LI, dtype=np.int64)
-        lf[K.F_DELAY], lf[K.F_JITTER], lf[K.F_LOSS], lf[K.F_DUP] = c.delay, c.jitter, c.loss, c.duplicate
-        lf[K.F_LAST_SEND], lf[K.F_LAST_RECEIVE] = self._last_send, self._last_receive
-        lf[K.F_MAX_DELAY] = self._max_delay
-        li[K.I_ORDERED], li[K.I_PLAIN], li[K.I_SEQ] = (not self._thesis), self._plain, self._seq
-        li[K.I_CAP] = cap
-        for name, v in (("SENT", self._sent), ("LOST", self._lost), ("DUPLICATED", self._duplicated),
-                        ("DROPPED_OLD", self._dropped_old), ("REORDERED", self._reordered)):  # fmt: skip
-            li[getattr(K, "I_" + name)] = v
-        li[K.I_DELIVERED] = self.stats.delivered
-        mask = cap - 1
-        times, seqs = np.zeros(cap), np.full(cap, -1, dtype=np.int64)
-        rows, used = np.zeros((cap, width)), np.zeros(cap, dtype=np.int8)
-        ha, hs, hc = np.zeros(2 * cap), np.zeros(2 * cap, dtype=np.int64), np.zeros(2 * cap, dtype=np.int64)
-        cur_row = np.zeros(width)
-        cur = self._current
-        li[K.I_CUR_SEQ] = -1 if cur is None else cur.seq
-        if cur is not None:
-            lf[K.F_CUR_TSEND] = cur.t_send
-            cur_row[:] = row_of(cur.payload)
-        if self._thesis:
-            live = self._history[self._start :]
-            if len(live) > cap:
-                raise ValueError(f"cap {cap} < {len(live)} live messages")
-            for i, m in enumerate(live):
-                times[i], seqs[i], rows[i] = m.t_send, m.seq, row_of(m.payload)
-                used[i] = m.seq in self._used
-            li[K.I_START], li[K.I_N] = 0, len(live)
+    def _make_room(self, code: int, t: float, what: str, last: int) -> None:
+        """After a kernel refused a call: more uniforms or a larger ring, or raise for a bad time."""
+        st = self.state
+        if code == K.BACKWARDS:
+            raise InvalidInputError(
+                "t", MSG_TIME_BACKWARDS.format(what=what, last=float(st.lf[last])), repr(t)
+            )
+        if st.uniforms.shape[0] - st.li[K.I_UNEXT] < 4:
+            self.ensure_uniforms(_BLOCK)
         else:
-            if len(self._flight) > 2 * cap:
-                raise ValueError(f"cap {cap} too small for {len(self._flight)} in flight")
-            for k, (arrival, seq, copy, m) in enumerate(self._flight):  # a heap stays a heap
-                ha[k], hs[k], hc[k] = arrival, seq, copy
-                s = seq & mask
-                times[s], seqs[s], rows[s] = m.t_send, seq, row_of(m.payload)
-            li[K.I_HEAP] = len(self._flight)
-        need = n_uniforms - (len(self._uniforms) - self._u_next)
-        if need > 0:
-            self._refill(need)
-        uniforms = np.array(self._uniforms[self._u_next :])
-        return LineArrays(lf, li, times, seqs, rows, used, ha, hs, hc, uniforms, cur_row)
+            self.reserve(2 * int(st.li[K.I_CAP]))
 
-    def from_arrays(self, a: LineArrays, payload_of: Callable[[int, np.ndarray], P]) -> None:
-        """Take over the state of :meth:`to_arrays`' arrays after a compiled run on them.
-
-        ``payload_of(seq, row)`` turns a payload row back into a payload.
-        """
-        K = _lk
-        lf, li = a.lf, a.li
-        self._last_send, self._last_receive = float(lf[K.F_LAST_SEND]), float(lf[K.F_LAST_RECEIVE])
-        self._seq = int(li[K.I_SEQ])
-        self._sent, self._lost, self._duplicated = (
-            int(li[K.I_SENT]),
-            int(li[K.I_LOST]),
-            int(li[K.I_DUPLICATED]),
-        )
-        self._dropped_old, self._reordered = int(li[K.I_DROPPED_OLD]), int(li[K.I_REORDERED])
-        mask = int(li[K.I_CAP]) - 1
-        cur_seq = int(li[K.I_CUR_SEQ])
-        cur = (
-            None
-            if cur_seq < 0
-            else _message(cur_seq, float(lf[K.F_CUR_TSEND]), payload_of(cur_seq, a.cur_row.copy()))
-        )
-        self._used = set()
-        if self._thesis:
-            times: list[float] = []
-            history: list[Message[P]] = []
-            for i in range(int(li[K.I_START]), int(li[K.I_N])):
-                s = i & mask
-                seq = int(a.seqs[s])
-                msg = (
-                    cur
-                    if cur is not None and seq == cur.seq
-                    else _message(seq, float(a.times[s]), payload_of(seq, a.rows[s].copy()))
-                )
-                times.append(msg.t_send)
-                history.append(msg)
-                if a.used[s]:
-                    self._used.add(seq)
-            self._times, self._history, self._start = times, history, 0
+    def _prune(self) -> None:
+        """Forget the objects of messages that can no longer be delivered."""
+        st = self.state
+        li = st.li
+        cur = int(li[K.I_CUR_SEQ])
+        if li[K.I_ORDERED]:
+            h = int(li[K.I_HEAP])
+            low = int(st.hs[:h].min()) if h else int(li[K.I_SEQ])
         else:
-            flight = []
-            for k in range(int(li[K.I_HEAP])):
-                seq = int(a.hs[k])
-                s = seq & mask
-                m = _message(seq, float(a.times[s]), payload_of(seq, a.rows[s].copy()))
-                flight.append((float(a.ha[k]), seq, int(a.hc[k]), m))
-            self._flight = flight  # the kernel keeps the heap invariant
-        if cur is not None:
-            self._used.add(cur.seq)
-        self._delivered_before = int(li[K.I_DELIVERED]) - len(self._used)
-        self._current = cur
-        self._uniforms = a.uniforms[int(li[K.I_UNEXT]) :].tolist()
-        self._u_next = 0
+            start = int(li[K.I_START])
+            low = int(st.seqs[start & (int(li[K.I_CAP]) - 1)]) if li[K.I_N] > start else int(li[K.I_SEQ])
+        self._objects = {k: v for k, v in self._objects.items() if k >= low or k == cur}
+        self._prune_at = 2 * len(self._objects) + 64
 
-    @staticmethod
-    def _check_time(t: float, last: float, what: str, argument: str) -> float:
-        try:
-            t = float(t)
-        except (TypeError, ValueError):
-            raise InvalidInputError(argument, "a finite time [s]", repr(t)) from None
-        if not math.isfinite(t) or t < last:
-            raise InvalidInputError(argument, MSG_TIME_BACKWARDS.format(what=what, last=last), repr(t))
-        return t
+
+def check_delay(name: str, value: object) -> None:
+    """Raise :class:`InvalidInputError` unless ``value`` is None or a finite time >= 0 [s]."""
+    if value is not None and not (isinstance(value, int | float) and math.isfinite(value) and value >= 0.0):
+        raise InvalidInputError(name, "a finite time >= 0 [s]", repr(value))
+
+
+def _store(cap: int, width: int) -> tuple[np.ndarray, ...]:
+    """Empty ring arrays: times, seqs, rows, used, and the heap (arrival, seq, copy)."""
+    i64 = np.int64
+    return (np.zeros(cap), np.full(cap, -1, dtype=i64), np.zeros((cap, width)), np.zeros(cap, dtype=np.int8),
+            np.zeros(2 * cap), np.zeros(2 * cap, dtype=i64), np.zeros(2 * cap, dtype=i64))  # fmt: skip
+
+
+def _as_time(t: object) -> float:
+    try:
+        return float(t)  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        raise InvalidInputError("t", "a finite time [s]", repr(t)) from None

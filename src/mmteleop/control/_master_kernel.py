@@ -37,8 +37,9 @@ F_POSITION_SHAPE, F_ROTATION_SHAPE, F_HAS_FEEDBACK, F_POSE_SHAPE, F_Q_SHAPE, F_C
 
 FRAME_EE, FRAME_WORLD, FRAME_BASE = 0, 1, 2
 
-# Parameter vector P.
-P_K1, P_K2, P_K3, P_K4, P_KM, P_BM, P_MAX_FORCE, P_MAX_JUMP, P_ROT_TOL, N_P = range(10)
+# Parameter vector P (frame: FRAME_*, window: samples; both whole numbers).
+(P_K1, P_K2, P_K3, P_K4, P_KM, P_BM, P_MAX_FORCE, P_MAX_JUMP, P_ROT_TOL, P_FRAME, P_WINDOW,
+ P_SESSION, N_P) = range(13)  # fmt: skip
 
 # Layout of st_f.
 S_T0, S_PPEN, S_RPEN, S_PEE, S_REE, S_LAST = 0, 1, 4, 13, 16, 25
@@ -158,8 +159,11 @@ def _velocity_update(t, p, st_f, st_i, window, out, o):  # type: ignore[no-untyp
 
 
 @njit(cache=True)
-def master_step(t, p, R, flags, T, phi_q, frame, P, st_f, st_i, window, res):  # type: ignore[no-untyped-def]
+def master_step(t, p, R, flags, T, phi_q, P, st_f, st_i, res):  # type: ignore[no-untyped-def]
     """One master step (see :meth:`MasterController.step`); returns a result code.
+
+    On any code but :data:`OK` the outputs before the velocity are zero (a hold commands
+    zero twist and zero force) and the clutch session has ended.
 
     Args:
         t: Time [s], finite (the caller checks).
@@ -168,13 +172,13 @@ def master_step(t, p, R, flags, T, phi_q, frame, P, st_f, st_i, window, res):  #
         flags: ``F_*`` bits.
         T: Delivered ``T_world_ee`` (4, 4) (unused without feedback or if flagged).
         phi_q: Delivered ``q`` (10,) for ``frame == FRAME_BASE`` (unused otherwise).
-        frame: ``FRAME_*``.
         P: Parameters (``P_*``).
         st_f: Float state (module docstring).
         st_i: Int state (module docstring).
-        window: Velocity window [samples].
         res: Output (``O_*``), all written.
     """
+    frame = int(P[P_FRAME])
+    window = int(P[P_WINDOW])
     for i in range(N_O):
         res[i] = 0.0
     # --- device sample (positions first, as the Python checks)
@@ -318,5 +322,7 @@ def master_step(t, p, R, flags, T, phi_q, frame, P, st_f, st_i, window, res):  #
     for i in range(9):
         if not math.isfinite(res[i]):
             st_i[0] = 0  # a hold ends the clutch session
+            for j in range(O_VEL):
+                res[j] = 0.0
             return BAD_RESULT
     return OK

@@ -50,8 +50,8 @@ new one, so the end-effector never chases a start pose taken before the fault.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
-from typing import TYPE_CHECKING, Literal
+from dataclasses import dataclass, replace
+from typing import TYPE_CHECKING, Literal, NamedTuple
 
 import numpy as np
 
@@ -59,6 +59,7 @@ from mmteleop._frozen import maker
 from mmteleop.configtools import require
 from mmteleop.control import _master_kernel as _K
 from mmteleop.control.messages import MasterCommand, SlaveFeedback
+from mmteleop.errors import InvalidInputError
 
 if TYPE_CHECKING:
     # Layer 4 types, for annotations only: control must not import upwards at run time
@@ -221,13 +222,22 @@ def rotation_vector(R: np.ndarray) -> np.ndarray:
 _EYE3 = np.eye(3)
 
 
+class MasterState(NamedTuple):
+    """The master's arrays, in the argument order of ``master_step`` (after the inputs)."""
+
+    P: np.ndarray  # parameters (P_*): gains, limits, frame, window, session
+    S: np.ndarray  # float state: clutch start, last position, velocity history
+    I: np.ndarray  # int state: start valid, last position valid, history length, head  # noqa: E741
+    res: np.ndarray  # outputs of the last step (O_*)
+
+
 class MasterController:
     """Clutch, desired end-effector twist (4.13)-(4.15) and force feedback (4.17)-(4.18).
 
-    The arithmetic of :meth:`step` runs in one compiled call
-    (:func:`mmteleop.control._master_kernel.master_step`); this class converts the
-    inputs, keeps the state arrays of the kernel and turns its result into a
-    :class:`MasterOutput`.
+    The arithmetic of :meth:`step` is one compiled call
+    (:func:`mmteleop.control._master_kernel.master_step`) on :attr:`state`, the same
+    call the session's compiled tick makes; this class converts the inputs and turns
+    the kernel's result into a :class:`MasterOutput`.
 
     Args:
         config: Gains and limits; checked here.
@@ -240,55 +250,60 @@ class MasterController:
         self.config = config or MasterConfig()
         self.config.validate()
         cfg = self.config
-        self._window = int(cfg.velocity_window)
-        self._frame = {"ee": _K.FRAME_EE, "world": _K.FRAME_WORLD, "base": _K.FRAME_BASE}[cfg.frame]
         P = np.zeros(_K.N_P)
-        P[_K.P_K1], P[_K.P_K2], P[_K.P_K3], P[_K.P_K4] = cfg.k1, cfg.k2, cfg.k3, cfg.k4
-        P[_K.P_KM], P[_K.P_BM] = cfg.Km, cfg.Bm
-        P[_K.P_MAX_FORCE], P[_K.P_MAX_JUMP], P[_K.P_ROT_TOL] = (
-            cfg.max_force,
-            cfg.max_jump,
-            ROTATION_TOL,
+        for i, v in ((_K.P_K1, cfg.k1), (_K.P_K2, cfg.k2), (_K.P_K3, cfg.k3), (_K.P_K4, cfg.k4),
+                     (_K.P_KM, cfg.Km), (_K.P_BM, cfg.Bm), (_K.P_MAX_FORCE, cfg.max_force),
+                     (_K.P_MAX_JUMP, cfg.max_jump), (_K.P_ROT_TOL, ROTATION_TOL),
+                     (_K.P_FRAME, _FRAMES[cfg.frame]), (_K.P_WINDOW, cfg.velocity_window),
+                     (_K.P_SESSION, cfg.session)):  # fmt: skip
+            P[i] = v
+        window = int(cfg.velocity_window)
+        self.state = MasterState(
+            P, np.zeros(_K.state_size(window)), np.zeros(4, dtype=np.int64), np.zeros(_K.N_O)
         )
-        self._P = P
-        self._S = np.zeros(_K.state_size(self._window))
-        self._I = np.zeros(4, dtype=np.int64)
-        self._start: _Start | None = None
 
     @property
     def start(self) -> _Start | None:
         """The stored start poses of the running clutch session (``None`` outside one)."""
-        return self._start
+        S = self.state.S
+        if not self.state.I[0]:
+            return None
+        return _Start(
+            float(S[_K.S_T0]),  # t at the step that pressed the clutch
+            S[_K.S_PPEN : _K.S_PPEN + 3].copy(),
+            S[_K.S_RPEN : _K.S_RPEN + 9].reshape(3, 3).copy(),
+            S[_K.S_PEE : _K.S_PEE + 3].copy(),
+            S[_K.S_REE : _K.S_REE + 9].reshape(3, 3).copy(),
+        )
 
     def reset(self) -> None:
         """Forget the clutch session and the velocity history."""
-        self._start = None
-        self._I[:] = 0
+        self.state.I[:] = 0
 
-    def _output(
-        self,
-        status: str,
-        velocity: np.ndarray | None = None,
-        age: float = float("inf"),
-    ) -> MasterOutput:
-        """Return a still output (zero twist, zero force) and end the clutch session."""
-        self._start = None
-        self._I[0] = 0
-        z = np.zeros(3)
-        return MasterOutput(
-            command=MasterCommand(twist_ee=np.zeros(6), clutch=False, session=self.config.session),
-            force=z,
-            desired_change=z,
-            measured_change=z,
-            error=z,
-            rotation_error=z,
-            epsilon_m=z,
-            velocity=z if velocity is None else velocity,
-            saturated=False,
-            feedback_age=age,
-            t0=None,
-            status=status,
-        )
+    def set_gains(
+        self, *, k3: float | None = None, k4: float | None = None, frame: str | None = None
+    ) -> None:
+        """Change the gains of (4.13)-(4.14) or the frame while running (from the next step).
+
+        A new frame changes the pen-to-ee map, so it ends the clutch session (the next
+        step with the button held starts a new one); new gains keep it.
+
+        Raises:
+            InvalidInputError: A gain not a finite number > 0, or an unknown frame.
+        """
+        for name, v in (("k3", k3), ("k4", k4)):
+            if v is not None and not (isinstance(v, int | float) and math.isfinite(v) and v > 0.0):
+                raise InvalidInputError(name, "a finite gain > 0 [1/s]", repr(v))
+        if frame is not None and frame not in _FRAMES:
+            raise InvalidInputError("frame", f"one of {list(_FRAMES)}", repr(frame))
+        c = self.config
+        self.config = replace(c, k3=c.k3 if k3 is None else float(k3), k4=c.k4 if k4 is None else float(k4),
+                              frame=c.frame if frame is None else frame)  # type: ignore[arg-type]  # fmt: skip
+        P = self.state.P
+        P[_K.P_K3], P[_K.P_K4] = self.config.k3, self.config.k4
+        if frame is not None and frame != c.frame:
+            P[_K.P_FRAME] = _FRAMES[frame]
+            self.state.I[0] = 0
 
     def step(self, t: float, device: DeviceState, feedback: Delivery[SlaveFeedback] | None) -> MasterOutput:
         """One master step.
@@ -304,7 +319,8 @@ class MasterController:
             The command, the force and the terms of (4.13)-(4.18).
         """
         if not math.isfinite(t):
-            return self._output(HOLD_TIME)
+            self.state.I[0] = 0
+            return _hold_output(HOLD_TIME, self.config.session)
         # Conversions here, checks in the kernel, in the order of the module docstring.
         # A conversion that raises is re-raised only where the checks reach it (else the
         # earlier hold wins, as when each input was converted just before its check).
@@ -341,7 +357,7 @@ class MasterController:
                 if T.shape != (4, 4):
                     flags |= _K.F_POSE_SHAPE
                     T = _EYE4
-                if self._frame == _K.FRAME_BASE and flags & _K.F_HAS_FEEDBACK:
+                if self.state.P[_K.P_FRAME] == _K.FRAME_BASE and flags & _K.F_HAS_FEEDBACK:
                     try:
                         q = np.asarray(fb.q, dtype=float)
                     except (AttributeError, TypeError, ValueError) as e:
@@ -349,39 +365,30 @@ class MasterController:
                     if q.shape != (10,):
                         flags |= _K.F_Q_SHAPE
                         q = _Z10
-        res = np.empty(_K.N_O)
-        code = _K.master_step(
-            float(t), p, R, flags, T, q, self._frame, self._P, self._S, self._I, self._window, res
-        )
+        st = self.state
+        code = _K.master_step(float(t), p, R, flags, T, q, st.P, st.S, st.I, st.res)
         if code != _K.OK and late is not None and code == late[0]:
             raise late[1]
-        return self._finish(t, code, res, age)
+        return self.output(code, age)
 
-    def _finish(self, t: float, code: int, res: np.ndarray, age: float) -> MasterOutput:
-        """The :class:`MasterOutput` of a kernel step at ``t`` (its ``code`` and ``res``).
+    def output(self, code: int, age: float) -> MasterOutput:
+        """The :class:`MasterOutput` of the last kernel step (its result ``code``).
 
-        ``age`` is the age [s] of the feedback used. Also used after a compiled run.
+        ``age`` is the age [s] of the feedback used (``inf`` without any).
         """
         cfg = self.config
+        res = self.state.res.copy()
         if code != _K.OK:
             if code == _K.JUMP:
-                status = HOLD_JUMP.format(jump=float(res[_K.O_JUMP]), limit=cfg.max_jump)
-                return self._output(status)
+                return _hold_output(
+                    HOLD_JUMP.format(jump=float(res[_K.O_JUMP]), limit=cfg.max_jump), cfg.session
+                )
             status, keeps_velocity, keeps_age = _HOLDS[code]
-            return self._output(
+            return _hold_output(
                 status,
+                cfg.session,
                 res[_K.O_VEL : _K.O_VEL + 3] if keeps_velocity else None,
                 age if keeps_age else float("inf"),
-            )
-        s = self._start
-        if s is None:
-            S = self._S
-            s = self._start = _Start(
-                float(S[_K.S_T0]),  # t at the step that pressed the clutch
-                S[_K.S_PPEN : _K.S_PPEN + 3].copy(),
-                S[_K.S_RPEN : _K.S_RPEN + 9].reshape(3, 3).copy(),
-                S[_K.S_PEE : _K.S_PEE + 3].copy(),
-                S[_K.S_REE : _K.S_REE + 9].reshape(3, 3).copy(),
             )
         return _output(
             _command(res[0:6], True, cfg.session),
@@ -394,11 +401,33 @@ class MasterController:
             res[24:27],
             bool(res[_K.O_SAT]),
             age,
-            s.t0,
+            float(self.state.S[_K.S_T0]),
             STATUS_OK,
         )
 
 
+def _hold_output(
+    status: str, session: int, velocity: np.ndarray | None = None, age: float = float("inf")
+) -> MasterOutput:
+    """A still output (zero twist, zero force)."""
+    z = np.zeros(3)
+    return MasterOutput(
+        command=MasterCommand(twist_ee=np.zeros(6), clutch=False, session=session),
+        force=z,
+        desired_change=z,
+        measured_change=z,
+        error=z,
+        rotation_error=z,
+        epsilon_m=z,
+        velocity=z if velocity is None else velocity,
+        saturated=False,
+        feedback_age=age,
+        t0=None,
+        status=status,
+    )
+
+
+_FRAMES = {"ee": _K.FRAME_EE, "world": _K.FRAME_WORLD, "base": _K.FRAME_BASE}
 _output = maker(MasterOutput)
 _command = maker(MasterCommand)
 _Z3 = np.zeros(3)

@@ -67,6 +67,24 @@ def chain_frames(q, a, alpha, d, theta, jtype, qidx):  # type: ignore[no-untyped
 
 
 @njit(cache=True)
+def frame_pose(q, a, alpha, d, theta, jtype, qidx, row, R_pe, rotate):  # type: ignore[no-untyped-def]
+    """World pose (4, 4) of DH frame ``row``, turned by ``R_pe`` if ``rotate`` (a new array).
+
+    The one forward kinematics of a named frame (``MobileManipulator.fk``, the loop's
+    feedback and log): the chain of :func:`chain_frames`, then the fixed rotation of the
+    shared ``"ee"`` frame (robot.toml ``[ee]``), which keeps the parent's origin.
+    """
+    F = chain_frames(q, a, alpha, d, theta, jtype, qidx)
+    T = F[row].copy()
+    if rotate:
+        for i in range(3):
+            r0, r1, r2 = F[row, i, 0], F[row, i, 1], F[row, i, 2]
+            for j in range(3):
+                T[i, j] = r0 * R_pe[0, j] + r1 * R_pe[1, j] + r2 * R_pe[2, j]
+    return T
+
+
+@njit(cache=True)
 def _axes(frames, jtype, qidx, nq):  # type: ignore[no-untyped-def]
     """Joint axes z (nq, 3), axis origins o (nq, 3), types (nq,) and rows (nq,)."""
     z = np.zeros((nq, 3))

@@ -173,10 +173,17 @@ class MobileManipulator:
         ``"ee"`` is the shared end-effector frame: its parent DH frame turned by the
         fixed rotation of robot.toml ``[ee]``.
         """
-        T = self.frames(q)[self.frame_row(frame)]
-        if frame == self.EE:
-            T[:3, :3] = T[:3, :3] @ self.R_parent_ee
-        return T
+        return _chain.frame_pose(self.check_q(q), *self.pose_args(frame))
+
+    def pose_args(self, frame: str) -> tuple:  # type: ignore[type-arg]
+        """The arguments after ``q`` of :func:`~mmteleop.kinematics._chain.frame_pose` for ``frame``.
+
+        Compiled code (the loop's slave tick and log) calls the kernel with them.
+        """
+        rotate = frame == self.EE
+        R_pe = np.ascontiguousarray(self.R_parent_ee if rotate else np.eye(3), dtype=float)
+        return (self._a, self._alpha, self._d, self._theta, self._jtype, self._qidx,
+                self.frame_row(frame), R_pe, rotate)  # fmt: skip
 
     def jacobian(self, q: object, frame: str = FLANGE) -> np.ndarray:
         """Geometric Jacobian (6, 10) of ``frame`` in the world frame, (3.27)/(3.28).

@@ -10,19 +10,24 @@ One :class:`SlaveProcess` holds the simulated robot (``make_plant(config.plant)`
 2. the newest command the link has delivered is checked by the watchdog (no new
    sequence number for ``watchdog.timeout``, or older than the stale limit: hold);
 3. applied: ``u`` from the slave controller for the commanded twist (zero twist while the
-   clutch is released, thesis 4.2.1); held: ``u = 0`` at once and the controller's
-   previous command is forgotten, so that motion resumes from rest under its
-   acceleration limits when fresh commands come;
+   clutch is released, thesis 4.2.1); held: the hold rule, a controlled stop within the
+   acceleration limits, then zero (:func:`~mmteleop.control.slave.limits.hold_brake`);
+   fresh commands start again from the current u under the same limits;
 4. :class:`~mmteleop.control.messages.SlaveFeedback` (q, ``T_world_ee``, base mode, P_a,
-   command age, status) goes back to the master;
-5. the plant advances by the wall time since the previous tick (one slave period, or
+   command age, status) goes back to the master.
+
+Steps 2-4 are :func:`mmteleop.runtime.tick.slave_tick`, the slave tick of the headless
+session too; then
+
+5.
+ the plant advances by the wall time since the previous tick (one slave period, or
    more after a stall), holding ``u``.
 
 A new master taking the robot starts a fresh watchdog: nothing it did not send is ever
 applied, and since its master controller stores its start poses only when its clutch is
 pressed (4.2.1), the robot does not move before that.
 
-Stopping (Ctrl-C, SIGTERM or ``duration``): the slave commands zero and keeps stepping
+Stopping (Ctrl-C, SIGTERM or ``duration``): the slave holds (the same rule) and keeps stepping
 the plant in real time until every measured speed is below ``rest_speed`` (or
 ``stop_timeout`` passes), publishing feedback with status ``"stopping"``, then closes
 the link and writes its statistics and log.
@@ -40,7 +45,6 @@ from typing import Any
 import numpy as np
 
 from mmteleop.channel.zenoh_link import SlaveLink, TransportError, ZenohLinkConfig
-from mmteleop.control.messages import SlaveFeedback
 from mmteleop.control.slave import SlaveController
 from mmteleop.errors import MMTeleopError
 from mmteleop.kinematics import MobileManipulator
@@ -48,11 +52,10 @@ from mmteleop.model import load_robot
 from mmteleop.runtime.clock import WallClock
 from mmteleop.runtime.config import RunConfig
 from mmteleop.runtime.realtime import FixedRateLoop, StopFlag, received_stats, write_stats
+from mmteleop.runtime.tick import BW_WIDTH, FEEDBACK_ROWS, compiled_entry, slave_tick
 from mmteleop.runtime.watchdog import Watchdog
 from mmteleop.sim import make_plant
 
-ZERO_TWIST = np.zeros(6)
-ZERO_U = np.zeros(9)
 STATUS_STOPPING = "stopping"
 MSG_LISTEN = "cannot listen on {endpoint}: {error} (is another slave using that port?)"
 
@@ -158,20 +161,25 @@ class SlaveProcess:
         self._k_prev = -1
         self._grants = 0
         self._stopping = False
-        self._u = ZERO_U
         self.hold_ticks = 0
         self.applied_ticks = 0
         self.last_hold_reason = ""  # the watchdog's reason at the last hold (stats)
         self._rest_ticks = 0
-        self._warm_up()
+        self._u, self._applied, self._twist, self._row = (
+            np.zeros(9),
+            np.zeros(6),
+            np.zeros(6),
+            np.zeros(BW_WIDTH),
+        )
+        self._pose = self.robot.pose_args(self._ee)
+        # resolved once (and loaded from numba's cache) before the clock runs
+        self._slave_tick = compiled_entry(
+            slave_tick, *self._tick_args(0.0, -1, math.inf, False, self.plant.state().q)
+        )
 
-    def _warm_up(self) -> None:
-        # The first call of each compiled kernel loads it from numba's cache (~0.5 s):
-        # do it before the clock runs, not in the first ticks.
-        q = self.plant.state().q
-        self.slave.step(q, ZERO_TWIST, self.period)
-        self.slave.reset(base_moving=False)
-        self.robot.fk(q, self._ee)
+    def _tick_args(self, t: float, seq: int, age: float, clutch: bool, q: np.ndarray) -> tuple:  # type: ignore[type-arg]
+        return (t, seq, age, clutch, self._twist, self._stopping, q, self.period, self.watchdog.state,
+                self.slave.state, self._pose, self._u, self._applied, self._row)  # fmt: skip
 
     def tick(self, k: int, t: float) -> None:
         """One slave period at clock time ``t`` [s] (deadline ``k``)."""
@@ -180,52 +188,30 @@ class SlaveProcess:
         grants = self.link.lock.grants
         if grants != self._grants:  # a new master: its commands only, from now on
             self._grants = grants
-            self.watchdog = Watchdog(self.config.watchdog.timeout, self._max_age)
+            self.watchdog.reset()
         d = self.link.receive(t)
-        wd = self.watchdog
         if d is None:
-            ok = wd.check(t, None, math.inf)
             seq, age, clutch = -1, math.nan, False
         else:
-            seq, age = d.message.seq, d.age
-            ok = wd.check(t, seq, age)
-            clutch = d.message.payload.clutch
-        if self._stopping:
-            ok = False
-        slave = self.slave
-        if ok:
-            cmd = d.message.payload  # type: ignore[union-attr]
-            sc = slave.step(q, cmd.twist_ee if clutch else ZERO_TWIST, self.period)
-            u = sc.u
-            self.applied_ticks += 1
-            status = "ok"
-        else:
-            # Hold: zero at once; forget the previous command so that a later start
-            # ramps up from rest. The step still gives P_a and the base mode.
-            slave.reset(base_moving=slave.base_moving)
-            sc = slave.step(q, ZERO_TWIST, self.period)
-            u = ZERO_U
-            self.hold_ticks += 1
-            status = STATUS_STOPPING if self._stopping else wd.reason
-            if not self._stopping:
-                self.last_hold_reason = wd.reason
-        T = self.robot.fk(q, self._ee)
-        self.link.send(
-            t,
-            SlaveFeedback(
-                q=q,
-                T_world_ee=T,
-                base_moving=sc.base_moving,
-                manipulability=sc.manipulability,
-                # an arrival read just after t can look a few us younger than zero
-                command_age=max(age, 0.0) if d is not None else math.inf,
-                status=status,
-            ),
+            cmd = d.message.payload
+            seq, age, clutch = d.message.seq, d.age, bool(cmd.clutch)
+            self._twist[:] = cmd.twist_ee
+        code, ok, _, _, T = self._slave_tick(
+            *self._tick_args(t, seq, math.inf if d is None else age, clutch, q)
         )
+        if code != 0:  # a non-finite twist or q: the controller's checks name it
+            self.slave.step(q, self._twist, self.period)
+        if ok:
+            self.applied_ticks += 1
+        else:
+            self.hold_ticks += 1
+            if not self._stopping:
+                self.last_hold_reason = self.watchdog.reason
+        self.link.send(t, FEEDBACK_ROWS.decode(self._row))
+        u = self._u.copy()
         dk = k - self._k_prev if self._k_prev >= 0 else 1
         self._k_prev = k
         self.plant.step(u, dk * self._n_phys)
-        self._u = u
         if self._stopping:
             at_rest = float(np.max(np.abs(state.u))) < self.options.rest_speed
             self._rest_ticks = self._rest_ticks + 1 if at_rest else 0

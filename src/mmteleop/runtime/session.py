@@ -1,33 +1,34 @@
 """The closed teleoperation loop in one process (thesis chapters 4-6, DESIGN.md "The loop").
 
 device -> master -> forward channel -> slave -> plant -> backward channel -> master,
-at the configured rates, each a whole multiple of the physics step. One physics tick:
+at the configured rates, each a whole multiple of the physics step. The tick order is
+:func:`mmteleop.runtime.tick.run_ticks` (its module docstring lists it); a
+:class:`Session` owns the parts and runs that one compiled call, for a stretch of ticks
+in :meth:`Session.run` and for one in :meth:`Session.step`.
 
-1. the plant's state at time t is measured;
-2. on a master tick: the device is read, the master uses the newest feedback the
-   backward channel has delivered by t, sends its command forward and writes the force;
-3. on a slave tick: the slave takes the newest command delivered by t (or holds still
-   when the watchdog trips), computes u and sends its state backward;
-4. the plant advances one physics step under the held u.
+Parts compiled code cannot run (a device other than the scripted one, a device that
+watches the robot, a custom plant) are served by one Python path around the same call:
+before a tick Python reads the device into the loop's pen arrays (and a custom plant's
+state into its q and u); after it, the device observes the feedback the master used and
+gets its force, and the custom plant is stepped.
 
-Time is simulated (:class:`~mmteleop.runtime.clock.SimClock`), so a run goes as fast as
-the computer allows; live runs use the same pieces with a wall clock.
+Time is simulated (t = k dt), so a run goes as fast as the computer allows; live runs
+use the same ticks with a wall clock (:mod:`mmteleop.runtime.live_slave`).
 """
 
 from __future__ import annotations
 
-import time
 from collections.abc import Callable
-from dataclasses import dataclass
 
 import numpy as np
 
-from mmteleop._frozen import maker
-from mmteleop.channel import DelayLine, Delivery
+from mmteleop.channel import DelayLine
+from mmteleop.channel._line_kernel import capacity
+from mmteleop.channel.delay_line import check_delay
+from mmteleop.control import _master_kernel as MK
 from mmteleop.control.master import MasterController, MasterOutput
-from mmteleop.control.messages import MasterCommand, SlaveFeedback
+from mmteleop.control.messages import SlaveFeedback
 from mmteleop.control.slave import SlaveController
-from mmteleop.control.slave.controller import _N_ACTIVE
 from mmteleop.devices import (
     Device,
     DeviceState,
@@ -37,15 +38,23 @@ from mmteleop.devices import (
 )
 from mmteleop.kinematics import MobileManipulator
 from mmteleop.model import load_robot
-from mmteleop.model.layout import quat_wxyz
-from mmteleop.runtime._fused import fused_unsupported, run_fused
-from mmteleop.runtime._loop_kernels import LOG_ORDER, ee_pose, log_row
+from mmteleop.runtime import tick as TK
 from mmteleop.runtime.config import RunConfig
-from mmteleop.runtime.recorder import OFFSETS, Recorder
+from mmteleop.runtime.recorder import LOG_OFFSETS, Recorder
 from mmteleop.runtime.watchdog import Watchdog
-from mmteleop.sim import Plant, make_plant
+from mmteleop.sim import (
+    KinematicPlant,
+    MujocoPlant,
+    Plant,
+    PlantDivergedError,
+    _kernels,
+    _mj_native,
+    make_plant,
+)
 
-ZERO_TWIST = np.zeros(6)
+#: Ticks per compiled call of :meth:`Session.run` (its progress and stop callbacks run
+#: in between).
+STRETCH = 1000
 
 
 def make_device(config: RunConfig) -> Device:
@@ -69,24 +78,6 @@ def make_device(config: RunConfig) -> Device:
     return ScriptedDevice(inputs[dev.input], clutch=lambda t: t >= start)
 
 
-@dataclass
-class SessionTimings:
-    """Wall time [s] spent per part over a run (the cost split of bench_loop)."""
-
-    device: float = 0.0
-    master: float = 0.0
-    channel: float = 0.0
-    slave: float = 0.0
-    physics: float = 0.0
-    logging: float = 0.0
-    total: float = 0.0
-    ticks: int = 0
-
-    def as_dict(self) -> dict[str, float]:
-        """The split as plain numbers."""
-        return {k: float(v) for k, v in self.__dict__.items()}
-
-
 class Session:
     """One headless teleoperation run, built from a :class:`RunConfig`.
 
@@ -94,76 +85,42 @@ class Session:
         config: The run configuration.
         device: Override the scripted device (e.g. a simulated operator).
         plant: Override the plant built from ``config.plant``.
-        profile: Time each part of every step into :attr:`timings` (bench_loop's cost
-            split). The timers cost a few microseconds a tick, so by default a step
-            times nothing and :attr:`timings` counts only ticks and the total.
-        compiled: Let :meth:`run` use the compiled loop (:mod:`mmteleop.runtime._fused`:
-            the same numbers, 2-3 times faster) when the parts allow it;
-            :attr:`compiled_unsupported` says why not otherwise. False always runs
-            :meth:`step` tick by tick.
     """
 
-    def __init__(
-        self,
-        config: RunConfig,
-        device: Device | None = None,
-        plant: Plant | None = None,
-        profile: bool = False,
-        compiled: bool = True,
-    ) -> None:
+    def __init__(self, config: RunConfig, device: Device | None = None, plant: Plant | None = None) -> None:
         self.config = config
-        self._compiled = bool(compiled)
         model = load_robot(config.robot_model or None)
         self.robot = MobileManipulator(model)
         self.plant = plant or make_plant(config.plant, model)
         self.device = device or make_device(config)
         self.master = MasterController(config.master)
         self.slave = SlaveController(config.slave, robot=self.robot)
-        self.forward: DelayLine = DelayLine(config.link.forward())
-        self.backward: DelayLine = DelayLine(config.link.backward())
+        self.forward: DelayLine = DelayLine(config.link.forward(), TK.COMMAND_ROWS)
+        self.backward: DelayLine = DelayLine(config.link.backward(), TK.FEEDBACK_ROWS)
         self.watchdog = Watchdog(config.watchdog.timeout, config.max_command_age())
-        self.timings = SessionTimings()
         q0 = np.asarray(config.q0, dtype=float) if config.q0 else model.q_home
         self.plant.reset(q0)
         self.slave.reset(base_moving=False)
         self._preroll_feedback(q0)
         rates = config.rates
+        self._dt = rates.physics_dt
         self._k_master = rates.ticks(rates.master_period)
-        self._k_slave = rates.ticks(rates.slave_period)
         self._k_log = rates.ticks(rates.log_period)
+        k_slave = rates.ticks(rates.slave_period)
+        self._k_between = max(self._k_master, k_slave)
         self._n_ticks = int(round(config.duration / rates.physics_dt))
         self.recorder = Recorder(self._n_ticks // self._k_log + 1)
-        self._u_cmd = np.zeros(9)
-        self._twist_applied = ZERO_TWIST
-        self._master_out: MasterOutput | None = None
-        # (had a step, base_moving, manipulability, active limits) of the last slave step
-        self._slave_sc: tuple[bool, bool, float, int] = (False, False, 0.0, 0)
-        self._pen: DeviceState | None = None
-        self._fwd_age = np.nan
-        self._bwd_age = np.nan
-        self._watchdog_hold = True
+        #: The loop's own arrays (:class:`~mmteleop.runtime.tick.LoopState`).
+        self.loop = TK.new_loop_state(self._dt, rates.slave_period, self._k_master, k_slave, self._k_log)
         self.tick = 0
-        # devices that watch the robot (a simulated operator) get the delivered feedback
+        self._pose = self.robot.pose_args(config.slave.ee_frame)
         self._observe = getattr(self.device, "observe", None)
-        # Hot-loop shortcuts: bound methods, constants, the ee pose kernel's arguments.
-        self._dt = rates.physics_dt
-        self._slave_period = rates.slave_period
-        self._state = self.plant.state
-        self._plant_step = self.plant.step
-        self._read = self.device.read
-        self._write_force = self.device.write_force
-        self._master_step = self.master.step
-        self._slave_step = self.slave._step_raw
-        self._profile = bool(profile)
-        self._fwd_send, self._fwd_receive = self.forward.send, self.forward.receive
-        self._bwd_send, self._bwd_receive = self.backward.send, self.backward.receive
-        rb = self.robot
-        ee = config.slave.ee_frame
-        self._fk_args = (
-            rb._a, rb._alpha, rb._d, rb._theta, rb._jtype, rb._qidx, rb.frame_row(ee),
-            np.ascontiguousarray(rb.R_parent_ee, dtype=float), ee == rb.EE,
-        )  # fmt: skip
-        self._log_off = np.array([OFFSETS[k] for k in LOG_ORDER], dtype=np.int64)
+        self._pen1 = (np.zeros((1, 3)), np.zeros((1, 3, 3)), np.zeros(1, dtype=np.int64))
+        stock = type(self.plant) is KinematicPlant or (
+            type(self.plant) is MujocoPlant and _mj_native.AVAILABLE
+        )
+        self._plant_arrays = None if stock else _EXTERNAL
+        self._kernel: Callable[..., int] | None = None  # run_ticks for these parts' types
 
     def _preroll_feedback(self, q0: np.ndarray) -> None:
         """Send the rest pose at ``q0`` as feedback from before t = 0.
@@ -182,133 +139,62 @@ class Session:
 
     @property
     def compiled_unsupported(self) -> str | None:
-        """Why :meth:`run` steps tick by tick in Python (None: it runs compiled)."""
-        if not self._compiled:
-            return "compiled=False"
-        return fused_unsupported(self)
+        """Why Python serves a part between ticks (None: whole stretches run compiled)."""
+        if type(self.device) is not ScriptedDevice or self._observe is not None:
+            return f"device {type(self.device).__name__} is read in Python every master tick"
+        if self._plant_arrays is not None:
+            return f"plant {type(self.plant).__name__} is stepped in Python every tick"
+        return None
 
     @property
     def n_ticks(self) -> int:
         """Physics steps in the whole run."""
         return self._n_ticks
 
-    def ee_pose(self, q: np.ndarray) -> np.ndarray:
-        """World pose (4, 4) of the slave's ee frame at the finite ``q`` (10,) (a new array).
+    @property
+    def master_output(self) -> MasterOutput | None:
+        """What the master's last step produced (``None`` before its first)."""
+        L = self.loop
+        if not L.si[TK.SI_HAS_MASTER]:
+            return None
+        return self.master.output(int(L.si[TK.SI_MASTER_CODE]), float(L.sf[TK.SF_MASTER_AGE]))
 
-        The same as ``self.robot.fk(q, config.slave.ee_frame)``, in one compiled call.
+    _master_out = master_output  # the name viz/live_demo.py reads
+
+    def retune(
+        self,
+        *,
+        k3: float | None = None,
+        k4: float | None = None,
+        frame: str | None = None,
+        delay: float | None = None,
+        jitter: float | None = None,
+    ) -> None:
+        """Change master gains, frame or link delay while running (from the next tick on).
+
+        The gains and frame go to :meth:`MasterController.set_gains`. A delay or jitter
+        [s] goes to the lines the configuration delays (:meth:`DelayLine.set_delay`): the
+        backward line, and the forward one too in ``link.mode = "both"``; a derived
+        watchdog ``max_age`` follows the forward line's.
+
+        Raises:
+            InvalidInputError: A bad value (checked before anything changes).
         """
-        return ee_pose(q, *self._fk_args)
+        check_delay("delay", delay)
+        check_delay("jitter", jitter)
+        self.master.set_gains(k3=k3, k4=k4, frame=frame)
+        if delay is None and jitter is None:
+            return
+        lines = [self.backward, self.forward] if self.config.link.mode == "both" else [self.backward]
+        for line in lines:
+            line.set_delay(line.config.delay if delay is None else delay, jitter)
+        if self.config.watchdog.max_age is None:
+            fwd = self.forward.config
+            self.watchdog.max_age = fwd.delay + fwd.jitter + self.watchdog.timeout
 
     def step(self) -> None:
         """Advance the loop by one physics step."""
-        if self._profile:
-            self._step_profiled()
-            return
-        k = self.tick
-        t = k * self._dt
-        state = self._state()
-        T_ee = None
-
-        if k % self._k_master == 0:
-            pen = self._read(t)
-            fb = self._bwd_receive(t)
-            if self._observe is not None:
-                self._observe(t, fb)
-            out = self._master_step(t, pen, fb)
-            self._fwd_send(t, out.command)
-            self._write_force(t, out.force)
-            self._master_out = out
-            self._pen = pen
-            self._bwd_age = fb.age if fb is not None else np.nan
-
-        if k % self._k_slave == 0:
-            d = self._fwd_receive(t)
-            T_ee, feedback = self._slave_tick(t, d, state.q)
-            self._bwd_send(t, feedback)
-
-        if k % self._k_log == 0:
-            self._log(t, state, T_ee)
-
-        self._plant_step(self._u_cmd)
-        self.timings.ticks += 1
-        self.tick = k + 1
-
-    def _slave_tick(self, t: float, d: Delivery | None, q: np.ndarray) -> tuple[np.ndarray, SlaveFeedback]:
-        """Watchdog, slave step and feedback of one slave period (shared by both steps).
-
-        Returns the ee pose (4, 4) computed once for the feedback and the log, and the
-        feedback message to send.
-        """
-        wd = self.watchdog
-        if d is not None:
-            ok = wd.check(t, d.message.seq, d.age)
-            self._fwd_age = d.age
-        else:
-            ok = wd.check(t, None, np.inf)
-        twist = ZERO_TWIST
-        if ok:  # ok implies a delivery
-            cmd_msg: MasterCommand = d.message.payload  # type: ignore[union-attr]
-            if cmd_msg.clutch:
-                twist = cmd_msg.twist_ee
-        self._watchdog_hold = not ok
-        self._twist_applied = twist
-        u, moving, pa, mask = self._slave_step(q, twist, self._slave_period)
-        self._u_cmd = u
-        self._slave_sc = (True, bool(moving), float(pa), _N_ACTIVE[mask])
-        T_ee = ee_pose(q, *self._fk_args)
-        return T_ee, _feedback(q, T_ee, moving, pa, self._fwd_age, "ok" if ok else wd.reason)
-
-    def _step_profiled(self) -> None:
-        """:meth:`step` with each part timed into :attr:`timings`."""
-        k = self.tick
-        t = k * self._dt
-        clock = time.perf_counter
-        tm = self.timings
-        state = self._state()
-        T_ee = None
-
-        if k % self._k_master == 0:
-            t0 = clock()
-            pen = self._read(t)
-            t1 = clock()
-            fb = self._bwd_receive(t)
-            if self._observe is not None:
-                self._observe(t, fb)
-            t2 = clock()
-            out = self._master_step(t, pen, fb)
-            t3 = clock()
-            self._fwd_send(t, out.command)
-            t4 = clock()
-            self._write_force(t, out.force)
-            t5 = clock()
-            tm.device += (t1 - t0) + (t5 - t4)
-            tm.channel += (t2 - t1) + (t4 - t3)
-            tm.master += t3 - t2
-            self._master_out = out
-            self._pen = pen
-            self._bwd_age = fb.age if fb is not None else np.nan
-
-        if k % self._k_slave == 0:
-            t0 = clock()
-            d = self._fwd_receive(t)
-            t1 = clock()
-            T_ee, feedback = self._slave_tick(t, d, state.q)
-            t2 = clock()
-            self._bwd_send(t, feedback)
-            t3 = clock()
-            tm.channel += (t1 - t0) + (t3 - t2)
-            tm.slave += t2 - t1
-
-        if k % self._k_log == 0:
-            t0 = clock()
-            self._log(t, state, T_ee)
-            tm.logging += clock() - t0
-
-        t0 = clock()
-        self._plant_step(self._u_cmd)
-        tm.physics += clock() - t0
-        tm.ticks += 1
-        self.tick = k + 1
+        self._advance(self.tick + 1)
 
     def run(
         self,
@@ -327,7 +213,7 @@ class Session:
         """
         log = getattr(self.device, "log", None)
         if log is not None and hasattr(log, "done_time"):
-            asked, hold, dt = should_stop, self.config.device.end_after_done, self.config.rates.physics_dt
+            asked, hold, dt = should_stop, self.config.device.end_after_done, self._dt
 
             def should_stop() -> bool:
                 if asked is not None and asked():
@@ -335,102 +221,101 @@ class Session:
                 done = log.done_time
                 return done is not None and self.tick * dt >= done + hold
 
-        t_start = time.perf_counter()
-        if self.tick < self._n_ticks and self.compiled_unsupported is None:
-            try:
-                run_fused(self, progress, should_stop)
-            finally:
-                self.timings.total += time.perf_counter() - t_start
-            return self.recorder
-        while self.tick < self._n_ticks:
-            self.step()
+        n = self._n_ticks
+        while self.tick < n:
+            self._advance(min(n, (self.tick // STRETCH + 1) * STRETCH))
             if self.tick % 1000 == 0:
                 if progress is not None:
-                    progress(self.tick, self._n_ticks)
+                    progress(self.tick, n)
                 if should_stop is not None and should_stop():
                     break
-        self.timings.total += time.perf_counter() - t_start
         return self.recorder
 
-    def _log(self, t: float, state, T_ee: np.ndarray | None = None) -> None:  # type: ignore[no-untyped-def]
-        r = self.recorder
-        i = r.row()
-        if T_ee is None:  # no slave tick now: the pose of this tick's state
-            T_ee = ee_pose(state.q, *self._fk_args)
-        out, pen = self._master_out, self._pen
-        sq, su = state.q, state.u
-        # (the checks of _is_f64 written out: this runs every logged tick)
-        if not (
-            type(sq) is _NDARRAY
-            and sq.dtype == _F64
-            and sq.shape == (10,)
-            and type(su) is _NDARRAY
-            and su.dtype == _F64
-            and su.shape == (9,)
-            and (pen is None or (_is_f64(pen.position, (3,)) and _is_f64(pen.rotation, (3, 3))))
-        ):
-            # unusual inputs (a custom plant or device): numpy assignment, its own errors
-            self._log_numpy(i, t, state, T_ee)
+    def _advance(self, k_end: int) -> None:
+        """Run the ticks up to ``k_end`` (exclusive).
+
+        All parts compiled: one call for the stretch. Otherwise (and for a single tick,
+        where the device is read) tick by tick, the Python parts around each call.
+        """
+        dt, km = self._dt, self._k_master
+        if self.compiled_unsupported is None and k_end - self.tick > 1:
+            device: ScriptedDevice = self.device  # type: ignore[assignment]
+            ks = np.arange(-(-self.tick // km) * km, k_end, km)
+            p, R, clutch = device.samples(ks * dt)
+            self._run(k_end, (p, R, np.where(clutch != 0, MK.F_CLUTCH, 0)))
+            if ks.size:  # the scripted device keeps only the last force
+                device.write_force(float(ks[-1] * dt), self._force())
             return
-        if out is not None:
-            c = out.command
-            m = (True, c.twist_ee, out.force, out.desired_change, out.measured_change, out.error,
-                 bool(c.clutch), out.status.startswith("hold"))  # fmt: skip
-        else:
-            m = (False, ZERO_TWIST, _Z3, _Z3, _Z3, _Z3, False, False)
-        pp = (True, pen.position, pen.rotation) if pen is not None else (False, _Z3, _EYE3)
-        sc = self._slave_sc
-        log_row(  # type: ignore[call-arg]
-            r.buffer, i, self._log_off, float(t), sq, self._u_cmd, su,
-            self._twist_applied, T_ee, *m, *pp, *sc,
-            float(self._fwd_age), float(self._bwd_age), bool(self._watchdog_hold),
-        )  # fmt: skip
-        r.commit()
+        L, plant, pen, external = self.loop, self.plant, self._pen1, self._plant_arrays is not None
+        for k in range(self.tick, k_end):
+            t = k * dt
+            master = k % km == 0
+            if master:
+                _pen_into(self.device.read(t), pen)
+            if external:
+                st = plant.state()
+                L.q[:], L.u[:] = st.q, st.u
+            self._run(k + 1, pen)
+            if master:
+                if self._observe is not None:
+                    self._observe(t, self.backward.in_use(t))
+                self.device.write_force(t, self._force())
+            if external:
+                plant.step(L.u_cmd.copy())
 
-    def _log_numpy(self, i: int, t: float, state, T: np.ndarray) -> None:  # type: ignore[no-untyped-def]
-        """Write the row of :meth:`_log` column by column (any array-likes numpy takes)."""
-        r = self.recorder
-        d = r.data
-        d["t"][i, 0] = t
-        d["q"][i] = state.q
-        d["u_cmd"][i] = self._u_cmd
-        d["u_meas"][i] = state.u
-        d["twist_slave"][i] = self._twist_applied
-        out = self._master_out
-        if out is not None:
-            d["twist_master"][i] = out.command.twist_ee
-            d["force"][i] = out.force
-            d["desired_change"][i] = out.desired_change
-            d["measured_change"][i] = out.measured_change
-            d["error"][i] = out.error
-            d["clutch"][i, 0] = float(out.command.clutch)
-            d["master_hold"][i, 0] = float(out.status.startswith("hold"))
-        pen = self._pen
-        if pen is not None:
-            d["pen_pos"][i] = pen.position
-            d["pen_quat"][i] = quat_wxyz(pen.rotation)
-        d["ee_pos"][i] = T[:3, 3]
-        d["ee_quat"][i] = quat_wxyz(T)
-        has, moving, pa, n_active = self._slave_sc
-        if has:
-            d["base_moving"][i, 0] = float(moving)
-            d["manipulability"][i, 0] = pa
-            d["active_limits"][i, 0] = n_active
-        d["fwd_age"][i, 0] = self._fwd_age
-        d["bwd_age"][i, 0] = self._bwd_age
-        d["watchdog"][i, 0] = float(self._watchdog_hold)
-        r.commit()
+    def _run(self, k_end: int, pen: tuple[np.ndarray, np.ndarray, np.ndarray]) -> None:
+        """One compiled call of ticks ``tick .. k_end - 1``."""
+        k0, L, rec = self.tick, self.loop, self.recorder
+        for line in (self.forward, self.backward):
+            line.reserve(capacity(line.config.max_delay, self._dt, self._k_between))
+            line.ensure_uniforms(5 * (k_end - k0) + 16)
+        rec.reserve((k_end - k0) // self._k_log + 1)
+        L.si[TK.SI_LOG_ROW] = rec.n
+        args = (k0, k_end, pen, self.master.state, self.slave.state, self.watchdog.state, self._pose,
+                self._plant_arrays or self.plant.arrays, self.forward.state, self.backward.state,  # type: ignore[attr-defined]
+                (rec.buffer, LOG_OFFSETS), L)  # fmt: skip
+        if self._kernel is None:
+            self._kernel = TK.compiled_entry(TK.run_ticks, *args)
+        code = self._kernel(*args)
+        self.tick, rec.n = int(L.si[TK.SI_TICK]), int(L.si[TK.SI_LOG_ROW])
+        if code == TK.DIVERGED:
+            raise PlantDivergedError(self.plant.time, "MuJoCo reported a bad acceleration (BADQACC)")
+        if code == TK.SLAVE_INPUT:  # the slave's own checks name the bad entry
+            self.slave.step(L.q, np.zeros(6), self.config.rates.slave_period)
+        if code != TK.DONE:
+            raise RuntimeError(f"loop stopped at tick {int(L.si[TK.SI_FAIL_TICK])} (code {code})")
+
+    def _force(self) -> np.ndarray:
+        res = self.master.state.res
+        return res[MK.O_FORCE : MK.O_FORCE + 3].copy()
 
 
-def _is_f64(x: object, shape: tuple[int, ...]) -> bool:
-    """Tell whether ``x`` is a float64 ndarray of ``shape`` (what the log kernel reads)."""
-    return type(x) is np.ndarray and x.dtype == np.float64 and x.shape == shape
+def _pen_into(pen: DeviceState, arrays: tuple[np.ndarray, np.ndarray, np.ndarray]) -> None:
+    """A device sample into the loop's one-row pen arrays (a wrong shape as the master's flag)."""
+    p = np.asarray(pen.position, dtype=float)
+    R = np.asarray(pen.rotation, dtype=float)
+    flags = MK.F_CLUTCH if pen.clutch else 0
+    if p.shape == (3,):
+        arrays[0][0] = p
+    else:
+        flags |= MK.F_POSITION_SHAPE
+    if R.shape == (3, 3):
+        arrays[1][0] = R
+    else:
+        flags |= MK.F_ROTATION_SHAPE
+    arrays[2][0] = flags
 
 
-_NDARRAY, _F64 = np.ndarray, np.dtype(np.float64)
-_Z3 = np.zeros(3)
-_EYE3 = np.eye(3)
-_feedback = maker(SlaveFeedback)
+# the PlantArrays of a plant that Python steps
+_EXTERNAL = _kernels.kinematic_arrays(
+    np.zeros(9),
+    np.zeros((9, 9)),
+    np.zeros(6),
+    np.zeros(10),
+    np.zeros(10),
+    np.zeros(9),
+    np.zeros(1, dtype=np.int64),
+)._replace(kind=_kernels.PLANT_EXTERNAL)
 
 
 def run_session(config: RunConfig, **kwargs) -> tuple[Session, dict[str, np.ndarray]]:  # type: ignore[no-untyped-def]

@@ -15,12 +15,87 @@ gravity compensation (0/1), lag factor of the kinematic plant, unused.
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit
 
+from mmteleop.sim._mj_native import mj_step1, mj_step2
+
 ROW_ULIM, ROW_ALIM, ROW_LO, ROW_HI, ROW_KP, ROW_KI, ROW_EFFORT = range(7)
 S_DT, S_LIMIT_GAIN, S_ARM_ACC, S_GRAVCOMP, S_LAG_ALPHA = range(5)
+
+#: PlantArrays.kind: MuJoCo, the kinematic integrator, or a plant compiled code cannot
+#: step (Python measures it into the loop's arrays and steps it).
+PLANT_MUJOCO, PLANT_KINEMATIC, PLANT_EXTERNAL = 0, 1, 2
+#: Results of plant_step.
+STEPPED, DIVERGED = 0, 1
+
+
+class PlantArrays(NamedTuple):
+    """A stock plant's state for compiled code (unused entries are small dummies)."""
+
+    kind: int
+    m_addr: int  # MuJoCo: MjModel and MjData addresses
+    d_addr: int
+    qpos: np.ndarray  # MuJoCo: views of MjData's buffers
+    qvel: np.ndarray
+    bias: np.ndarray
+    ctrl: np.ndarray
+    warn: np.ndarray  # MuJoCo's warning counters (a view)
+    i_bad: int  # index of BADQACC in them
+    bad0: int  # its count at reset
+    ref: np.ndarray  # limited reference u* (9,)
+    integ: np.ndarray  # PI integrals (7,)
+    tau: np.ndarray  # arm torques of the last step (7,)
+    P: np.ndarray
+    S: np.ndarray
+    q: np.ndarray  # kinematic: q (10,), q_dot (10,), realised u (9,)
+    q_dot: np.ndarray
+    um: np.ndarray
+    steps: np.ndarray  # [physics steps since reset]
+
+
+def kinematic_arrays(ref, P, S, q, q_dot, um, steps) -> PlantArrays:  # type: ignore[no-untyped-def]
+    """The :class:`PlantArrays` of a kinematic plant."""
+    z = np.zeros(10)
+    return PlantArrays(PLANT_KINEMATIC, 0, 0, z, z, z, z, np.zeros(14, dtype=np.int32)[::2], 0, 0,
+                       ref, np.zeros(7), np.zeros(7), P, S, q, q_dot, um, steps)  # fmt: skip
+
+
+@njit(cache=True)
+def plant_measure(PL, q, u):  # type: ignore[no-untyped-def]
+    """The plant's ``q`` (10,) and measured ``u`` (9,) into the given arrays."""
+    if PL.kind == PLANT_MUJOCO:
+        for i in range(10):
+            q[i] = PL.qpos[i]
+        measured_u(q, PL.qvel, u)
+    else:
+        for i in range(10):
+            q[i] = PL.q[i]
+        for i in range(9):
+            u[i] = PL.um[i]
+
+
+@njit(cache=True)
+def plant_step(PL, u_cmd, n):  # type: ignore[no-untyped-def]
+    """Hold ``u_cmd`` (9,) for ``n`` physics steps; :data:`DIVERGED` if MuJoCo reported BADQACC.
+
+    MuJoCo: ``mj_step1``, the drives of :func:`mujoco_control`, ``mj_step2`` (through
+    :mod:`mmteleop.sim._mj_native`). The step count includes a diverging step.
+    """
+    if PL.kind == PLANT_KINEMATIC:
+        kinematic_steps(u_cmd, PL.ref, PL.um, PL.q, PL.q_dot, PL.P, PL.S, n)
+        PL.steps[0] += n
+        return STEPPED
+    for _ in range(n):
+        mj_step1(PL.m_addr, PL.d_addr)
+        mujoco_control(u_cmd, PL.ref, PL.integ, PL.tau, PL.P, PL.S, PL.qpos, PL.qvel, PL.bias, PL.ctrl)
+        mj_step2(PL.m_addr, PL.d_addr)
+        PL.steps[0] += 1
+        if PL.warn[PL.i_bad] != PL.bad0:
+            return DIVERGED
+    return STEPPED
 
 
 @njit(cache=True)

@@ -38,11 +38,16 @@ class KinematicPlant:
         self._S = _kernels.pack_scalars(
             c.dt, c.joint_limit_gain, c.arm_acceleration_limited, False, c.kinematic_lag
         )
-        self._q = np.zeros(10)
-        self._q_dot = np.zeros(10)
-        self._ref = np.zeros(9)
-        self._um = np.zeros(9)
-        self._steps = 0
+        #: The plant's state for compiled code (``sim._kernels.plant_step``).
+        self.arrays = _kernels.kinematic_arrays(
+            np.zeros(9),
+            self._P,
+            self._S,
+            np.zeros(10),
+            np.zeros(10),
+            np.zeros(9),
+            np.zeros(1, dtype=np.int64),
+        )
         self.reset(r.q_home)
 
     def reset(self, q0: np.ndarray) -> None:
@@ -52,11 +57,9 @@ class KinematicPlant:
             InvalidInputError: ``q0`` has the wrong shape, a non-finite entry, or an arm
                 joint outside its position limits.
         """
-        self._q[:] = check_q0(q0, self.robot)
-        self._q_dot[:] = 0.0
-        self._ref[:] = 0.0
-        self._um[:] = 0.0
-        self._steps = 0
+        a = self.arrays
+        a.q[:] = check_q0(q0, self.robot)
+        a.q_dot[:] = a.ref[:] = a.um[:] = a.steps[:] = 0
 
     def step(self, u_cmd: np.ndarray, n: int = 1) -> None:
         """Hold ``u_cmd = [v, omega, qa_dot]`` (9,) for ``n`` steps (saturated at the limits).
@@ -67,16 +70,14 @@ class KinematicPlant:
         """
         u = check_u_cmd(u_cmd)
         n = check_n(n)
-        _kernels.kinematic_steps(u, self._ref, self._um, self._q, self._q_dot, self._P, self._S, n)
-        self._steps += n
+        _kernels.plant_step(self.arrays, u, n)
 
     @property
     def time(self) -> float:
         """Simulated time [s] since the last reset."""
-        return self._steps * self.dt
+        return int(self.arrays.steps[0]) * self.dt
 
     def state(self) -> PlantState:
         """Return the current state (copies); ``tau`` is zero (no dynamics)."""
-        return new_state(
-            self._steps * self.dt, self._q.copy(), self._um.copy(), self._q_dot.copy(), np.zeros(7)
-        )
+        a = self.arrays
+        return new_state(self.time, a.q.copy(), a.um.copy(), a.q_dot.copy(), np.zeros(7))

@@ -27,7 +27,7 @@ import numpy as np
 
 from mmteleop.model import RobotModel, load_robot
 from mmteleop.model.mjcf import mjcf_string
-from mmteleop.sim import _kernels
+from mmteleop.sim import _kernels, _mj_native
 from mmteleop.sim.base import (
     PlantDivergedError,
     PlantState,
@@ -37,6 +37,8 @@ from mmteleop.sim.base import (
     new_state,
 )
 from mmteleop.sim.config import PlantConfig
+
+_Z10, _Z9 = np.zeros(10), np.zeros(9)
 
 #: Joint (and actuator) names of the base in the generated MJCF.
 BASE_JOINTS = ("base_x", "base_y", "base_yaw")
@@ -97,7 +99,7 @@ class MujocoPlant:
         self._ref = np.zeros(9)  # limited reference u* [m/s, rad/s, rad/s...]
         self._integ = np.zeros(7)  # integral of (qa_dot - u*) [rad]
         self._tau = np.zeros(7)  # arm torques of the last step [N m]
-        self._steps = 0
+        self._steps = np.zeros(1, dtype=np.int64)
         self.reset(r.q_home)
 
     # ------------------------------------------------------------------ interface
@@ -117,14 +119,17 @@ class MujocoPlant:
         self._ref[:] = 0.0
         self._integ[:] = 0.0
         self._tau[:] = 0.0
-        self._steps = 0
-        # A live view of MuJoCo's counter of unstable accelerations (it resets the data
-        # itself when that happens; we turn it into an error).
-        self._badqacc = d.warning[mujoco.mjtWarning.mjWARN_BADQACC]
-        self._bad0 = self._badqacc.number
-        # Views of MjData's own buffers (they stay put; each attribute access would build
-        # a new numpy view, ~0.1 us apiece, four times a step).
-        self._views = (d.qpos, d.qvel, d.qfrc_bias, d.ctrl)
+        self._steps[0] = 0
+        # MuJoCo's counter of unstable accelerations (it resets the data itself when that
+        # happens; we turn it into an error), and views of MjData's own buffers (they stay
+        # put; each attribute access would build a new numpy view).
+        i_bad = int(mujoco.mjtWarning.mjWARN_BADQACC)
+        #: The plant's state for compiled code (``sim._kernels.plant_step``).
+        self.arrays = _kernels.PlantArrays(
+            _kernels.PLANT_MUJOCO, self.mj_model._address, d._address, d.qpos, d.qvel, d.qfrc_bias, d.ctrl,
+            d.warning.number, i_bad, int(d.warning.number[i_bad]), self._ref, self._integ, self._tau,
+            self._P, self._S, _Z10, _Z10, _Z9, self._steps,
+        )  # fmt: skip
 
     def step(self, u_cmd: np.ndarray, n: int = 1) -> None:
         """Hold ``u_cmd = [v, omega, qa_dot]`` (9,) for ``n`` physics steps.
@@ -139,33 +144,32 @@ class MujocoPlant:
         """
         u = check_u_cmd(u_cmd)
         n = check_n(n)
-        m, d = self.mj_model, self.mj_data
-        ref, integ, tau, P, S = self._ref, self._integ, self._tau, self._P, self._S
-        qpos, qvel, bias, ctrl = self._views
-        control, step1, step2 = _kernels.mujoco_control, mujoco.mj_step1, mujoco.mj_step2
-        bad, bad0 = self._badqacc, self._bad0
-        for k in range(n):
-            step1(m, d)
-            control(u, ref, integ, tau, P, S, qpos, qvel, bias, ctrl)
-            step2(m, d)
-            if bad.number != bad0:
-                self._steps += k + 1
-                raise PlantDivergedError(self.time, "MuJoCo reported a bad acceleration (BADQACC)")
-        self._steps += n
+        if _mj_native.AVAILABLE:
+            diverged = _kernels.plant_step(self.arrays, u, n) == _kernels.DIVERGED
+        else:  # the same steps through the Python bindings
+            diverged = False
+            a = self.arrays
+            for _ in range(n):
+                mujoco.mj_step1(self.mj_model, self.mj_data)
+                _kernels.mujoco_control(u, a.ref, a.integ, a.tau, a.P, a.S, a.qpos, a.qvel, a.bias, a.ctrl)
+                mujoco.mj_step2(self.mj_model, self.mj_data)
+                self._steps[0] += 1
+                if a.warn[a.i_bad] != a.bad0:
+                    diverged = True
+                    break
+        if diverged:
+            raise PlantDivergedError(self.time, "MuJoCo reported a bad acceleration (BADQACC)")
 
     @property
     def time(self) -> float:
         """Simulated time [s] since the last reset (counted in steps, no drift)."""
-        return self._steps * self.dt
+        return int(self._steps[0]) * self.dt
 
     def state(self) -> PlantState:
         """Return the current state (copies); ``u[0]`` is the base velocity on the heading."""
-        qpos, qvel = self._views[0], self._views[1]
-        q = qpos.copy()
-        q_dot = qvel.copy()
-        u = np.empty(9)
-        _kernels.measured_u(q, q_dot, u)
-        return new_state(self._steps * self.dt, q, u, q_dot, self._tau.copy())
+        q, u = np.empty(10), np.empty(9)
+        _kernels.plant_measure(self.arrays, q, u)
+        return new_state(self.time, q, u, self.arrays.qvel.copy(), self._tau.copy())
 
     # ------------------------------------------------------------------ extras
 

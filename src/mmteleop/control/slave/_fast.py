@@ -1,10 +1,9 @@
-"""The slave's per-period wrapper work in the same compiled call as its control step.
+"""The slave's step on its state, in one compiled call: checks, rotation, control, limits.
 
-:meth:`SlaveController.step` used to check ``q`` and ``twist_ee`` with numpy, rotate the
-twist with numpy and copy the result in Python around :func:`control_step`; that cost
-about as much as the step itself. :func:`checked_step` does those parts around it in one
-call and returns a code instead of raising, so the controller can raise its usual
-messages (through its Python checks) when an input is not finite.
+:func:`slave_step` is what :meth:`SlaveController.step` and the slave tick of
+:mod:`mmteleop.runtime.tick` call on the controller's :class:`SlaveState`. It returns a
+code instead of raising, so the controller can raise its usual messages (through its
+Python checks) when an input is not finite.
 """
 
 from __future__ import annotations
@@ -15,6 +14,7 @@ import numpy as np
 from numba import njit
 
 from mmteleop.control.slave._step import control_step
+from mmteleop.control.slave.limits import hold_brake
 
 OK, BAD_Q, BAD_TWIST = 0, 1, 2
 
@@ -58,3 +58,26 @@ def checked_step(  # type: ignore[no-untyped-def]
         if active[i]:
             mask |= 1 << i
     return OK, new_moving, pa, mask
+
+
+@njit(cache=True)
+def slave_step(q, tw, dt, hold, SL, out):  # type: ignore[no-untyped-def]
+    """One period on the state ``SL`` (a :class:`SlaveState`); returns ``(code, P_a, mask)``.
+
+    ``hold`` (the watchdog holds): the hold rule, :func:`~.limits.hold_brake` from the
+    previous command, instead of the control law's u; the step still runs (zero twist)
+    for P_a and the base mode. ``out`` (9,) is the command; it becomes the previous one.
+    """
+    u_prev = SL.u_prev
+    code, moving, pa, mask = checked_step(
+        q, tw, dt, SL.R_pe, SL.rotate, SL.allow_base, u_prev, SL.flags[0] != 0, SL.method, SL.p, SL.dh,
+        SL.jtype, SL.qidx, SL.target, SL.q_lo, SL.q_hi, SL.vmax, SL.amax, SL.u, SL.active, SL.diag, out,
+    )  # fmt: skip
+    if code != OK:
+        return code, pa, mask
+    if hold:
+        hold_brake(u_prev, SL.amax, dt, q, SL.q_lo, SL.q_hi, SL.vmax, out)
+    SL.flags[0] = 1 if moving else 0
+    for i in range(9):
+        u_prev[i] = out[i]
+    return code, pa, mask

@@ -14,12 +14,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 
 from mmteleop._frozen import maker
 from mmteleop.control.slave import _diag
-from mmteleop.control.slave._fast import OK, checked_step
+from mmteleop.control.slave._fast import OK, slave_step
 from mmteleop.control.slave._step import METHOD_SMOOTH, METHOD_THESIS
 from mmteleop.control.slave.config import SlaveConfig
 from mmteleop.errors import InvalidInputError
@@ -59,11 +60,35 @@ def _vector(x: object, n: int, name: str, meaning: str) -> np.ndarray:
     return check_vector(x, n, name, meaning)
 
 
+class SlaveState(NamedTuple):
+    """The slave's parameters and state, the argument of :func:`~._fast.slave_step`."""
+
+    R_pe: np.ndarray  # the ee frame in its parent DH frame (3, 3)
+    rotate: bool  # whether the ee frame is turned from its parent
+    allow_base: bool
+    method: int  # METHOD_SMOOTH or METHOD_THESIS
+    p: np.ndarray  # SlaveConfig.packed()
+    dh: np.ndarray  # DH rows [a, alpha, d, theta]
+    jtype: np.ndarray
+    qidx: np.ndarray
+    target: int  # DH row of the ee frame
+    q_lo: np.ndarray  # arm position limits (7,)
+    q_hi: np.ndarray
+    vmax: np.ndarray  # |u| limits (9,)
+    amax: np.ndarray  # |du/dt| limits (9,)
+    u: np.ndarray  # work array (9,)
+    active: np.ndarray  # active limit tasks (7,)
+    diag: np.ndarray  # diagnostics (_diag.DIAG_NAMES)
+    u_prev: np.ndarray  # the previous command (9,): the acceleration limits' start
+    flags: np.ndarray  # [base moving]
+
+
 class SlaveController:
     """Hierarchical inverse differential kinematics of the mobile manipulator.
 
     Holds only the base state of the hysteresis rule and the previous command (for the
-    acceleration limits); :meth:`step` is otherwise a pure function of its arguments.
+    acceleration limits), in :attr:`state`; :meth:`step` is otherwise a pure function
+    of its arguments.
 
     Args:
         config: Options; :class:`SlaveConfig` defaults if omitted.
@@ -74,55 +99,55 @@ class SlaveController:
         self.config = config if config is not None else SlaveConfig()
         self.config.validate()
         self.robot = robot if robot is not None else MobileManipulator.default()
-        m = self.robot.model
-        self._p = self.config.packed()
-        self._method = METHOD_THESIS if self.config.method == "thesis" else METHOD_SMOOTH
-        self._dh = np.array([[r.a, r.alpha, r.d, r.theta] for r in m.dh])
-        self._jtype = self.robot._jtype
-        self._qidx = self.robot._qidx
-        self._target = self.robot.frame_row(self.config.ee_frame)
+        m, c = self.robot.model, self.config
         # "ee" is a fixed rotation of its parent DH frame: the twist is re-expressed in
         # the parent before (4.5); same origin, so nothing else changes.
-        self._R_parent_ee = (
-            np.ascontiguousarray(self.robot.R_parent_ee) if self.config.ee_frame == "ee" else None
+        pose = self.robot.pose_args(c.ee_frame)
+        self.state = SlaveState(
+            R_pe=pose[7],
+            rotate=pose[8],
+            allow_base=c.allow_base_motion,
+            method=METHOD_THESIS if c.method == "thesis" else METHOD_SMOOTH,
+            p=c.packed(),
+            dh=np.array([[r.a, r.alpha, r.d, r.theta] for r in m.dh]),
+            jtype=pose[4],
+            qidx=pose[5],
+            target=pose[6],
+            q_lo=np.ascontiguousarray(m.arm.position_lower, dtype=float),
+            q_hi=np.ascontiguousarray(m.arm.position_upper, dtype=float),
+            vmax=np.concatenate(
+                [[m.base.velocity_limit, m.base.angular_velocity_limit], m.arm.velocity_limit]
+            ).astype(float),  # fmt: skip
+            amax=np.concatenate(
+                [[m.base.acceleration_limit, m.base.angular_acceleration_limit], m.arm.acceleration_limit]
+            ).astype(float),  # fmt: skip
+            u=np.zeros(9),
+            active=np.zeros(7, dtype=np.int64),
+            diag=np.zeros(_diag.N_DIAG),
+            u_prev=np.zeros(9),
+            flags=np.zeros(1, dtype=np.int64),
         )
-        self._rotate = self._R_parent_ee is not None
-        self._R_pe = self._R_parent_ee if self._rotate else np.eye(3)
-        self._q_lo = np.ascontiguousarray(m.arm.position_lower, dtype=float)
-        self._q_hi = np.ascontiguousarray(m.arm.position_upper, dtype=float)
-        self._vmax = np.concatenate(
-            [[m.base.velocity_limit, m.base.angular_velocity_limit], m.arm.velocity_limit]
-        ).astype(float)
-        self._amax = np.concatenate(
-            [
-                [m.base.acceleration_limit, m.base.angular_acceleration_limit],
-                m.arm.acceleration_limit,
-            ]
-        ).astype(float)
-        self._u = np.zeros(9)
-        self._active = np.zeros(7, dtype=np.int64)
-        self._diag = np.zeros(_diag.N_DIAG)
         self.reset()
 
     @property
     def velocity_limits(self) -> np.ndarray:
         """Limits of |u| (9,) [m/s, rad/s, rad/s...]."""
-        return self._vmax.copy()
+        return self.state.vmax.copy()
 
     @property
     def acceleration_limits(self) -> np.ndarray:
         """Limits of |du/dt| (9,) [m/s^2, rad/s^2...]."""
-        return self._amax.copy()
+        return self.state.amax.copy()
 
     @property
     def base_moving(self) -> bool:
         """Base state after the last step."""
-        return self._moving
+        return bool(self.state.flags[0])
 
     def reset(self, base_moving: bool = False) -> None:
         """Forget the previous command (the robot is at rest) and set the base state."""
-        self._moving = bool(base_moving) and self.config.allow_base_motion
-        self._u_prev = np.zeros(9)
+        self.state.flags[0] = bool(base_moving) and self.config.allow_base_motion
+        self.state.u_prev[:] = 0.0
 
     def step(self, q: np.ndarray, twist_ee: np.ndarray, dt: float) -> SlaveCommand:
         """One control period.
@@ -140,24 +165,6 @@ class SlaveController:
             InvalidInputError: q or twist_ee not finite of the right shape, or a bad dt;
                 raised before anything is computed or any state changes.
         """
-        out, moving, pa, mask = self._step_raw(q, twist_ee, dt)
-        return _command(
-            out,
-            moving,
-            pa,
-            _ACTIVE[mask],
-            dict(zip(_diag.DIAG_NAMES, self._diag.tolist(), strict=True)),
-        )
-
-    def _step_raw(
-        self, q: np.ndarray, twist_ee: np.ndarray, dt: float
-    ) -> tuple[np.ndarray, bool, float, int]:
-        """:meth:`step` without building its :class:`SlaveCommand` (the loop's fast path).
-
-        Returns ``(u, base_moving, manipulability, active-limit bit mask)``; ``u`` is a new
-        array (it becomes the previous command, so the caller must not write into it).
-        Same checks, state changes and errors as :meth:`step`.
-        """
         if (
             type(dt) is float
             and dt > 0.0
@@ -173,18 +180,17 @@ class SlaveController:
         else:
             qv, tw, dt = self._checked_slow(q, twist_ee, dt)
         out = np.empty(9)
-        code, moving, pa, mask = checked_step(
-            qv, tw, dt, self._R_pe, self._rotate, self.config.allow_base_motion, self._u_prev,
-            self._moving, self._method, self._p, self._dh, self._jtype, self._qidx,
-            self._target, self._q_lo, self._q_hi, self._vmax, self._amax, self._u,
-            self._active, self._diag, out,
-        )  # fmt: skip
+        code, pa, mask = slave_step(qv, tw, dt, False, self.state, out)
         if code != OK:
             self._checked_slow(q, twist_ee, dt)  # raises the message of the bad entry
             raise RuntimeError("unreachable: a non-finite input passed the checks")
-        self._moving = moving
-        self._u_prev = out
-        return out, moving, pa, mask
+        return _command(
+            out,
+            self.base_moving,
+            pa,
+            ACTIVE[mask],
+            dict(zip(_diag.DIAG_NAMES, self.state.diag.tolist(), strict=True)),
+        )
 
     @staticmethod
     def _checked_slow(q: object, twist_ee: object, dt: object) -> tuple[np.ndarray, np.ndarray, float]:
@@ -202,8 +208,5 @@ class SlaveController:
 
 
 #: Active-limit bit mask (bit i: arm joint i) -> SlaveCommand.active_limits.
-_ACTIVE = tuple(tuple(i for i in range(7) if m >> i & 1) for m in range(128))
+ACTIVE = tuple(tuple(i for i in range(7) if m >> i & 1) for m in range(128))
 _command = maker(SlaveCommand)
-
-#: Active-limit bit mask -> how many arm joints it names (len of SlaveCommand.active_limits).
-_N_ACTIVE = tuple(len(a) for a in _ACTIVE)

@@ -13,6 +13,8 @@ Applied in this order to the command of either method:
    disturbance) must move back in. This is the only per-entry operation; it acts when
    an acceleration limit and a joint limit conflict, and then the joint limit wins.
 
+While the watchdog holds, :func:`hold_brake` replaces all three: the one hold rule.
+
 Vectors are in u order ``[v, omega, qa1_dot..qa7_dot]``; ``q`` in q order.
 """
 
@@ -77,6 +79,27 @@ def position_clamp(u, q, q_lo, q_hi, vmax, dt):  # type: ignore[no-untyped-def]
             u[i] = lo
             n += 1
     return n
+
+
+@njit(cache=True)
+def hold_brake(u_prev, amax, dt, q, q_lo, q_hi, vmax, out):  # type: ignore[no-untyped-def]
+    """The hold rule: a controlled stop from ``u_prev``, then zero, into ``out`` (9,).
+
+    Each entry moves towards zero by at most its acceleration limit times ``dt`` (the
+    fastest stop the drives allow) and never past it, so a held robot does not coast
+    and does not move back out of a joint limit. Braking towards a limit is capped like
+    :func:`position_clamp` (at most half the remaining distance per period, the joint
+    limit wins), but never reversed.
+    """
+    for i in range(u_prev.shape[0]):
+        v, dv = u_prev[i], amax[i] * dt
+        out[i] = v - dv if v > dv else (v + dv if v < -dv else 0.0)
+    for k in range(N_ARM):
+        i = ARM0_U + k
+        qk = q[ARM0_Q + k]
+        hi = max(0.5 * (q_hi[k] - qk) / dt, 0.0)
+        lo = min(0.5 * (q_lo[k] - qk) / dt, 0.0)
+        out[i] = min(max(out[i], lo), hi)
 
 
 @njit(cache=True)
