@@ -29,6 +29,7 @@ pytest.importorskip("zenoh")
 
 from mmteleop.channel.config import ChannelConfig, LinkConfig  # noqa: E402
 from mmteleop.cli import main  # noqa: E402
+from mmteleop.control.slave import SlaveController  # noqa: E402
 from mmteleop.devices import DeviceUnavailableError  # noqa: E402
 from mmteleop.errors import ConfigError  # noqa: E402
 from mmteleop.runtime.clock import WallClock  # noqa: E402
@@ -333,10 +334,18 @@ def test_killed_master_stops_the_robot_refuses_a_second_and_a_new_one_does_not_j
     # The slave applied it for at most one watchdog timeout after its arrival (the
     # watchdog's own clock: the tick that first saw it) ...
     assert t[last_ok] - t[first_new] <= WATCHDOG_TIMEOUT
-    # ... and from the next tick it commands exactly zero, holding, until carol's first
-    # command.
+    # ... and from the next tick it holds until carol's first command, under the one
+    # hold rule (tests/test_hold_rule.py is the headless twin): each component of u moves
+    # towards zero by at most its acceleration limit per slave period, reaches zero and
+    # stays there (the robot does not coast and does not stop dead).
     held = slice(last_ok + 1, carol_start)
-    assert carol_start > last_ok + 1 and np.all(wd[held] == 1) and np.all(speed[held] == 0.0)
+    assert carol_start > last_ok + 1 and np.all(wd[held] == 1)
+    step = SlaveController().acceleration_limits * 0.001  # default slave period [s]
+    braking = u[last_ok:carol_start]
+    assert np.all(np.abs(np.diff(braking, axis=0)) <= step + 1e-12)
+    assert np.all(np.abs(braking[1:]) <= np.abs(braking[:-1]) + 1e-15)
+    n_stop = int(np.ceil(np.max(np.abs(u[last_ok]) / step)))
+    assert np.all(speed[last_ok + n_stop : carol_start] == 0.0)
 
     # Carol: nothing moves while her clutch is released ...
     pressed = np.nonzero((rows >= carol_start) & (clutch > 0))[0][0]

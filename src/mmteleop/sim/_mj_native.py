@@ -1,6 +1,6 @@
 """MuJoCo's ``mj_step1`` / ``mj_step2`` callable from numba-compiled code.
 
-The fused loop (:mod:`mmteleop.runtime._fused`) runs whole stretches of a session in one
+The loop's tick (:mod:`mmteleop.runtime.tick`) runs whole stretches of a session in one
 compiled call, physics included. The MuJoCo Python bindings cost about a microsecond a
 call and cannot be called from numba; the C functions can. We register the addresses of
 the two functions of the shared library the bindings themselves loaded (the same path,
