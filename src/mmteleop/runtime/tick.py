@@ -157,15 +157,13 @@ def compiled_entry(kernel: Any, *args: object) -> Callable[..., Any]:
 
 
 @njit(cache=True)
-def master_tick(t, p, R, flags, fb_row, M, cmd_row):  # type: ignore[no-untyped-def]
+def master_tick(t, p, R, flags, fb_row, M, cmd_row, T, q):  # type: ignore[no-untyped-def]
     """The master step on the pen ``p``, ``R`` and the feedback row; returns its code.
 
     ``flags`` are the master kernel's ``F_*`` (the feedback is read only with
-    ``F_HAS_FEEDBACK``). The command goes into ``cmd_row``; the force and the other
-    outputs stay in ``M.res``.
+    ``F_HAS_FEEDBACK``, into the work arrays ``T`` (4, 4) and ``q`` (10,)). The command
+    goes into ``cmd_row``; the force and the other outputs stay in ``M.res``.
     """
-    T = np.eye(4)
-    q = np.zeros(10)
     if flags & MK.F_HAS_FEEDBACK:
         for r in range(4):
             for c in range(4):
@@ -269,12 +267,12 @@ def run_ticks(k0, k1, PEN, M, SL, WD, FK, PL, FW, BW, LOG, L):  # type: ignore[n
     dt = sf[SF_DT]
     km, ks, kl = si[SI_K_MASTER], si[SI_K_SLAVE], si[SI_K_LOG]
     stock_plant = PL.kind != PLANT_EXTERNAL
+    T_fb, q_fb, T_ee = np.eye(4), np.zeros(10), np.eye(4)
     j = 0  # master tick of the stretch
     for k in range(k0, k1):
         t = k * dt
         if stock_plant:
             plant_measure(PL, q, u)
-        T_ee = np.eye(4)
         have_T = False
 
         if k % km == 0:
@@ -292,7 +290,7 @@ def run_ticks(k0, k1, PEN, M, SL, WD, FK, PL, FW, BW, LOG, L):  # type: ignore[n
             if flags & MK.F_CLUTCH and seq >= 0:
                 flags |= MK.F_HAS_FEEDBACK
                 age = t - b_lf[F_CUR_TSEND]
-            si[SI_MASTER_CODE] = master_tick(t, pen_p, pen_R, flags, b_cur, M, fw_row)
+            si[SI_MASTER_CODE] = master_tick(t, pen_p, pen_R, flags, b_cur, M, fw_row, T_fb, q_fb)
             sf[SF_MASTER_AGE] = age
             if line_send(t, fw_row, f_lf, f_li, f_times, f_seqs, f_rows, f_used, f_ha, f_hs, f_hc, f_uni) < 0:
                 si[SI_FAIL_TICK] = k
