@@ -101,8 +101,8 @@ def test_a_run_name_must_be_one_safe_folder_name(name, tmp_path, monkeypatch, ca
 def test_the_memory_estimate_is_what_a_session_allocates():
     """The estimate against the arrays a real session and its delay lines allocate."""
     from mmteleop.channel._line_kernel import capacity
-    from mmteleop.runtime._fused_kernel import BW_WIDTH, FW_WIDTH
     from mmteleop.runtime.session import Session
+    from mmteleop.runtime.tick import BW_WIDTH, FW_WIDTH
 
     config = run_config_from_dict(
         case_tables("case3"), ["duration=2", "link.channel.delay=3", "link.mode=both", "plant.kind=kinematic"]

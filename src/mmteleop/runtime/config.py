@@ -239,8 +239,8 @@ def memory_needs(config: RunConfig) -> dict[str, int]:
     sizes them (:func:`mmteleop.channel._line_kernel.capacity`).
     """
     from mmteleop.channel._line_kernel import capacity
-    from mmteleop.runtime._fused_kernel import BW_WIDTH, FW_WIDTH
     from mmteleop.runtime.recorder import ROW_WIDTH
+    from mmteleop.runtime.tick import BW_WIDTH, FW_WIDTH
 
     r = config.rates
     rows = int(round(config.duration / r.physics_dt)) // r.ticks(r.log_period) + 1

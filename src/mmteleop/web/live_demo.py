@@ -116,7 +116,7 @@ class LiveDemo:
                 n += 1
             if n:
                 # the newest master output is the session's (no public accessor yet)
-                self._snapshot = (s.tick * dt, self.device.last_feedback, s._master_out)
+                self._snapshot = (s.tick * dt, self.device.last_feedback, s.master_output)
             else:
                 time.sleep(0.0005)
 
