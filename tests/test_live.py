@@ -29,6 +29,7 @@ pytest.importorskip("zenoh")
 
 from mmteleop.channel.config import ChannelConfig, LinkConfig  # noqa: E402
 from mmteleop.cli import main  # noqa: E402
+from mmteleop.control.slave import SlaveController  # noqa: E402
 from mmteleop.devices import DeviceUnavailableError  # noqa: E402
 from mmteleop.errors import ConfigError  # noqa: E402
 from mmteleop.runtime.clock import WallClock  # noqa: E402
@@ -146,6 +147,38 @@ def test_omni_needs_the_servo_period_and_without_libhd_suggests_web(capsys) -> N
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and err[0].startswith("mmteleop: error: device 'phantom_omni'")
         assert "--device web" in err[0]
+
+
+def test_a_simulated_operator_master_watches_the_feedback_at_device_time() -> None:
+    # The command line composes the observer in; the operator then acts like a twin that
+    # saw the same feedback at the same device time (clock time minus the run's start),
+    # and unlike one that saw nothing.
+    from mmteleop.channel import Delivery, Message
+    from mmteleop.cli.live_cmd import open_master_device
+    from mmteleop.cli.run_cmd import resolve_config
+    from mmteleop.control.messages import SlaveFeedback
+    from mmteleop.kinematics import MobileManipulator
+    from mmteleop.model import load_robot
+    from mmteleop.runtime.live_master import MasterProcess
+    from mmteleop.runtime.session import make_device
+
+    config = resolve_config("case7_op1", [])
+    device, hooks = open_master_device("scripted", config, 0)
+    twin, blind = make_device(config), make_device(config)
+    proc = MasterProcess(config, live_link_config(config, "master"), device, hooks=hooks)
+    proc._t_dev0 = 10.0
+    mm = MobileManipulator(load_robot())
+    fb = Delivery(Message(0, 0.0, SlaveFeedback(mm.q_home, mm.fk(mm.q_home, "ee"), False, 0.02)), 0.0)
+    for k in range(0, 3000, 10):
+        t = k * 0.001
+        for d in (device, twin, blind):
+            d.read(t)
+        for hook in hooks:
+            hook(k, 10.0 + t, fb, None, proc)  # type: ignore[arg-type]
+        twin.observe(t, fb)
+    seen, same, unseen = device.read(3.0), twin.read(3.0), blind.read(3.0)
+    np.testing.assert_array_equal(seen.position, same.position)
+    assert seen.clutch and not unseen.clutch
 
 
 def test_web_device_missing_is_one_line() -> None:
@@ -333,10 +366,18 @@ def test_killed_master_stops_the_robot_refuses_a_second_and_a_new_one_does_not_j
     # The slave applied it for at most one watchdog timeout after its arrival (the
     # watchdog's own clock: the tick that first saw it) ...
     assert t[last_ok] - t[first_new] <= WATCHDOG_TIMEOUT
-    # ... and from the next tick it commands exactly zero, holding, until carol's first
-    # command.
+    # ... and from the next tick it holds until carol's first command, under the one
+    # hold rule (tests/test_hold_rule.py is the headless twin): each component of u moves
+    # towards zero by at most its acceleration limit per slave period, reaches zero and
+    # stays there (the robot does not coast and does not stop dead).
     held = slice(last_ok + 1, carol_start)
-    assert carol_start > last_ok + 1 and np.all(wd[held] == 1) and np.all(speed[held] == 0.0)
+    assert carol_start > last_ok + 1 and np.all(wd[held] == 1)
+    step = SlaveController().acceleration_limits * 0.001  # default slave period [s]
+    braking = u[last_ok:carol_start]
+    assert np.all(np.abs(np.diff(braking, axis=0)) <= step + 1e-12)
+    assert np.all(np.abs(braking[1:]) <= np.abs(braking[:-1]) + 1e-15)
+    n_stop = int(np.ceil(np.max(np.abs(u[last_ok]) / step)))
+    assert np.all(speed[last_ok + n_stop : carol_start] == 0.0)
 
     # Carol: nothing moves while her clutch is released ...
     pressed = np.nonzero((rows >= carol_start) & (clutch > 0))[0][0]
