@@ -42,8 +42,8 @@ feedbacks = st.builds(
 others = st.one_of(
     st.builds(Ping, origin=u64),
     st.builds(Pong, ping_seq=u64, t0=floats, t1=floats, answerer=u64),
-    st.builds(Hello, session=u64, name=st.text(max_size=30)),
-    st.builds(HelloReply, session=u64, accepted=st.booleans(), holder=u64, reason=st.text(max_size=80)),
+    st.builds(Hello, session=u64, name=st.text(max_size=30), nonce=u64, challenge=u64),
+    st.builds(HelloReply, session=u64, accepted=st.booleans(), nonce=u64, reason=st.text(max_size=80)),
     st.builds(Bye, session=u64),
 )
 messages = st.builds(Message, seq=u64, t_send=floats, payload=st.one_of(commands, feedbacks, others))

@@ -105,14 +105,12 @@ def test_second_master_is_refused_with_a_clear_message() -> None:
     lock = MasterLock("seekur", timeout=1.0)
     assert lock.hello(Hello(1, "alice@op1"), t=0.0).accepted
     r = lock.hello(Hello(2, "bob@op2"), t=0.5)
-    assert not r.accepted and r.holder == 1 and lock.refused == 1
-    assert r.reason == MSG_MASTER_REFUSED.format(
-        robot="seekur", holder_name="alice@op1", holder=1, name="bob@op2", session=2, timeout=1.0
-    )
+    assert not r.accepted and lock.refused == 1
+    assert r.reason == MSG_MASTER_REFUSED.format(robot="seekur", holder_name="alice@op1", name="bob@op2", timeout=1.0)
+    # No session id in a refusal (issue #13: it let a refused peer forge the holder's commands).
     assert r.reason == (
-        "robot 'seekur' is held by master 'alice@op1' (session 0x0000000000000001); refused "
-        "master 'bob@op2' (session 0x0000000000000002): try again after it disconnects or "
-        "has been silent for 1 s"
+        "robot 'seekur' is held by master 'alice@op1'; refused master 'bob@op2': try again "
+        "after it disconnects or has been silent for 1 s"
     )
     assert lock.hello(Hello(1, "alice@op1"), t=0.6).accepted  # the holder may say hello again
     assert lock.grants == 1

@@ -22,6 +22,7 @@ import pytest
 
 zenoh = pytest.importorskip("zenoh")
 
+from mmteleop.channel.auth import Mac  # noqa: E402
 from mmteleop.channel.codec import encode  # noqa: E402
 from mmteleop.channel.message import Delivery, Message  # noqa: E402
 from mmteleop.channel.receiver_guard import MSG_MASTER_REFUSED  # noqa: E402
@@ -60,7 +61,7 @@ def pair(cfg: ZenohLinkConfig) -> Iterator[tuple[MasterLink, SlaveLink]]:
 
 
 def cmd(v: float = 0.0) -> MasterCommand:
-    return MasterCommand(np.full(6, v), clutch=True)
+    return MasterCommand(np.full(6, v / 100), clutch=True)  # within the guard's bounds for v < 1000
 
 
 FB = SlaveFeedback(q=np.arange(10.0), T_world_ee=np.eye(4), base_moving=False, manipulability=0.2)
@@ -93,7 +94,7 @@ def exchange_50(master: MasterLink, slave: SlaveLink) -> tuple[Delivery, Deliver
 def test_both_channels_deliver_the_newest_message_with_its_age(pair) -> None:  # type: ignore[no-untyped-def]
     master, slave = pair
     d, e = exchange_50(master, slave)
-    assert d.message.payload.twist_ee[0] == 49.0 and d.message.payload.session == master.session
+    assert d.message.payload.twist_ee[0] == 49 / 100 and d.message.payload.session == master.session
     assert e.message.payload.manipulability == 49.0
     for link, dl in ((slave, d), (master, e)):
         assert 0.0 <= dl.age < 0.1
@@ -132,14 +133,9 @@ def test_second_master_is_refused_until_the_first_leaves(pair, cfg: ZenohLinkCon
     with bob, pytest.raises(MasterRefusedError) as e:
         bob.connect()
     assert str(e.value) == MSG_MASTER_REFUSED.format(
-        robot=cfg.robot,
-        holder_name="alice",
-        holder=master.session,
-        name="bob",
-        session=bob.session,
-        timeout=cfg.lock_timeout,
+        robot=cfg.robot, holder_name="alice", name="bob", timeout=cfg.lock_timeout
     )
-    assert e.value.holder == master.session and slave.lock.refused == 1
+    assert f"{master.session:x}" not in str(e.value) and slave.lock.refused == 1
     with pytest.raises(TransportError, match=r"does not hold robot .*: call connect\(\) first"):
         bob.send(bob.clock(), cmd())
     master.close()  # says bye
@@ -162,20 +158,25 @@ def test_bad_messages_on_the_wire_are_dropped_counted_and_never_applied(pair, cf
             time.sleep(0.005)
         s = master.session
         now = master.clock()
+        seal = master._tx.seal  # this session's key: everything below but the forgeries has it
 
         def good(seq: int, v: float, t: float = now, session: int = s) -> bytes:
             return encode(Message(seq, t, MasterCommand(np.full(6, v), True, session)))
 
         wire = [
-            good(5, 1.0),  # accepted
-            b"\x01\x01garbage",  # schema: too short
-            good(6, 2.0)[:1] + b"\x07" + good(6, 2.0)[2:],  # schema: unknown version
-            good(5, 3.0),  # replay of seq 5
-            good(4, 3.0),  # older
-            good(7, 3.0, t=now + 10.0),  # stamped 10 s in the future
-            good(8, math.nan),  # non-finite
-            encode(Message(9, now, MasterCommand(np.array([0, 0, 0, math.inf, 0, 0]), True, s))),
-            good(10, 3.0, session=12345),  # another master
+            seal(good(5, 1.0)),  # accepted
+            seal(b"\x01\x01garbage"),  # schema: too short
+            seal(good(6, 2.0)[:1] + b"\x07" + good(6, 2.0)[2:]),  # schema: unknown version
+            seal(good(5, 3.0)),  # replay of seq 5
+            seal(good(4, 3.0)),  # older
+            seal(good(7, 3.0, t=now + 10.0)),  # stamped 10 s in the future
+            seal(good(8, math.nan)),  # non-finite
+            seal(encode(Message(9, now, MasterCommand(np.array([0, 0, 0, math.inf, 0, 0]), True, s)))),
+            seal(good(10, 3.0, session=12345)),  # another master
+            seal(good(11, 1e6)),  # implausible: finite, but 1e6 m/s
+            good(12, 3.0),  # auth: no tag
+            seal(good(13, 3.0))[:-1] + b"\x00",  # auth: a wrong tag
+            seal(good(14, 3.0) + bytes(5000)),  # oversize
         ]
         for b in wire:
             pub.put(b)
@@ -186,8 +187,12 @@ def test_bad_messages_on_the_wire_are_dropped_counted_and_never_applied(pair, cf
         st = slave.stats
         assert st.received == len(wire) and st.accepted == 1
         assert st.dropped == {
+            "auth": 2,
+            "oversize": 1,
+            "overflow": 0,
             "schema": 2,
             "non_finite": 2,
+            "implausible": 1,
             "not_holder": 1,
             "replay": 2,
             "future": 1,
@@ -382,7 +387,7 @@ def test_wait_is_bounded_and_wakes_on_arrival(pair) -> None:  # type: ignore[no-
     master.send(master.clock(), cmd(3.0))
     assert slave.wait(30.0)  # True: woken by the arrival (a timeout returns False)
     d = slave.receive(slave.clock())
-    assert d is not None and d.message.payload.twist_ee[0] == 3.0
+    assert d is not None and d.message.payload.twist_ee[0] == 3 / 100
     assert slave.stats.received == 1  # the wake-up samples of wait() are not messages
 
 
@@ -420,7 +425,8 @@ def test_arrivals_are_stamped_after_they_are_taken_never_before() -> None:
     # earlier than its arrival (it would look as if it came from the future).
     now = [10.0]
     link = SlaveLink(ZenohLinkConfig(robot="stamp"), clock=lambda: now[0])
-    link._data = _Ring(now, [b"a", b"", b"b", b"c"])  # b"": a wake-up sample, not a message
+    link._rx = mac = Mac(b"k")
+    link._data = _Ring(now, [mac.seal(b"a"), b"", mac.seal(b"b"), mac.seal(b"c")])  # b"": a wake-up
     link._take_arrivals()
     stamps = [t for t, _ in link._inbox]
     assert [d for _, d in link._inbox] == [b"a", b"b", b"c"]
@@ -436,7 +442,7 @@ def test_low_latency_transport_delivers_both_ways(cfg: ZenohLinkConfig, master_l
         master.connect()
         slave.wait_synced()
         d, e = exchange_50(master, slave)
-        assert d.message.payload.twist_ee[0] == 49.0
+        assert d.message.payload.twist_ee[0] == 49 / 100
         assert e.message.payload.manipulability == 49.0
         for link in (slave, master):
             s = link.stats

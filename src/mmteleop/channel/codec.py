@@ -18,13 +18,15 @@ Every message is the envelope :class:`~mmteleop.channel.message.Message` (``seq`
               uint8 key length + UTF-8 key + float64 value)  (231 bytes for "ok", no extra)
     ping      origin uint64
     pong      ping_seq uint64, t0 float64, t1 float64, answerer uint64
-    hello     session uint64, name (uint16 length + UTF-8)
-    reply     session uint64, accepted uint8 (0/1), holder uint64,
+    hello     session uint64, nonce uint64, challenge uint64, name (uint16 length + UTF-8)
+    reply     session uint64, accepted uint8 (0/1), nonce uint64,
               reason (uint16 length + UTF-8)
     bye       session uint64
 
 Decoding is strict: a wrong length, an unknown schema or version, a bool byte other than
 0 or 1, invalid UTF-8 or trailing bytes raise :class:`DecodeError` naming the field.
+On the link every message is followed by a tag (:mod:`mmteleop.channel.auth`), checked
+and taken off before these bytes are decoded.
 Non-finite floats are carried as they are (``command_age`` is legitimately ``inf``); the
 receiver's guard (:mod:`mmteleop.channel.receiver_guard`) decides what is acceptable.
 
@@ -69,7 +71,7 @@ _CMD = struct.Struct("<BBQd6dBQ")
 _FB = struct.Struct("<BBQd26dBdd")
 _PING = struct.Struct("<BBQdQ")
 _PONG = struct.Struct("<BBQdQddQ")
-_HELLO = struct.Struct("<BBQdQ")
+_HELLO = struct.Struct("<BBQdQQQ")
 _REPLY = struct.Struct("<BBQdQBQ")
 _BYE = struct.Struct("<BBQdQ")
 _U16 = struct.Struct("<H")
@@ -216,9 +218,8 @@ def encode_fields(seq: int, t_send: float, payload: Any, session: int | None = N
             _uint64(p.answerer, "pong.answerer"),
         )
     if kind is Hello:
-        return _HELLO.pack(5, VERSION, seq, t, _uint64(p.session, "hello.session")) + _string(
-            p.name, "hello.name"
-        )
+        ids = (_uint64(getattr(p, k), f"hello.{k}") for k in ("session", "nonce", "challenge"))
+        return _HELLO.pack(5, VERSION, seq, t, *ids) + _string(p.name, "hello.name")
     if kind is HelloReply:
         return _REPLY.pack(
             6,
@@ -227,7 +228,7 @@ def encode_fields(seq: int, t_send: float, payload: Any, session: int | None = N
             t,
             _uint64(p.session, "reply.session"),
             1 if p.accepted else 0,
-            _uint64(p.holder, "reply.holder"),
+            _uint64(p.nonce, "reply.nonce"),
         ) + _string(p.reason, "reply.reason")
     if kind is Bye:
         return _BYE.pack(7, VERSION, seq, t, _uint64(p.session, "bye.session"))
@@ -453,13 +454,13 @@ def _decode_general(data: bytes, expect: type | None) -> Message[Any]:
         v = _HELLO.unpack_from(data)
         name, pos = _read_string(data, _HELLO.size, "hello.name")
         _end(data, pos, "hello")
-        payload = Hello(session=v[4], name=name)
+        payload = Hello(session=v[4], name=name, nonce=v[5], challenge=v[6])
     elif sid == 6:
         _at_least(data, _REPLY.size + 2, "reply")
         v = _REPLY.unpack_from(data)
         reason, pos = _read_string(data, _REPLY.size, "reply.reason")
         _end(data, pos, "reply")
-        payload = HelloReply(session=v[4], accepted=_bool(v[5], "reply.accepted"), holder=v[6], reason=reason)
+        payload = HelloReply(session=v[4], accepted=_bool(v[5], "reply.accepted"), nonce=v[6], reason=reason)
     else:  # sid == 7, schema_of admits nothing else
         _exact(data, _BYE.size, "bye")
         v = _BYE.unpack(data)

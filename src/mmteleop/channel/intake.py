@@ -3,16 +3,18 @@
 A receiver that polls gets every arrival since its last poll, of which it uses only the
 newest that passes its :class:`~mmteleop.channel.receiver_guard.ReceiverGuard`. So
 :class:`Intake` reads of each arrival only what the guard checks (sequence number, send
-stamp, finiteness and, for commands, the session: :func:`~mmteleop.channel.codec.scan_command`,
-:func:`~mmteleop.channel.codec.scan_feedback`), runs the guard on those fields, and builds
-the message (arrays, dataclasses) of the newest accepted one only. Arrivals in any
-other layout take the full decoder (:func:`~mmteleop.channel.codec.decode_checked`) and
-the same checks, so what is accepted, dropped and counted is what decoding each arrival
-and passing it to :meth:`ReceiverGuard.check` would give.
+stamp, finiteness and, for commands, the session and the twist's bounds:
+:func:`~mmteleop.channel.codec.scan_command`, :func:`~mmteleop.channel.codec.scan_feedback`),
+runs the guard on those fields, and builds the message (arrays, dataclasses) of the
+newest accepted one only. Arrivals in any other layout take the full decoder
+(:func:`~mmteleop.channel.codec.decode_checked`) and the same checks, so what is
+accepted, dropped and counted is what decoding each arrival and passing it to
+:meth:`ReceiverGuard.check` would give.
 """
 
 from __future__ import annotations
 
+import struct
 from collections import deque
 from collections.abc import Callable
 from typing import Any
@@ -29,6 +31,8 @@ from mmteleop.channel.message import Message
 from mmteleop.channel.receiver_guard import DropReason, ReceiverGuard
 from mmteleop.control.messages import MasterCommand, SlaveFeedback
 from mmteleop.errors import InvalidInputError
+
+_TWIST = struct.Struct("<6d")  # a command's twist, after the 18-byte header
 
 
 class Intake:
@@ -80,6 +84,7 @@ class Intake:
         """
         guard = self.guard
         scan, build, check, commands = self._scan, self._build, guard.check_fields, self._commands
+        plausible = guard.config.plausible
         newest: Message[Any] | None = None
         newest_data = b""
         t_newest = 0.0
@@ -98,7 +103,8 @@ class Intake:
             else:
                 seq, t_send, finite, session = h
                 other = commands and session != holder
-            if check(seq, t_send - offset, t_arr, uncertainty, finite, other) is not None:
+            ok = not (commands and finite) or plausible(_TWIST.unpack_from(data, 18))
+            if check(seq, t_send - offset, t_arr, uncertainty, finite, other, ok) is not None:
                 continue
             accepted += 1
             if each is not None:

@@ -3,7 +3,8 @@
 Two pieces, both free of I/O and clocks (time comes in as an argument):
 
 - :class:`ReceiverGuard` checks each decoded message before it may reach the controller:
-  non-finite values, a command from a master that does not hold the robot, a sequence
+  non-finite values, a twist beyond what any robot could do, a command from a master that
+  does not hold the robot, a sequence
   number not newer than the last accepted one (a replay or an old copy), and a send stamp
   from the future (after the clock offset is taken off). Messages that fail to decode are
   counted here too (reason ``"schema"``). It also counts gaps in the sequence numbers of
@@ -16,6 +17,7 @@ Two pieces, both free of I/O and clocks (time comes in as an argument):
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from enum import StrEnum
 from typing import Any
@@ -28,17 +30,20 @@ from mmteleop.configtools import require
 from mmteleop.control.messages import MasterCommand, SlaveFeedback
 
 MSG_MASTER_REFUSED = (
-    "robot '{robot}' is held by master '{holder_name}' (session {holder:#018x}); "
-    "refused master '{name}' (session {session:#018x}): try again after it disconnects "
-    "or has been silent for {timeout:g} s"
+    "robot '{robot}' is held by master '{holder_name}'; refused master '{name}': try again "
+    "after it disconnects or has been silent for {timeout:g} s"
 )
 
 
 class DropReason(StrEnum):
     """Why a received message was dropped."""
 
+    AUTH = "auth"  # no valid tag of this session's key (forged, another key, another session)
+    OVERSIZE = "oversize"  # longer than max_message_bytes, dropped unread
+    OVERFLOW = "overflow"  # more arrivals than max_inbox between two reads: the oldest
     SCHEMA = "schema"  # did not decode: unknown schema or version, bad length or field
     NON_FINITE = "non_finite"  # a NaN or infinity where a finite number belongs
+    IMPLAUSIBLE = "implausible"  # a twist beyond GuardConfig's bounds (finite but absurd)
     NOT_HOLDER = "not_holder"  # a command from a master that does not hold the robot
     REPLAY = "replay"  # sequence number not newer than the last accepted one
     FUTURE = "future"  # send stamp later than the arrival, beyond the tolerance
@@ -53,21 +58,29 @@ class GuardConfig:
             estimated offset, may lie after the arrival time before the message counts as
             from the future. The offset's own uncertainty (half the best round trip) is
             added to it at each check.
+        max_linear, max_angular: A command whose twist has a component beyond these
+            [m/s, rad/s] is dropped (``"implausible"``): far above what the robot can do
+            (base 1.2 m/s, joints 2 rad/s: docs/thesis.md), so only nonsense is refused.
     """
 
     future_tolerance: float = 0.002
+    max_linear: float = 10.0
+    max_angular: float = 20.0
 
     def validate(self) -> None:
         """Range checks.
 
         Raises:
-            ConfigError: A negative tolerance.
+            ConfigError: A negative tolerance, a bound not > 0.
         """
-        require(
-            self.future_tolerance >= 0.0,
-            "future_tolerance",
-            f"expected a tolerance >= 0 s, got {self.future_tolerance!r}",
-        )
+        ft = self.future_tolerance
+        require(ft >= 0.0, "future_tolerance", f"expected a tolerance >= 0 s, got {ft!r}")
+        for k in ("max_linear", "max_angular"):
+            require(getattr(self, k) > 0, k, f"expected a bound > 0, got {getattr(self, k)!r}")
+
+    def plausible(self, twist: Sequence[float]) -> bool:
+        """Whether a (finite) twist ``(v, omega)`` [m/s, rad/s] is within the bounds."""
+        return max(map(abs, twist[:3])) <= self.max_linear and max(map(abs, twist[3:])) <= self.max_angular
 
 
 def _finite(a: np.ndarray) -> bool:
@@ -154,13 +167,15 @@ class ReceiverGuard:
         if finite is None:
             finite = math.isfinite(msg.t_send) and payload_is_finite(msg.payload)
         p = msg.payload
+        command = isinstance(p, MasterCommand)
         return self.check_fields(
             msg.seq,
             t_send_local,
             t_arrival,
             uncertainty,
             finite,
-            isinstance(p, MasterCommand) and p.session != holder,
+            command and p.session != holder,
+            not (command and finite) or self.config.plausible(p.twist_ee),
         )
 
     def check_fields(
@@ -171,6 +186,7 @@ class ReceiverGuard:
         uncertainty: float,
         finite: bool,
         other_master: bool,
+        plausible: bool = True,
     ) -> DropReason | None:
         """:meth:`check` on the fields it looks at, for a receiver that has not built the message.
 
@@ -184,12 +200,15 @@ class ReceiverGuard:
             finite: Whether its send stamp and payload are finite where they must be.
             other_master: Whether it is a command from a session other than the holder
                 (or any command while no master holds the robot).
+            plausible: Whether its twist is within the bounds (:meth:`GuardConfig.plausible`).
 
         Returns:
             ``None`` if accepted, else the :class:`DropReason`.
         """
         if not finite:
             reason = DropReason.NON_FINITE
+        elif not plausible:
+            reason = DropReason.IMPLAUSIBLE
         # Holder before replay: a refused master's numbers must not move last_seq.
         elif other_master:
             reason = DropReason.NOT_HOLDER
@@ -214,10 +233,14 @@ class Hello:
     Attributes:
         session: The master's session id (random, 64 bits).
         name: A human-readable name of the master (host, user), for refusal messages.
+        nonce: The master's nonce of this connect (random, 64 bits).
+        challenge: The slave's nonce from its challenge; 0 to ask for one.
     """
 
     session: int
     name: str
+    nonce: int = 0
+    challenge: int = 0
 
 
 @dataclass(frozen=True)
@@ -227,14 +250,14 @@ class HelloReply:
     Attributes:
         session: The session that asked.
         accepted: Whether it now holds the robot.
-        holder: The session that holds the robot after this hello.
-        reason: Empty when accepted, else the refusal in words
-            (:data:`MSG_MASTER_REFUSED`).
+        nonce: The slave's nonce: the challenge to answer, or the one the grant used.
+        reason: Not accepted: the refusal in words (:data:`MSG_MASTER_REFUSED`), empty
+            for a challenge. Accepted: empty for the grant, else a notice to the holder.
     """
 
     session: int
     accepted: bool
-    holder: int
+    nonce: int
     reason: str
 
 
@@ -276,17 +299,16 @@ class MasterLock:
             self.holder = hello.session
             self.holder_name = hello.name
             self._last_seen = t
-            return HelloReply(hello.session, True, hello.session, "")
+            return HelloReply(hello.session, True, hello.challenge, "")
         self.refused += 1
         reason = MSG_MASTER_REFUSED.format(
-            robot=self.robot,
-            holder_name=self.holder_name,
-            holder=holder,
-            name=hello.name,
-            session=hello.session,
-            timeout=self.timeout,
+            robot=self.robot, holder_name=self.holder_name, name=hello.name, timeout=self.timeout
         )
-        return HelloReply(hello.session, False, holder, reason)
+        return HelloReply(hello.session, False, hello.challenge, reason)
+
+    def silent(self, t: float) -> bool:
+        """Whether a holder has been silent for longer than :attr:`timeout` at ``t`` [s]."""
+        return self.holder is not None and t - self._last_seen > self.timeout
 
     def seen(self, session: int, t: float) -> bool:
         """Note that ``session`` is alive at ``t`` [s]; return whether it holds the robot."""
@@ -295,9 +317,9 @@ class MasterLock:
             return True
         return False
 
-    def bye(self, bye: Bye) -> None:
-        """Release the robot if ``bye.session`` holds it."""
-        if bye.session == self.holder:
-            self.holder = None
-            self.holder_name = ""
-            self._last_seen = -math.inf
+    def bye(self, bye: Bye) -> bool:
+        """Release the robot if ``bye.session`` holds it; return whether it did."""
+        if bye.session != self.holder:
+            return False
+        self.holder, self.holder_name, self._last_seen = None, "", -math.inf
+        return True

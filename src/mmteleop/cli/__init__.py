@@ -7,7 +7,7 @@ import sys
 from collections.abc import Sequence
 
 from mmteleop import __version__
-from mmteleop.cli import demo_cmd, experiments_cmd, live_cmd, model_cmd, report_cmd, run_cmd
+from mmteleop.cli import demo_cmd, experiments_cmd, keys_cmd, live_cmd, model_cmd, report_cmd, run_cmd
 from mmteleop.errors import MMTeleopError
 
 
@@ -20,7 +20,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="version", version=f"mmteleop {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
-    for module in (model_cmd, run_cmd, experiments_cmd, report_cmd, demo_cmd, live_cmd):
+    for module in (model_cmd, run_cmd, experiments_cmd, report_cmd, demo_cmd, live_cmd, keys_cmd):
         module.register(sub)
     return parser
 

@@ -6,8 +6,8 @@
 - ``teleop``: both on this machine in one command (the slave as a child process).
 
 Each takes the run configuration like ``mmteleop run`` (a case name or a TOML file, and
-``--set key=value``). Endpoints default to this machine only (tcp/127.0.0.1:7447).
-See docs/live.md.
+``--set key=value``). Endpoints default to this machine only (tcp/127.0.0.1:7447); any
+other needs ``--tls-dir`` (``mmteleop keys new``). See docs/live.md.
 """
 
 from __future__ import annotations
@@ -19,15 +19,18 @@ import subprocess
 import sys
 import tempfile
 import time
+from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from mmteleop.channel.auth import is_loopback
 from mmteleop.cli.run_cmd import add_overrides_argument
 from mmteleop.errors import ConfigError, MMTeleopError
 from mmteleop.runtime.config import RunConfig, run_config_from_dict
 from mmteleop.runtime.realtime import DEFAULT_ENDPOINT, DEFAULT_ROBOT, live_link_config
 
 if TYPE_CHECKING:
+    from mmteleop.channel.zenoh import ZenohLinkConfig
     from mmteleop.devices import Device
     from mmteleop.runtime.live_master import MasterHook
 
@@ -68,6 +71,28 @@ def _common(p: argparse.ArgumentParser) -> None:
         metavar="S",
         help="stop after S seconds of wall time (default: run until Ctrl-C)",
     )
+    p.add_argument(
+        "--tls-dir",
+        default="",
+        metavar="DIR",
+        help="mutual TLS and message authentication with what `mmteleop keys new DIR` wrote "
+        "(needed for any address off this machine; use a tls/ locator)",
+    )
+    p.add_argument("--key-file", default="", metavar="FILE", help="the secret (default DIR/secret.key)")
+    p.add_argument(
+        "--zenoh-config",
+        default="",
+        metavar="FILE",
+        help="a Zenoh configuration (JSON5) under the link's own",
+    )
+
+
+def _secured(args: argparse.Namespace, link: ZenohLinkConfig) -> ZenohLinkConfig:
+    """``link`` with the security flags, checked (before a device or the robot starts)."""
+    link = replace(link, tls_dir=args.tls_dir, key_file=args.key_file, zenoh_file=args.zenoh_config)
+    link.validate()
+    link.secret()
+    return link
 
 
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
@@ -185,7 +210,7 @@ def cmd_slave(args: argparse.Namespace) -> int:
     from mmteleop.runtime.live_slave import SlaveOptions, run_slave
 
     config = _config(args)
-    link = live_link_config(config, "slave", args.endpoint, args.robot)
+    link = _secured(args, live_link_config(config, "slave", args.endpoint, args.robot))
     opts = SlaveOptions(
         duration=args.duration,
         stats_path=args.stats,
@@ -201,8 +226,9 @@ def cmd_master(args: argparse.Namespace) -> int:
     from mmteleop.runtime.live_master import MasterOptions, run_master
 
     config = _config(args)
-    device, hooks = open_master_device(args.device, config, args.web_port)
     link = live_link_config(config, "master", args.endpoint, args.robot, args.name, args.connect_timeout)
+    link = _secured(args, link)
+    device, hooks = open_master_device(args.device, config, args.web_port)
     opts = MasterOptions(args.duration, args.stats, ready_path=args.ready_file)
     run_master(config, link, device, opts, hooks)
     return 0
@@ -215,6 +241,12 @@ def _slave_argv(args: argparse.Namespace, ready: str, stats: str) -> list[str]:
     for o in args.overrides:
         argv += ["--set", o]
     argv += ["--endpoint", args.endpoint, "--robot", args.robot, "--ready-file", ready]
+    for flag, v in (
+        ("--tls-dir", args.tls_dir),
+        ("--key-file", args.key_file),
+        ("--zenoh-config", args.zenoh_config),
+    ):
+        argv += [flag, v] if v else []
     if stats:
         argv += ["--stats", stats]
     return argv
@@ -225,8 +257,9 @@ def cmd_teleop(args: argparse.Namespace) -> int:
     from mmteleop.runtime.live_master import MasterOptions, run_master
 
     config = _config(args)  # refuse a bad configuration before anything starts
-    if not args.endpoint.startswith(("tcp/127.", "tcp/localhost:", "tcp/[::1]:")):
+    if not is_loopback(args.endpoint):
         raise ConfigError("--endpoint", f"teleop runs on loopback only, got {args.endpoint!r}")
+    link = _secured(args, live_link_config(config, "master", args.endpoint, args.robot, "teleop"))
     device, hooks = open_master_device(args.device, config, args.web_port)
     stats_dir = Path(args.stats_dir) if args.stats_dir else None
     if stats_dir is not None:
@@ -244,7 +277,6 @@ def cmd_teleop(args: argparse.Namespace) -> int:
             except BaseException:
                 device.close()  # run_master closes it from here on
                 raise
-            link = live_link_config(config, "master", args.endpoint, args.robot, "teleop")
             run_master(config, link, device, MasterOptions(args.duration, master_stats), hooks)
         finally:
             _stop_child(slave)

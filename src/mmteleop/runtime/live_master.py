@@ -47,6 +47,7 @@ from mmteleop.devices import Device
 from mmteleop.errors import ConfigError
 from mmteleop.runtime.clock import WallClock
 from mmteleop.runtime.config import RunConfig
+from mmteleop.runtime.events import Console
 from mmteleop.runtime.realtime import FixedRateLoop, StopFlag, received_stats, write_stats
 
 #: The devices :func:`open_device` opens (the command line adds ``"web"``, the page).
@@ -154,7 +155,8 @@ class MasterProcess:
         self.period = config.rates.master_period
         self.clock = WallClock()
         self.link_config = link
-        self.link = MasterLink(link, clock=self.clock.now)
+        self.events = Console("master", self.clock.now)
+        self.link = MasterLink(link, clock=self.clock.now, events=self.events)
         self.loop = FixedRateLoop(self.period, self.clock)
         self.stop = StopFlag()
         self.hooks = tuple(hooks)
@@ -230,7 +232,7 @@ class MasterProcess:
 
     def statistics(self) -> dict[str, Any]:
         """Return the counts of the loop and of both channels as this process saw them."""
-        s = self.link.stats
+        s, (n_notices, notices) = self.link.stats, self.link.notices
         return {
             "role": "master",
             "robot": self.link_config.robot,
@@ -244,6 +246,8 @@ class MasterProcess:
             "clutch_ticks": self.clutch_ticks,
             "hold_ticks": self.hold_ticks,
             "feedback_ticks": self.feedback_ticks,
+            "slave_notices": {"count": n_notices, "last": notices},  # what the slave told us
+            "events": dict(self.events.counts),
             "stop": {"reason": self.stop.signal or "duration"},
             "clock_epoch_monotonic": time.monotonic() - self.clock.now(),
         }
@@ -269,7 +273,8 @@ def run_master(
     print(proc.loop.stats().summary("master"), file=sys.stderr)
     print(
         f"master: commands sent {stats['commands']['sent']}; feedback accepted "
-        f"{f['accepted']}, missing {f['missing']}, dropped {sum(f['dropped'].values())}",
+        f"{f['accepted']}, missing {f['missing']}, dropped {sum(f['dropped'].values())}; "
+        f"notices from the slave {stats['slave_notices']['count']}",
         file=sys.stderr,
         flush=True,
     )

@@ -47,6 +47,7 @@ from mmteleop.kinematics import MobileManipulator
 from mmteleop.model import load_robot
 from mmteleop.runtime.clock import WallClock
 from mmteleop.runtime.config import RunConfig
+from mmteleop.runtime.events import Console
 from mmteleop.runtime.realtime import FixedRateLoop, StopFlag, received_stats, write_stats
 from mmteleop.runtime.watchdog import Watchdog
 from mmteleop.sim import make_plant
@@ -107,7 +108,8 @@ class SlaveOptions:
     Attributes:
         duration: Stop after this long [s] of wall time; ``None``: until Ctrl-C/SIGTERM.
         stats_path: Write the final statistics (JSON) here; empty for none.
-        log_path: Write the time series (``.npz``, :data:`LOG_COLUMNS`) here; empty for none.
+        log_path: Write the time series (``.npz``, :data:`LOG_COLUMNS`) here, and the
+            console's events beside it (``<stem>.events.mcap``, :mod:`.events`); empty for none.
         ready_path: Create this file once the link is open and the loop about to start
             (for a parent process that waits); empty for none.
         stop_timeout: Longest time [s] the stopping phase waits for the robot to rest.
@@ -151,7 +153,11 @@ class SlaveProcess:
         self.watchdog = Watchdog(config.watchdog.timeout, self._max_age)
         self.clock = WallClock()
         self.link_config = link
-        self.link = SlaveLink(link, clock=self.clock.now)
+        lp = self.options.log_path
+        self.events = Console(
+            "slave", self.clock.now, str(Path(lp).with_suffix("")) + ".events.mcap" if lp else ""
+        )
+        self.link = SlaveLink(link, clock=self.clock.now, events=self.events)
         self.loop = FixedRateLoop(self.period, self.clock)
         self.stop = StopFlag()
         self.log = _Log() if self.options.log_path else None
@@ -209,6 +215,7 @@ class SlaveProcess:
             status = STATUS_STOPPING if self._stopping else wd.reason
             if not self._stopping:
                 self.last_hold_reason = wd.reason
+        self.events.watchdog(ok, status)
         T = self.robot.fk(q, self._ee)
         self.link.send(
             t,
@@ -278,6 +285,7 @@ class SlaveProcess:
                 rest_time = self.clock.now() - t_stop
         finally:
             self.link.close()
+            self.events.close()
         stats = self.statistics(epoch, rest_time)
         write_stats(opt.stats_path, stats)
         if self.log is not None:
@@ -297,6 +305,7 @@ class SlaveProcess:
             "commands": received_stats(s),
             "feedback": {"sent": s.sent},
             "masters": {"grants": self.link.lock.grants, "refused": self.link.lock.refused},
+            "events": dict(self.events.counts),
             "applied_ticks": self.applied_ticks,
             "hold_ticks": self.hold_ticks,
             "watchdog": {"last_hold_reason": self.last_hold_reason},

@@ -1,22 +1,24 @@
-"""What both ends of the Zenoh transport share: session, data path, injection, counts."""
+"""What both ends of the Zenoh transport share: session, data path, injection, counts, events."""
 
 from __future__ import annotations
 
 import math
 import secrets
+import threading
 import time
 from collections import deque
 from dataclasses import dataclass
 from typing import Any, ClassVar, Generic, Self, TypeVar
 
 from mmteleop._frozen import maker
+from mmteleop.channel.auth import TAG_SIZE, Mac
 from mmteleop.channel.clock_sync import ClockSync
 from mmteleop.channel.codec import encode_fields
 from mmteleop.channel.delay_line import DelayLine
 from mmteleop.channel.intake import Intake
 from mmteleop.channel.message import Delivery, Message
-from mmteleop.channel.receiver_guard import ReceiverGuard
-from mmteleop.channel.zenoh.config import Clock, TransportError, ZenohLinkConfig, zenoh_config
+from mmteleop.channel.receiver_guard import DropReason, ReceiverGuard
+from mmteleop.channel.zenoh.config import Clock, Events, TransportError, ZenohLinkConfig, zenoh_config
 from mmteleop.channel.zenoh.sync import Pinger
 from mmteleop.errors import InvalidInputError
 
@@ -26,6 +28,12 @@ R = TypeVar("R")
 MSG_TIME_BACKWARDS = "a finite time [s] not earlier than the previous {what} at {last!r} s"
 _message, _delivery = maker(Message), maker(Delivery)
 _INJECTED = ("lost", "duplicated", "dropped_old")  # the counts the injection's delay line keeps
+#: How often [s] a link reports its drops (an event, while there are new ones).
+REPORT_PERIOD = 2.0
+
+
+def _no_events(kind: str, text: str) -> None:
+    pass
 
 
 @dataclass(frozen=True)
@@ -39,9 +47,11 @@ class LinkStats:
         dropped_old: Accepted messages never used (a newer one became visible first)
             and duplicates of one in use.
         reordered: Always 0 (the newest sequence number wins; kept for the same shape).
-        received, accepted: Samples that arrived from the network; of those, passed by the guard.
+        received, accepted: Samples that arrived on the data key; of those, passed by the guard.
         missing: Sequence numbers skipped between accepted messages (network loss).
-        dropped: Samples the guard dropped, by reason (:class:`DropReason` values).
+        dropped: Samples dropped, by reason (:class:`DropReason` values): the data key's
+            and the control keys' (hello, bye, ping, pong). Only messages with this
+            session's tag count anywhere else: a forgery is ``"auth"`` and nothing more.
     """
 
     sent: int
@@ -62,9 +72,11 @@ class Endpoint(Generic[S, R]):
     Args:
         config: Endpoint configuration; checked here.
         clock: The local clock [s] the caller's ``t`` comes from.
+        events: Told ``(kind, text)`` of what happens: a master connected, refused, lost,
+            drops (every :data:`REPORT_PERIOD` s while there are new ones); from any thread.
 
     Raises:
-        ConfigError: ``config`` fails its range checks.
+        ConfigError: ``config`` fails its range checks, or its key file cannot be used.
     """
 
     _send_type: ClassVar[type]
@@ -72,15 +84,29 @@ class Endpoint(Generic[S, R]):
     _role: ClassVar[str]  # "master" (connects, sends on cmd) or "slave" (listens, sends on state)
     _pong_key: str  # where this end's pongs come (after the prefix)
 
-    def __init__(self, config: ZenohLinkConfig | None = None, clock: Clock = time.monotonic) -> None:
+    def __init__(
+        self,
+        config: ZenohLinkConfig | None = None,
+        clock: Clock = time.monotonic,
+        events: Events = _no_events,
+    ) -> None:
         self.config = config or ZenohLinkConfig()
         self.config.validate()
         self.clock = clock
+        self.events = events
         self.id = secrets.randbits(63) | 1  # never 0: 0 is MasterCommand's "no session"
         self._prefix = f"mmteleop/{self.config.robot}"
+        self._secret = self.config.secret()
+        # The session's keys (None: no session): what this end sends, what it receives.
+        self._tx: Mac | None = None
+        self._rx: Mac | None = None
+        self._mutex = threading.RLock()  # the lock, the keys and the control counts, across threads
+        self._control: dict[str, int] = {}  # control messages dropped (Zenoh's threads), by reason
+        self._reported: dict[str, int] = {}
+        self._next_report = -math.inf
         self._guard = ReceiverGuard(self.config.guard)
         self._intake = Intake(self._guard, self._recv_type)
-        self._pinger = Pinger(self.config, clock, self.id)
+        self._pinger = Pinger(self.config, clock, self.id, lambda: (self._tx, self._rx), self._drop)
         self._inbox: deque[tuple[float, bytes]] = deque()
         self._data: Any = None
         self._line: DelayLine[Message[R]] | None = None  # the injection (None: none)
@@ -111,7 +137,7 @@ class Endpoint(Generic[S, R]):
 
         c, p, master = self.config, self._prefix, self._role == "master"
         listen, connect = ((), (c.endpoint,)) if master else ((c.endpoint,), ())
-        s = self._session = zenoh.open(zenoh_config(listen, connect, c.low_latency))
+        s = self._session = zenoh.open(zenoh_config(listen, connect, c.low_latency, c.tls_dir, c.zenoh_file))
         cc = zenoh.CongestionControl.BLOCK if c.congestion == "block" else zenoh.CongestionControl.DROP
         send, recv, peer = ("cmd", "state", "slave") if master else ("state", "cmd", "master")
         self._pub = s.declare_publisher(
@@ -174,6 +200,11 @@ class Endpoint(Generic[S, R]):
     def _ping_target(self) -> bool:
         return True
 
+    def _drop(self, reason: DropReason) -> None:
+        # A control message dropped, on one of Zenoh's threads.
+        with self._mutex:
+            self._control[reason.value] = self._control.get(reason.value, 0) + 1
+
     def _take_arrivals(self) -> None:
         # Stamped with the clock now, not the caller's t: a t read before a descheduled
         # stretch would make fresh messages look as if they came from the future. Read
@@ -181,8 +212,28 @@ class Endpoint(Generic[S, R]):
         # drain) is stamped earlier than it arrived. An empty sample is a wait()'s wake-up.
         taken = [p.to_bytes() for sample in iter(self._data.try_recv, None) if (p := sample.payload)]
         if taken:
-            t = self.clock()
-            self._inbox.extend([(t, b) for b in taken])
+            self._admit(self.clock(), taken)
+
+    def _admit(self, t: float, taken: list[bytes]) -> None:
+        # Into the inbox only what carries this session's tag (checked before anything is
+        # decoded), and never more than max_inbox: the oldest go first.
+        rx, limit, inbox, drop = (
+            self._rx,
+            self.config.max_message_bytes + TAG_SIZE,
+            self._inbox,
+            self._guard.drop,
+        )
+        self._counts["received"] += len(taken)
+        for b in taken:
+            if len(b) > limit:
+                drop(DropReason.OVERSIZE)
+            elif rx is None or (body := rx.open(b)) is None:
+                drop(DropReason.AUTH)
+            else:
+                inbox.append((t, body))
+        for _ in range(len(inbox) - self.config.max_inbox):
+            inbox.popleft()
+            drop(DropReason.OVERFLOW)
 
     def wait(self, timeout: float) -> bool:
         """Block until something has arrived; whether something did within ``timeout`` [s].
@@ -205,7 +256,7 @@ class Endpoint(Generic[S, R]):
                 sample = self._data.recv()
             finally:
                 pinger.waiting_until = None
-        self._inbox.append((self.clock(), sample.payload.to_bytes()))
+        self._admit(self.clock(), [sample.payload.to_bytes()])
         return True
 
     def send(self, t: float, payload: S) -> Message[S]:
@@ -227,10 +278,12 @@ class Endpoint(Generic[S, R]):
         self._last_send = t
         seq = self._seq
         # The bytes go out first; the envelope returned to the caller is built after the
-        # put, off the path of the message.
-        self._pub.put(encode_fields(seq, t, payload, session))
+        # put, off the path of the message. Without a session (a slave no master holds)
+        # nothing goes out: nobody may read it.
+        if (tx := self._tx) is not None:
+            self._pub.put(tx.seal(encode_fields(seq, t, payload, session)))
+            self._counts["sent"] += 1
         self._seq = seq + 1
-        self._counts["sent"] += 1
         return _message(seq, t, self._stamped(payload, session))
 
     def _prepare(self, payload: S) -> int | None:
@@ -254,7 +307,7 @@ class Endpoint(Generic[S, R]):
         # A new domain: the guard's last seq, the message in use and the injection's
         # messages in flight belong to the old one (the injection's counts are kept).
         self._guard.reset()
-        self._current, self._returned = None, -1
+        self._current, self._returned, self._t_heard = None, -1, math.inf
         old, inj = self._line, self.config.inject
         if old is not None:
             self._counts.update({k: self._counts[k] + getattr(old.stats, k) for k in _INJECTED})
@@ -277,7 +330,6 @@ class Endpoint(Generic[S, R]):
         self._take_arrivals()
         sync, inbox, line = self._pinger.sync, self._inbox, self._line
         if inbox and sync.synced:
-            self._counts["received"] += len(inbox)
             # Only what the guard checks is read of each arrival; the newest accepted
             # one is built (with injection every accepted one: each is sent down the
             # delay line at its arrival time, so each gets its own delay).
@@ -287,12 +339,20 @@ class Endpoint(Generic[S, R]):
             if newest is not None:
                 # Stamps do not decrease along the inbox: the last accepted one says it all.
                 self._accepted(newest, t_arr)
+                if self._t_heard == -math.inf:
+                    self.events("resumed", f"{self._peer} heard again")
+                self._t_heard = t_arr
                 if line is None:
                     # Each accepted arrival would have replaced the one before it.
                     self._counts["dropped_old"] += accepted - 1
                     self._current = newest
         if line is not None and sync.synced and (d := line.receive(t)) is not None:
             self._current = d.message.payload
+        if t >= self._next_report:
+            self._report(t)
+        if t - self._t_heard > self.config.lock_timeout:
+            self._t_heard = -math.inf  # reported once, until it is heard again
+            self.events("lost", f"{self._peer} lost: silent for more than {self.config.lock_timeout:g} s")
         cur = self._current
         if cur is None:
             return None
@@ -300,6 +360,21 @@ class Endpoint(Generic[S, R]):
             self._returned = cur.seq
             self._counts["delivered"] += 1
         return _delivery(cur, sync.age(t, cur.t_send))
+
+    _peer = "the peer"  # in event texts
+
+    def _report(self, t: float) -> None:
+        # The drops since the last report, by reason: one event, and the slave tells its master.
+        self._next_report = t + REPORT_PERIOD
+        now, old = self.stats.dropped, self._reported
+        new = {k: v - old.get(k, 0) for k, v in now.items() if v > old.get(k, 0)}
+        if new:
+            self._reported = now
+            text = ", ".join(f"{k} {v}" for k, v in new.items())
+            self._dropped(f"dropped {sum(new.values())} messages in {REPORT_PERIOD:g} s ({text})")
+
+    def _dropped(self, text: str) -> None:
+        self.events("dropped", text)
 
     @property
     def stats(self) -> LinkStats:
@@ -314,7 +389,7 @@ class Endpoint(Generic[S, R]):
             received=c["received"],
             accepted=g.accepted,
             missing=g.missing,
-            dropped=dict(g.dropped),
+            dropped={k: v + self._control.get(k, 0) for k, v in g.dropped.items()},
         )
 
 

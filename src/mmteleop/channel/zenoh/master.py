@@ -8,9 +8,10 @@ import time
 from typing import Any
 
 from mmteleop._frozen import maker
+from mmteleop.channel.auth import Mac
 from mmteleop.channel.receiver_guard import Hello
-from mmteleop.channel.zenoh.config import Clock, TransportError, ZenohLinkConfig
-from mmteleop.channel.zenoh.endpoint import Endpoint
+from mmteleop.channel.zenoh.config import Clock, Events, TransportError, ZenohLinkConfig
+from mmteleop.channel.zenoh.endpoint import Endpoint, _no_events
 from mmteleop.channel.zenoh.handshake import Greeter
 from mmteleop.control.messages import MasterCommand, SlaveFeedback
 
@@ -24,17 +25,24 @@ class MasterLink(Endpoint[MasterCommand, SlaveFeedback]):
 
     Use: ``with MasterLink(config) as link: link.connect(); link.send(t, cmd); ...``.
     Every command sent carries this link's session id (a ``MasterCommand`` with another
-    ``session`` is re-stamped).
+    ``session`` is re-stamped). What the slave told this master while it held the robot
+    (drops of forged messages, ...) is in :attr:`notices`.
     Arguments and errors: as :class:`~mmteleop.channel.zenoh.endpoint.Endpoint`.
     """
 
     _send_type = MasterCommand
     _recv_type = SlaveFeedback
     _role = "master"
+    _peer = "the slave"
     _greeter: Greeter  # from open() on
 
-    def __init__(self, config: ZenohLinkConfig | None = None, clock: Clock = time.monotonic) -> None:
-        super().__init__(config, clock)
+    def __init__(
+        self,
+        config: ZenohLinkConfig | None = None,
+        clock: Clock = time.monotonic,
+        events: Events = _no_events,
+    ) -> None:
+        super().__init__(config, clock, events)
         self.session = self.id
         self.name = self.config.name or f"{socket.gethostname()}:{os.getpid()}"
         self.holds_robot = False
@@ -42,12 +50,33 @@ class MasterLink(Endpoint[MasterCommand, SlaveFeedback]):
         self._pong_key = f"pong/{self.session:016x}"
 
     def _declare(self) -> Any:
-        self._greeter = Greeter(self._session, self._prefix, Hello(self.session, self.name), self.clock)
+        hello = Hello(self.session, self.name)
+        self._greeter = Greeter(
+            self._session,
+            self._prefix,
+            hello,
+            self._secret,
+            self.clock,
+            self._granted,
+            self._drop,
+            self.events,
+        )
         return self._greeter.subscriber
+
+    def _granted(self, keys: tuple[Mac, Mac]) -> None:
+        with self._mutex:
+            self._tx, self._rx = keys
+            self._pinger.restart()
 
     def _on_ping(self, sample: Any) -> None:
         key = f"{self._prefix}/pong/slave"
         self._pinger.answer(sample.payload.to_bytes(), lambda _: key, self.session)
+
+    @property
+    def notices(self) -> tuple[int, list[str]]:
+        """What the slave told this master: how many notices, the last ten."""
+        g = getattr(self, "_greeter", None)  # kept after close()
+        return (g.notice_count, list(g.notices)) if g is not None else (0, [])
 
     def connect(self, timeout: float | None = None) -> None:
         """Ask the slave for the robot; return once this master holds it and the clock is synced.
@@ -64,6 +93,7 @@ class MasterLink(Endpoint[MasterCommand, SlaveFeedback]):
         self.holds_robot = True
         self._connects += 1  # the slave may have restarted: its seq starts again
         self.wait_synced()
+        self.events("connected", f"holds robot '{c.robot}' as master '{self.name}' (via {c.endpoint})")
 
     def _domain(self) -> int:
         return self._connects
@@ -80,6 +110,6 @@ class MasterLink(Endpoint[MasterCommand, SlaveFeedback]):
         return payload
 
     def _before_close(self) -> None:
-        if self.holds_robot:
-            self._greeter.bye()
+        if self.holds_robot and self._tx is not None:
+            self._greeter.bye(self._tx)
             self.holds_robot = False

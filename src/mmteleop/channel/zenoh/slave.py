@@ -2,43 +2,65 @@
 
 from __future__ import annotations
 
-import threading
 import time
 from typing import Any
 
+from mmteleop.channel.auth import Mac
 from mmteleop.channel.message import Message
 from mmteleop.channel.receiver_guard import MasterLock
-from mmteleop.channel.zenoh.config import Clock, ZenohLinkConfig
-from mmteleop.channel.zenoh.endpoint import Endpoint
-from mmteleop.channel.zenoh.handshake import serve_hellos
+from mmteleop.channel.zenoh.config import Clock, Events, ZenohLinkConfig
+from mmteleop.channel.zenoh.endpoint import Endpoint, _no_events
+from mmteleop.channel.zenoh.handshake import Porter
 from mmteleop.control.messages import MasterCommand, SlaveFeedback
 
 
 class SlaveLink(Endpoint[SlaveFeedback, MasterCommand]):
     """Robot-side endpoint: receives commands from the one master that holds the robot.
 
-    Listens on ``config.endpoint``. A master's hello is granted when no master holds the
-    robot (or the holder has been silent for ``config.lock_timeout``), refused with
-    :data:`~mmteleop.channel.receiver_guard.MSG_MASTER_REFUSED` otherwise. Commands of
-    any other session are dropped (reason ``"not_holder"``).
+    Listens on ``config.endpoint``. A master's hello (with the secret's tag, answering the
+    slave's challenge: :mod:`.handshake`) is granted when no master holds the robot (or
+    the holder has been silent for ``config.lock_timeout``), refused with
+    :data:`~mmteleop.channel.receiver_guard.MSG_MASTER_REFUSED` otherwise. Only messages
+    with the holder's session tag count; it is told of every drop report
+    (:meth:`~.handshake.Porter.notify`). No feedback goes out while no master holds it.
     Arguments and errors: as :class:`~mmteleop.channel.zenoh.endpoint.Endpoint`.
     """
 
     _send_type = SlaveFeedback
     _recv_type = MasterCommand
     _role = "slave"
+    _peer = "the master"
     _pong_key = "pong/slave"
+    _porter: Porter  # from open() on
 
-    def __init__(self, config: ZenohLinkConfig | None = None, clock: Clock = time.monotonic) -> None:
-        super().__init__(config, clock)
+    def __init__(
+        self,
+        config: ZenohLinkConfig | None = None,
+        clock: Clock = time.monotonic,
+        events: Events = _no_events,
+    ) -> None:
+        super().__init__(config, clock, events)
         self.lock = MasterLock(self.config.robot, self.config.lock_timeout)
-        self._lock_mutex = threading.Lock()
 
     def _declare(self) -> Any:
-        # A new master: its clock and its sequence numbers are new.
-        return serve_hellos(
-            self._session, self._prefix, self.lock, self._lock_mutex, self.clock, self._pinger.restart
+        self._porter = Porter(
+            self._session,
+            self._prefix,
+            self.lock,
+            self._mutex,
+            self._secret,
+            self.clock,
+            self._granted,
+            self._pinger.restart,
+            lambda: self._rx,
+            self._drop,
+            self.events,
         )
+        return self._porter.subscriber
+
+    def _granted(self, keys: tuple[Mac, Mac] | None) -> None:
+        # A new session (or none, after a bye): its keys; its clock and seqs are new.
+        self._rx, self._tx = keys or (None, None)
 
     def _ping_target(self) -> bool:
         return self.lock.holder is not None
@@ -55,7 +77,7 @@ class SlaveLink(Endpoint[SlaveFeedback, MasterCommand]):
             self._seen(ping.origin, self.clock())
 
     def _seen(self, session: int, t: float) -> None:
-        with self._lock_mutex:
+        with self._mutex:
             self.lock.seen(session, t)
 
     def _holder(self) -> int | None:
@@ -66,3 +88,8 @@ class SlaveLink(Endpoint[SlaveFeedback, MasterCommand]):
 
     def _domain(self) -> int:
         return self.lock.grants
+
+    def _dropped(self, text: str) -> None:
+        super()._dropped(text)
+        if self._session is not None:
+            self._porter.notify(text)

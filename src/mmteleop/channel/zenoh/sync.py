@@ -7,9 +7,11 @@ import time
 from collections.abc import Callable
 from typing import Any
 
+from mmteleop.channel.auth import Mac
 from mmteleop.channel.clock_sync import ClockSync, Ping, Pong
 from mmteleop.channel.codec import DecodeError, decode, encode
 from mmteleop.channel.message import Message
+from mmteleop.channel.receiver_guard import DropReason
 from mmteleop.channel.zenoh.config import Clock, TransportError, ZenohLinkConfig
 
 MSG_NOT_SYNCED = (
@@ -22,15 +24,27 @@ class Pinger:
 
     The same thread ends an endpoint's ``wait()`` once its deadline :attr:`waiting_until`
     has passed (the ``end`` given to :meth:`start`): a wait costs no thread of its own.
+    Pings and pongs carry the session's tags: a ping without one gets no answer (nothing
+    of this clock leaks), a ping not newer than the last answered one neither.
 
     Args:
         config: The endpoint's configuration (periods, window).
         clock: The endpoint's clock [s].
         origin: The endpoint's id, sent in each ping.
+        keys: The session's keys ``(to the peer, from it)``, ``None`` without a session.
+        drop: Counts a ping or pong dropped, by reason.
     """
 
-    def __init__(self, config: ZenohLinkConfig, clock: Clock, origin: int) -> None:
-        self.config, self.clock, self.origin = config, clock, origin
+    def __init__(
+        self,
+        config: ZenohLinkConfig,
+        clock: Clock,
+        origin: int,
+        keys: Callable[[], tuple[Mac | None, Mac | None]],
+        drop: Callable[[DropReason], None],
+    ) -> None:
+        self.config, self.clock, self.origin, self._keys, self._drop = config, clock, origin, keys, drop
+        self._answered = 0  # seq of the last ping answered (this session)
         self.sync = ClockSync(config.sync_window)
         self.waiting_until: float | None = None  # deadline of a wait() in progress
         self._next_tick = 0.0  # when the thread wakes next (time.monotonic)
@@ -59,6 +73,7 @@ class Pinger:
     def restart(self) -> None:
         """A new peer: forget the estimate and ping it now."""
         self.sync = ClockSync(self.config.sync_window)
+        self._answered = 0
         self._soon = True
         self._wake.set()
 
@@ -90,9 +105,10 @@ class Pinger:
             if self._soon:
                 self._soon, next_ping = False, now
             if now >= next_ping:
-                if target():
+                tx = self._keys()[0]
+                if tx is not None and target():
                     self._seq += 1
-                    pub.put(encode(Message(self._seq, self.clock(), Ping(self.origin))))
+                    pub.put(tx.seal(encode(Message(self._seq, self.clock(), Ping(self.origin)))))
                 fast = self.sync.count < self.config.sync_min
                 next_ping = now + (0.01 if fast else self.config.ping_period)
             tick = next_ping
@@ -105,23 +121,37 @@ class Pinger:
             self._wake.wait(max(tick - time.monotonic(), 0.0))
             self._wake.clear()
 
-    def answer(self, data: bytes, key: Callable[[Ping], str], answerer: int) -> Ping | None:
-        """Answer the ping ``data`` on ``key(ping)``; return it (``None``: it did not decode)."""
-        t1 = self.clock()
-        try:
-            msg = decode(data, Ping)
-        except DecodeError:
+    def _open(self, data: bytes, expect: type) -> Message[Any] | None:
+        tx, rx = self._keys()
+        body = None if rx is None else rx.open(data)
+        if body is None:
+            self._drop(DropReason.AUTH)
             return None
+        try:
+            return decode(body, expect)
+        except DecodeError:
+            self._drop(DropReason.SCHEMA)
+            return None
+
+    def answer(self, data: bytes, key: Callable[[Ping], str], answerer: int) -> Ping | None:
+        """Answer the ping ``data`` on ``key(ping)``; return it (``None``: not answered)."""
+        t1 = self.clock()
+        msg, tx = self._open(data, Ping), self._keys()[0]
+        if msg is None or tx is None:
+            return None
+        if msg.seq <= self._answered:
+            self._drop(DropReason.REPLAY)
+            return None
+        self._answered = msg.seq
         pong = Message(msg.seq, self.clock(), Pong(msg.seq, msg.t_send, t1, answerer))
-        self._session.put(key(msg.payload), encode(pong), express=True)
+        self._session.put(key(msg.payload), tx.seal(encode(pong)), express=True)
         return msg.payload  # type: ignore[no-any-return]
 
     def take_pong(self, data: bytes, answerer: int | None = None) -> None:
         """Add the exchange of the pong ``data`` (only ``answerer``'s, if given)."""
         t3 = self.clock()
-        try:
-            msg = decode(data, Pong)
-        except DecodeError:
+        msg = self._open(data, Pong)
+        if msg is None:
             return
         p: Pong = msg.payload
         if answerer is None or p.answerer == answerer:

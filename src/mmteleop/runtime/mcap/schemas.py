@@ -238,3 +238,21 @@ TOPICS: tuple[Topic, ...] = (
         + ("fwd_age", "bwd_age", "desired_change", "measured_change", "error"),
     ),
 )
+
+
+class Events:
+    """The events topic of a live process: ``rcl_interfaces/msg/Log``, as ROS 2's ``/rosout``.
+
+    Not a row topic (its text varies, so it has no fixed CDR layout): written by
+    mcap-ros2-support's encoder from this schema, one message per event (a few a second
+    at most), by :class:`mmteleop.runtime.events.Console`. ``name`` is the process's role,
+    ``function`` the event's kind, ``msg`` its line.
+    """
+
+    name = "/rosout"
+    schema = "rcl_interfaces/msg/Log"
+    msgdef = (
+        "byte DEBUG=10\nbyte INFO=20\nbyte WARN=30\nbyte ERROR=40\nbyte FATAL=50\n"
+        "builtin_interfaces/Time stamp\nuint8 level\nstring name\nstring msg\nstring file\n"
+        f"string function\nuint32 line\n{SEP}\nMSG: builtin_interfaces/Time\n{_TIME}"
+    )
