@@ -340,7 +340,7 @@ class Endpoint(Generic[S, R]):
                 # Stamps do not decrease along the inbox: the last accepted one says it all.
                 self._accepted(newest, t_arr)
                 if self._t_heard == -math.inf:
-                    self.events("resumed", f"{self._peer} heard again")
+                    self.events("resumed", f"{self._peer} is heard again")
                 self._t_heard = t_arr
                 if line is None:
                     # Each accepted arrival would have replaced the one before it.
@@ -350,9 +350,9 @@ class Endpoint(Generic[S, R]):
             self._current = d.message.payload
         if t >= self._next_report:
             self._report(t)
-        if t - self._t_heard > self.config.lock_timeout:
+        if t - self._t_heard > self.config.lock_timeout and self._t_heard != -math.inf:
             self._t_heard = -math.inf  # reported once, until it is heard again
-            self.events("lost", f"{self._peer} lost: silent for more than {self.config.lock_timeout:g} s")
+            self.events("lost", f"lost {self._peer}: silent for more than {self.config.lock_timeout:g} s")
         cur = self._current
         if cur is None:
             return None

@@ -90,6 +90,8 @@ class MasterLink(Endpoint[MasterCommand, SlaveFeedback]):
             self.open()
         c = self.config
         self._greeter.hello(c.hello_timeout if timeout is None else timeout, c.robot, c.endpoint)
+        for _ in iter(self._data.try_recv, None):
+            pass  # what came before the grant was for another session (or none): not ours
         self.holds_robot = True
         self._connects += 1  # the slave may have restarted: its seq starts again
         self.wait_synced()
