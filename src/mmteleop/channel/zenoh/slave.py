@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import time
 from typing import Any
 
@@ -41,6 +42,7 @@ class SlaveLink(Endpoint[SlaveFeedback, MasterCommand]):
     ) -> None:
         super().__init__(config, clock, events)
         self.lock = MasterLock(self.config.robot, self.config.lock_timeout)
+        self._pinging = False
 
     def _declare(self) -> Any:
         self._porter = Porter(
@@ -51,7 +53,7 @@ class SlaveLink(Endpoint[SlaveFeedback, MasterCommand]):
             self._secret,
             self.clock,
             self._granted,
-            self._pinger.restart,
+            self._announced,
             lambda: self._rx,
             self._drop,
             self.events,
@@ -59,11 +61,19 @@ class SlaveLink(Endpoint[SlaveFeedback, MasterCommand]):
         return self._porter.subscriber
 
     def _granted(self, keys: tuple[Mac, Mac] | None) -> None:
-        # A new session (or none, after a bye): its keys; its clock and seqs are new.
+        # A new session (or none, after a bye): its keys; its clock and seqs are new. No
+        # ping until the grant is out: the master has no keys before it.
         self._rx, self._tx = keys or (None, None)
+        self._pinging = False
+        if keys is None:
+            self._t_heard = math.inf  # gone, not lost
+
+    def _announced(self) -> None:
+        self._pinging = True
+        self._pinger.restart()
 
     def _ping_target(self) -> bool:
-        return self.lock.holder is not None
+        return self._pinging and self.lock.holder is not None
 
     def _on_pong(self, sample: Any) -> None:
         holder = self.lock.holder
