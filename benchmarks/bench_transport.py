@@ -39,6 +39,7 @@ the figures before and after it. Run:
 from __future__ import annotations
 
 import argparse
+import hmac
 import json
 import os
 import signal
@@ -54,6 +55,7 @@ sys.path.insert(0, os.path.dirname(__file__))
 from _timing import header, row, time_calls  # noqa: E402
 
 from mmteleop.channel import codec, intake  # noqa: E402
+from mmteleop.channel.auth import TAG_SIZE, Mac, session_macs  # noqa: E402
 from mmteleop.channel.codec import _HEAD as HEAD  # noqa: E402  (schema, version, seq, t_send)
 from mmteleop.channel.codec import decode, encode  # noqa: E402
 from mmteleop.channel.message import Message  # noqa: E402
@@ -69,8 +71,8 @@ FB = SlaveFeedback(
     command_age=0.001,
 )
 CMD = MasterCommand(twist_ee=np.full(6, 0.1), clutch=True)
-CMD_BYTES = len(encode(Message(0, 0.0, CMD)))
-FB_BYTES = len(encode(Message(0, 0.0, FB)))
+CMD_BYTES = len(encode(Message(0, 0.0, CMD))) + TAG_SIZE  # as the link puts them: with their tag
+FB_BYTES = len(encode(Message(0, 0.0, FB))) + TAG_SIZE
 MODES = ("raw", "floor", "mmteleop")
 PLACEMENTS = ("split", "same", "free")
 
@@ -169,10 +171,15 @@ def hot_path(n: int) -> None:
         link.clock_sync.add(0.0, 0.0, 0.0, 1e-5)  # one exchange: synced, offset 0
     master.holds_robot = True
     slave.lock.holder = master.session
+    m2s, s2m = session_macs(b"bench", master.session, 1, 2)  # a session, as after a grant
+    master._tx, master._rx, slave._rx, slave._tx = m2s, s2m, m2s, s2m
     k = 1024
     arrivals = {
-        master: [encode(Message(i, 1.0, FB)) for i in range(k)],
-        slave: [encode(Message(i, 1.0, MasterCommand(CMD.twist_ee, True, master.session))) for i in range(k)],
+        master: [s2m.seal(encode(Message(i, 1.0, FB))) for i in range(k)],
+        slave: [
+            m2s.seal(encode(Message(i, 1.0, MasterCommand(CMD.twist_ee, True, master.session))))
+            for i in range(k)
+        ],
     }
 
     def receiving(link: MasterLink | SlaveLink):  # type: ignore[no-untyped-def]
@@ -185,7 +192,7 @@ def hot_path(n: int) -> None:
             state[1] += 1e-6
             if i == 0:  # the stream starts again
                 link._guard.last_seq, link._current = -1, None
-            link._inbox.append((state[1], data[i]))
+            link._admit(state[1], [data[i]])  # the tag checked, as a take from the ring
             link.receive(state[1])
 
         return one
@@ -345,8 +352,13 @@ def main() -> None:
     print("codec (one process)")
     print(header())
     mfb, mcmd = Message(1, 1.0, FB), Message(1, 1.0, CMD)
-    bfb = encode(mfb)
+    bfb, bcmd, mac = encode(mfb), encode(mcmd), Mac(bytes(32))
+    scmd = mac.seal(bcmd)
     for name, fn in [
+        ("tag MasterCommand (seal, BLAKE2b)", lambda: mac.seal(bcmd)),
+        ("check MasterCommand's tag (open)", lambda: mac.open(scmd)),
+        ("tag + check SlaveFeedback", lambda: mac.open(mac.seal(bfb))),
+        ("same with HMAC-SHA256 (not used)", lambda: hmac.digest(b"k" * 32, bcmd, "sha256")),
         ("encode SlaveFeedback", lambda: encode(mfb)),
         ("decode SlaveFeedback", lambda: decode(bfb, SlaveFeedback)),
         ("encode+decode SlaveFeedback", lambda: decode(encode(mfb), SlaveFeedback)),

@@ -106,7 +106,8 @@ def test_second_master_is_refused_with_a_clear_message() -> None:
     assert lock.hello(Hello(1, "alice@op1"), t=0.0).accepted
     r = lock.hello(Hello(2, "bob@op2"), t=0.5)
     assert not r.accepted and lock.refused == 1
-    assert r.reason == MSG_MASTER_REFUSED.format(robot="seekur", holder_name="alice@op1", name="bob@op2", timeout=1.0)
+    fields = dict(robot="seekur", holder_name="alice@op1", name="bob@op2", timeout=1.0)
+    assert r.reason == MSG_MASTER_REFUSED.format(**fields)
     # No session id in a refusal (issue #13: it let a refused peer forge the holder's commands).
     assert r.reason == (
         "robot 'seekur' is held by master 'alice@op1'; refused master 'bob@op2': try again "

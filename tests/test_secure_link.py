@@ -27,8 +27,6 @@ zenoh = pytest.importorskip("zenoh")
 pytest.importorskip("cryptography")
 
 from mmteleop.channel.auth import load_secret  # noqa: E402
-from mmteleop.channel.codec import encode  # noqa: E402
-from mmteleop.channel.message import Message  # noqa: E402
 from mmteleop.channel.zenoh import (  # noqa: E402
     MSG_NO_SLAVE,
     MasterLink,
@@ -167,7 +165,9 @@ def test_a_secret_without_encryption_is_not_enough_off_loopback(keys: Path) -> N
 # ------------------------------------------------------------- TLS and tags, two processes
 
 
-def test_tls_and_tags_between_two_processes_and_a_wrong_key_is_refused(keys: Path, tmp_path: Path, procs: Procs) -> None:  # fmt: skip
+def test_tls_and_tags_between_two_processes_and_a_wrong_key_is_refused(
+    keys: Path, tmp_path: Path, procs: Procs
+) -> None:
     ep, robot = f"tls/127.0.0.1:{free_port()}", f"tls{os.getpid()}"
     common = ["--endpoint", ep, "--robot", robot]
     slave = procs.start(
@@ -300,7 +300,8 @@ ATTACKER = textwrap.dedent(
         put("ping", "ping/master", encode(Message(i + 1, now, Ping(me))) + tag())
         for key in inbound:
             put("junk", key, rng.bytes(int(rng.integers(1, 6000))))
-        for key, data in recorded[i % max(len(recorded), 1) :][:2]:  # replays: inbound, and where they came from
+        # replays: into the slave's keys, and onto the keys they came from
+        for key, data in recorded[i % max(len(recorded), 1) :][:2]:
             put("replay", inbound[i % 4], data)
             put("echo", key.split("/", 2)[2], data)  # keys the slave does not read
         time.sleep(0.002)
@@ -411,6 +412,7 @@ def rss(pid: int, field: str) -> int:
     raise AssertionError(field)
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not Path("/proc/self/status").exists(), reason="needs /proc")
 def test_slave_memory_stays_bounded_under_junk_before_and_after_a_master_connects(
     tmp_path: Path, procs: Procs
