@@ -80,7 +80,16 @@ class GuardConfig:
 
     def plausible(self, twist: Sequence[float]) -> bool:
         """Whether a (finite) twist ``(v, omega)`` [m/s, rad/s] is within the bounds."""
-        return max(map(abs, twist[:3])) <= self.max_linear and max(map(abs, twist[3:])) <= self.max_angular
+        vx, vy, vz, wx, wy, wz = twist
+        lin, ang = self.max_linear, self.max_angular
+        return (
+            -lin <= vx <= lin
+            and -lin <= vy <= lin
+            and -lin <= vz <= lin
+            and -ang <= wx <= ang
+            and -ang <= wy <= ang
+            and -ang <= wz <= ang
+        )
 
 
 def _finite(a: np.ndarray) -> bool:
