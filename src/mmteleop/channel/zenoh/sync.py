@@ -123,7 +123,9 @@ class Pinger:
 
     def _open(self, data: bytes, expect: type) -> Message[Any] | None:
         tx, rx = self._keys()
-        body = None if rx is None else rx.open(data)
+        if rx is None:  # no session (yet: the grant may still be on its way): nothing to judge
+            return None
+        body = rx.open(data)
         if body is None:
             self._drop(DropReason.AUTH)
             return None
