@@ -25,7 +25,7 @@ import signal
 import threading
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass, fields, replace
 from typing import Any, Literal
 
 import numpy as np
@@ -240,13 +240,7 @@ def injection(channel: ChannelConfig) -> InjectionConfig:
     The network transport has one policy, the delay line's ``"ordered"`` one (the newest
     sequence number that has become visible wins); ``channel.policy`` is not used.
     """
-    return InjectionConfig(
-        delay=channel.delay,
-        jitter=channel.jitter,
-        loss=channel.loss,
-        duplicate=channel.duplicate,
-        seed=channel.seed,
-    )
+    return InjectionConfig(**{f.name: getattr(channel, f.name) for f in fields(InjectionConfig)})
 
 
 def live_link_config(
