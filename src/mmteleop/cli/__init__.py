@@ -23,6 +23,7 @@ def build_parser() -> argparse.ArgumentParser:
         campaign_cmd,
         demo_cmd,
         experiments_cmd,
+        keys_cmd,
         live_cmd,
         model_cmd,
         report_cmd,
@@ -46,6 +47,7 @@ def build_parser() -> argparse.ArgumentParser:
         report_cmd,
         demo_cmd,
         live_cmd,
+        keys_cmd,
     ):
         module.register(sub)
     return parser
