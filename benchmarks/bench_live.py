@@ -5,8 +5,8 @@ watchdog's stop within its timeout + 20 ms, the last command just before the kil
 measured here and printed; the tests judge the same runs by state (counts, sequence
 numbers, the slave's own log), which no load can change.
 
-Two parts, each with real ``python -m mmteleop slave`` / ``master`` processes on a free
-loopback port (scripted operator, default RunConfig: 1 kHz both sides, 100 ms watchdog):
+Three parts, each with real ``python -m mmteleop slave`` / ``master`` processes on a free
+loopback port (default RunConfig: 1 kHz both sides, 100 ms watchdog):
 
 - ``rates``: master and slave for ``--duration`` s: each loop's ticks, skipped deadlines,
   rate, overruns, worst lateness; feedback the master accepted per master tick.
@@ -15,8 +15,14 @@ loopback port (scripted operator, default RunConfig: 1 kHz both sides, 100 ms wa
   the last command arrived relative to the kill, when the watchdog held relative to that
   command (the timeout is 100 ms; the rest is the slave's tick spacing), and when the
   commanded u was zero relative to the kill.
+- ``page``: master ``--device web`` + slave, and a real headless Chromium (Playwright)
+  that opens the page, holds the clutch key and drags the handle up and down for
+  ``--page-duration`` s (the page re-rendering all along): both loops' skipped deadlines
+  and overruns, tick (body) times p50/p99/max, and the slave's watchdog holds while
+  the master drove (spurious: the master never stopped sending), from the slave's log.
 
-Run: ``./py benchmarks/bench_live.py [--duration 10] [--drive 1.0] [--repeat 3]``
+Run: ``./py benchmarks/bench_live.py [--duration 10] [--drive 1.0] [--repeat 3]
+[--page-duration 60] [--parts rates,kill,page]``
 (figures depend on the machine and its load: say which when you quote them).
 """
 
@@ -132,23 +138,144 @@ def kill(drive: float) -> tuple[float, float, float] | None:
     )
 
 
+CHROMIUM = "/usr/bin/chromium"
+CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--no-first-run"]
+
+
+def _drag_page(url: str, anchor: np.ndarray, duration: float) -> int:
+    """Open ``url`` in headless Chromium, hold key C and drag the handle's z arrow up and
+    down until ``duration`` s have passed; returns the number of drags."""
+    from playwright.sync_api import sync_playwright
+
+    # camera from the robot's right (URL parameters override the page's own camera)
+    look = anchor + [0.3, 0.0, 0.0]
+    cam = look + [0.0, -2.2, 0.1]
+    fov = np.deg2rad(75.0)  # viser's default (its URL has no fov; the page keeps it)
+    q = "&".join(
+        f"{k}={','.join(f'{v:.4f}' for v in x)}"
+        for k, x in (("initialCameraPosition", cam), ("initialCameraLookAt", look), ("initialCameraUp", (0, 0, 1)))
+    )
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS, headless=True)
+        page = browser.new_page(viewport={"width": 960, "height": 600})
+        page.goto(f"{url}/?{q}")
+        page.wait_for_selector("canvas", state="attached", timeout=120_000)
+        time.sleep(2.0)
+        box = page.evaluate("""() => { let b = null; for (const c of document.querySelectorAll('canvas')) {
+            const r = c.getBoundingClientRect(); if (!b || r.width * r.height > b.w * b.h)
+            b = {x: r.x, y: r.y, w: r.width, h: r.height}; } return b; }""")
+
+        def px(x: np.ndarray) -> np.ndarray:
+            f = (look - cam) / np.linalg.norm(look - cam)
+            r = np.cross(f, [0.0, 0.0, 1.0])
+            r /= np.linalg.norm(r)
+            u = np.cross(r, f)
+            d = x - cam
+            t = np.tan(fov / 2)
+            W, H = box["w"], box["h"]
+            return np.array(
+                [box["x"] + (d @ r / (d @ f * t * W / H) + 1) / 2 * W, box["y"] + (1 - d @ u / (d @ f * t)) / 2 * H]
+            )
+
+        page.mouse.move(box["w"] * 0.2, box["h"] * 0.9)
+        page.keyboard.down("c")
+        drags, z, end = 0, 0.0, time.monotonic() + duration
+        while time.monotonic() < end:
+            dz = 0.15 if drags % 2 == 0 else -0.15
+            a = px(anchor + [0.0, 0.0, 0.27 + z])
+            b = px(anchor + [0.0, 0.0, 0.27 + z + dz])
+            page.mouse.move(*a)
+            time.sleep(0.2)
+            page.mouse.down()
+            for s in np.linspace(0, 1, 11)[1:]:
+                page.mouse.move(*(a + (b - a) * s))
+                time.sleep(0.05)
+            page.mouse.up()
+            z += dz
+            drags += 1
+        page.keyboard.up("c")
+        time.sleep(0.5)
+        browser.close()
+    return drags
+
+
+def page(duration: float) -> None:
+    """Master with the web page + slave; Chromium drags the handle for ``duration`` s."""
+    from mmteleop.kinematics import MobileManipulator
+    from mmteleop.model import load_robot
+
+    robot = MobileManipulator(load_robot())
+    anchor = robot.fk(robot.q_home, "ee")[:3, 3]
+    with tempfile.TemporaryDirectory() as d:
+        tmp = Path(d)
+        ep, robot_name, port = f"tcp/127.0.0.1:{_free_port()}", f"bench{os.getpid()}", _free_port()
+        slave = _start(
+            "slave", ep, robot_name, "--log", str(tmp / "s.npz"), "--stats", str(tmp / "s.json"),
+            "--ready-file", str(tmp / "s.rdy"),
+        )  # fmt: skip
+        try:
+            _wait_file(tmp / "s.rdy", slave)
+            master = _start(
+                "master", ep, robot_name, "--device", "web", "--web-port", str(port),
+                "--stats", str(tmp / "m.json"), "--ready-file", str(tmp / "m.rdy"),
+            )  # fmt: skip
+            try:
+                _wait_file(tmp / "m.rdy", master)
+                drags = _drag_page(f"http://127.0.0.1:{port}", anchor, duration)
+            finally:
+                _stop(master)
+        finally:
+            _stop(slave)
+        m = json.loads((tmp / "m.json").read_text())
+        s = json.loads((tmp / "s.json").read_text())
+        log = dict(np.load(tmp / "s.npz"))
+    for name, lp in (("master", m["loop"]), ("slave", s["loop"])):
+        missed = lp["skipped"] / max(lp["skipped"] + lp["ticks"], 1)
+        print(
+            f"  {name:6s} ticks {lp['ticks']:6d}  skipped {lp['skipped']:5d} ({100 * missed:.2f} %)  "
+            f"overruns {lp['overruns']:5d}  tick p50 {1e3 * lp['body_median']:.3f} ms  "
+            f"p99 {1e3 * lp['body_p99']:.3f} ms  max {1e3 * lp['body_max']:.1f} ms"
+        )
+    wd, seq = log["watchdog"], log["seq"]
+    applied = np.nonzero((seq >= 0) & (wd == 0))[0]
+    if applied.size:
+        span = wd[applied[0] : applied[-1] + 1] > 0.5
+        starts = int(np.sum(np.diff(span.astype(int)) > 0))
+        ee = log["ee_pos"][applied[0] : applied[-1] + 1]
+        path = float(np.sum(np.linalg.norm(np.diff(ee, axis=0), axis=1)))
+        print(
+            f"  {drags} drags; the slave held {starts} times ({int(span.sum())} ticks) while the "
+            f"master drove; ee path {path:.2f} m; master clutch ticks {m['clutch_ticks']}"
+        )
+    else:
+        print("  the slave applied no command: no drive to judge")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--duration", type=float, default=10.0, help="length of the rates run [s]")
     ap.add_argument("--drive", type=float, default=1.0, help="time the killed master drives [s]")
     ap.add_argument("--repeat", type=int, default=3, help="kills to time")
+    ap.add_argument("--page-duration", type=float, default=60.0, help="length of the page's drags [s]")
+    ap.add_argument("--parts", default="rates,kill,page", help="which parts to run (comma-separated)")
     args = ap.parse_args()
-    print(f"rates: scripted master and slave for {args.duration:g} s at 1 kHz")
-    rates(args.duration)
-    print(f"kill: a master driving {args.drive:g} s is SIGKILLed ({args.repeat} times) [ms]")
-    print(f"  {'last cmd before kill':>22s} {'hold after its arrival':>22s} {'zero u after kill':>18s}")
-    for _ in range(args.repeat):
-        r = kill(args.drive)
-        if r is None:
-            print("  the slave applied none of the master's commands (all too old): not timed")
-        else:
-            print(f"  {r[0]:22.1f} {r[1]:22.1f} {r[2]:18.1f}")
-    print(f"  (watchdog timeout {1000 * WATCHDOG_TIMEOUT:.0f} ms)")
+    parts = set(args.parts.split(","))
+    if "rates" in parts:
+        print(f"rates: scripted master and slave for {args.duration:g} s at 1 kHz")
+        rates(args.duration)
+    if "kill" in parts:
+        print(f"kill: a master driving {args.drive:g} s is SIGKILLed ({args.repeat} times) [ms]")
+        print(f"  {'last cmd before kill':>22s} {'hold after its arrival':>22s} {'zero u after kill':>18s}")
+        for _ in range(args.repeat):
+            r = kill(args.drive)
+            if r is None:
+                print("  the slave applied none of the master's commands (all too old): not timed")
+            else:
+                print(f"  {r[0]:22.1f} {r[1]:22.1f} {r[2]:18.1f}")
+        print(f"  (watchdog timeout {1000 * WATCHDOG_TIMEOUT:.0f} ms)")
+    if "page" in parts:
+        print(f"page: web master + slave, Chromium dragging the handle for {args.page_duration:g} s")
+        page(args.page_duration)
 
 
 if __name__ == "__main__":
