@@ -153,7 +153,11 @@ def _drag_page(url: str, anchor: np.ndarray, duration: float) -> int:
     fov = np.deg2rad(75.0)  # viser's default (its URL has no fov; the page keeps it)
     q = "&".join(
         f"{k}={','.join(f'{v:.4f}' for v in x)}"
-        for k, x in (("initialCameraPosition", cam), ("initialCameraLookAt", look), ("initialCameraUp", (0, 0, 1)))
+        for k, x in (
+            ("initialCameraPosition", cam),
+            ("initialCameraLookAt", look),
+            ("initialCameraUp", (0, 0, 1)),
+        )
     )
     with sync_playwright() as p:
         browser = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS, headless=True)
@@ -174,7 +178,10 @@ def _drag_page(url: str, anchor: np.ndarray, duration: float) -> int:
             t = np.tan(fov / 2)
             W, H = box["w"], box["h"]
             return np.array(
-                [box["x"] + (d @ r / (d @ f * t * W / H) + 1) / 2 * W, box["y"] + (1 - d @ u / (d @ f * t)) / 2 * H]
+                [
+                    box["x"] + (d @ r / (d @ f * t * W / H) + 1) / 2 * W,
+                    box["y"] + (1 - d @ u / (d @ f * t)) / 2 * H,
+                ]
             )
 
         page.mouse.move(box["w"] * 0.2, box["h"] * 0.9)

@@ -22,6 +22,7 @@ from mmteleop.errors import ConfigError, InvalidInputError
 from mmteleop.kinematics import omni_pose
 from mmteleop.model import load_robot
 from mmteleop.web.device import (
+    HANDLE_SCALE,
     R_REST,
     LiveSettings,
     WebSettings,
@@ -509,7 +510,7 @@ def test_browser_master_end_to_end():
             page.keyboard.down("c")
             assert _wait(lambda: dev.clutch_held, 30.0), "key C did not hold the clutch"
             assert _wait(master_clutch, 30.0), "the master's clutch session did not start"
-            grab = 0.27  # along the arrow of a 0.3 m handle: clear of the rotation rings
+            grab = 0.9 * HANDLE_SCALE  # along an arrow: clear of the rotation rings
             back = np.array([-0.1, 0.0, 0.0])
             start = anchor + [grab, 0, 0]
             _drag(page, px(start), px(start + back))

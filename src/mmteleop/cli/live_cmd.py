@@ -153,16 +153,17 @@ def _device_args(p: argparse.ArgumentParser, kinds: tuple[str, ...]) -> None:
 def open_master_device(kind: str, config: RunConfig, web_port: int) -> tuple[Device, tuple[MasterHook, ...]]:
     """Open the device of ``--device kind`` with the hooks its live master runs each tick.
 
-    ``web``: the page (:class:`~mmteleop.web.page.WebPage`) is the hook (it draws the
-    robot, applies its settings and Reset) and its address is printed. A simulated
+    ``web``: the page, served by a process of its own
+    (:class:`~mmteleop.web.process.PageProcess`), is the device and the hook (it draws
+    the robot, applies its settings and Reset); its address is printed. A simulated
     operator (``[device] kind = "operator"``) watches the feedback.
     """
     if kind == "web":
-        from mmteleop.web.page import WebPage
+        from mmteleop.web.process import PageProcess
 
-        page = WebPage(config, port=web_port)
-        print(f"open {page.device.url} in a browser", flush=True)
-        return page.device, (page.on_tick,)
+        page = PageProcess(config, port=web_port)
+        print(f"open {page.url} in a browser", flush=True)
+        return page, (page.on_tick,)
     from mmteleop.devices.operator import SimulatedOperator
     from mmteleop.runtime.live_master import feedback_observer, open_device
 

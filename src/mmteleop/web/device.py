@@ -12,13 +12,19 @@ the handle previews where the end-effector should go. The pen rests at ``A^T`` (
 = robot axes), so in the thesis' frame ``"ee"`` ((4.15), ``G = R_pen^T``) the handle's
 axes are the end-effector's; a handle rotation ``R_h`` is the pen's ``A^T R_h A R_rest``.
 
-Clutch (bit 0): the first of the button's hold messages (or key ``C``, wired by a small
-page script to the same button) holds it until the button's click, the holding page's
-disconnect, or (only with ``hold_timeout``) silence (:attr:`WebDevice.releases`). It
-never releases by itself while its page is connected: on a busy machine the hold
-messages arrive with gaps of more than a second, and each false release would restart
-the clutch session. Drag messages arrive at about 20 Hz; each new position is reached by
-linear interpolation over ``smoothing`` s, so the damping of (4.17) sees no steps.
+Clutch (bit 0), one owner: the first hold message of a page (its button, or key ``C``,
+wired by a small page script to the same button) holds it for that page until that
+page's click, that page's disconnect, or (only with ``hold_timeout``) silence
+(:attr:`WebDevice.releases`); other pages' hold messages and clicks change nothing, and
+each page's panel says who holds it. It never releases by itself while its page is
+connected: on a busy machine the hold messages arrive with gaps of more than a second,
+and each false release would restart the clutch session. Drag messages arrive at about
+20 Hz; each new position is reached by linear interpolation over ``smoothing`` s
+(:func:`pen_position`), so the damping of (4.17) sees no steps.
+
+:meth:`WebDevice.pen_snapshot` is the whole pen state as numbers (for the page process
+of :mod:`mmteleop.web.process`, which reads the pen in the loop's process), and
+:attr:`WebDevice.on_change` is called after every change of it.
 """
 
 from __future__ import annotations
@@ -50,6 +56,17 @@ RELEASE_REASONS = ("click", "disconnect", "timeout")
 SMOOTHING = 0.05
 #: Keyboard key (``KeyboardEvent.code``) that holds the clutch.
 CLUTCH_KEY = "KeyC"
+#: Length [m] of the handle's arrows, and their drawn width [px]: the grab zone of an
+#: arrow is a cylinder of radius 0.07 x the length around it (viser's gizmo).
+HANDLE_SCALE = 0.45
+HANDLE_LINE_WIDTH = 8.0
+#: Colours of the workspace box: inside, and with the handle at an edge.
+BOX_COLOR, EDGE_COLOR = (90, 140, 220), (235, 60, 40)
+#: Title of the browser tab.
+TITLE = "mmteleop — master"
+#: Length of :meth:`WebDevice.pen_snapshot`: p_from (3), t_from, p_to (3), smoothing,
+#: R (9), held, clipped.
+PEN_SIZE = 19
 #: Ranges of the live sliders: (min, max, step).
 DELAY_RANGE = (0.0, 2.0, 0.05)
 GAIN_RANGE = (0.1, 6.0, 0.05)
@@ -116,6 +133,29 @@ def handle_to_pen(
     d_pen = np.clip(raw, -half, half)
     R_h = np.asarray(rotation, dtype=float)
     return p_rest + d_pen, A.T @ R_h @ A @ R_rest, bool(np.any(d_pen != raw))
+
+
+def pen_position(
+    p_from: np.ndarray, t_from: float, p_to: np.ndarray, smoothing: float, now: float
+) -> np.ndarray:
+    """Pen position (3,) [m] at wall time ``now`` [s].
+
+    Linear from ``p_from`` (at ``t_from``) to ``p_to`` over ``smoothing`` s.
+    """
+    if smoothing <= 0:
+        return p_to
+    s = min(1.0, max(0.0, (now - t_from) / smoothing))
+    return p_from + s * (p_to - p_from)
+
+
+def pen_state(snapshot: np.ndarray, t: float, now: float) -> DeviceState:
+    """The :class:`DeviceState` (stamped ``t``) of a pen snapshot at wall time ``now`` [s].
+
+    ``snapshot``: a :meth:`WebDevice.pen_snapshot`.
+    """
+    p = pen_position(snapshot[0:3], snapshot[3], snapshot[4:7], snapshot[7], now)
+    buttons = CLUTCH_BIT if snapshot[17] > 0.5 else 0
+    return DeviceState(t=float(t), position=p, rotation=snapshot[8:17].reshape(3, 3), buttons=buttons)
 
 
 def pen_box_in_scene(workspace: object, scale: float) -> np.ndarray:
@@ -210,6 +250,8 @@ class WebSettings:
 def _clutch_key_script(button_id: str, key: str) -> str:
     """HTML whose inline handler makes ``key`` press and release the clutch button.
 
+    It also titles the tab :data:`TITLE`.
+
     It also clicks the button when the browser cancels a pointer on it or takes the
     pointer's capture away from it: viser's button then stops its hold messages without
     a click, and the click is what releases the clutch.
@@ -218,20 +260,22 @@ def _clutch_key_script(button_id: str, key: str) -> str:
     does not run but an ``onerror`` handler of an image does. ``data:,`` is not a
     decodable image, so the handler runs without any request leaving the page. The
     script dispatches pointer events on the button, so the key takes the button's own
-    hold path.
+    hold path. It listens on the window in the capture phase, whatever has focus: a
+    slider's number box keeps its other keys, but C holds the clutch (and types no "c").
     """
     js = (
         "(function(){if(window.__mmClutch)return;window.__mmClutch=1;"
+        f"document.title={TITLE!r};"
         f"var id={button_id!r},key={key!r},down=false;"
         "function b(){return document.getElementById(id);}"
-        "function form(t){return t&&/^(INPUT|TEXTAREA|SELECT)$/.test(t.tagName);}"
-        "document.addEventListener('keydown',function(e){"
-        "if(e.code!==key||e.repeat||down||form(e.target))return;var el=b();if(!el)return;"
+        "window.addEventListener('keydown',function(e){if(e.code!==key)return;"
+        "e.preventDefault();e.stopPropagation();"
+        "if(e.repeat||down)return;var el=b();if(!el)return;"
         "down=true;el.dispatchEvent(new PointerEvent('pointerdown',"
-        "{bubbles:true,button:0,pointerId:9001,isPrimary:true}));});"
+        "{bubbles:true,button:0,pointerId:9001,isPrimary:true}));},true);"
         "function up(){if(!down)return;down=false;var el=b();if(el)el.dispatchEvent("
         "new PointerEvent('pointerup',{bubbles:true,button:0,pointerId:9001}));if(el)el.click();}"
-        "document.addEventListener('keyup',function(e){if(e.code===key)up();});"
+        "window.addEventListener('keyup',function(e){if(e.code===key){e.stopPropagation();up();}},true);"
         "window.addEventListener('blur',up);"
         # the hold ends in the page without a click (viser stops its hold timer on
         # these two): click, so the release reaches the device
@@ -263,6 +307,14 @@ class WebDevice:
             a busy machine it releases falsely, see the module docstring).
         smoothing: Interpolation time [s] towards each new handle pose.
         clock: Monotonic wall clock [s] (injectable for tests).
+        show_delay: Whether the page has the Delay slider (not in the live master,
+            whose delays the link injects at its receivers).
+
+    Attributes:
+        on_change: Called (no arguments) after every change of :meth:`pen_snapshot`.
+        reset_to: Where Reset puts the handle: a callable returning a world position
+            (3,) [m] (the live page: the robot's end-effector, so handle and robot
+            agree), or ``None``: its anchor.
 
     Raises:
         DeviceUnavailableError: viser is not installed.
@@ -282,6 +334,7 @@ class WebDevice:
         hold_timeout: float | None = None,
         smoothing: float = SMOOTHING,
         clock: Callable[[], float] = time.monotonic,
+        show_delay: bool = True,
     ) -> None:
         a = np.asarray(anchor, dtype=float).reshape(-1)
         if a.shape != (3,) or not np.isfinite(a).all():
@@ -304,6 +357,8 @@ class WebDevice:
         self.settings = WebSettings(settings)
         self._clock = clock
         self._lock = threading.Lock()
+        self.on_change: Callable[[], None] | None = None
+        self.reset_to: Callable[[], object] | None = None
         # Interpolation state: from (p_from at t_from) to p_to over `smoothing`.
         p0, R0, _ = handle_to_pen(np.zeros(3), np.eye(3), self.scale, self.workspace, self.p_rest)
         self._p_from = p0
@@ -324,8 +379,9 @@ class WebDevice:
         self.handle_position = a.copy()
         self._own_server = server is None
         self._host = host
+        self._clutch_notes: dict[int, Any] = {}  # client id -> its "who holds" markdown
         self.server = server if server is not None else self._start_server(host, port)
-        self._build_gui()
+        self._build_gui(show_delay)
 
     # ------------------------------------------------------------------ page
 
@@ -341,20 +397,20 @@ class WebDevice:
             ) from None
         return viser.ViserServer(host=host, port=port, verbose=False)
 
-    def _build_gui(self) -> None:
+    def _build_gui(self, show_delay: bool) -> None:
         srv = self.server
         box = pen_box_in_scene(self.workspace, self.scale)
         self.box_handle = srv.scene.add_line_segments(
             "/master/workspace",
             points=box_edges(box),
-            colors=(90, 140, 220),
+            colors=BOX_COLOR,
             thickness=0.004,
             position=tuple(self.anchor),
         )
         self.handle = srv.scene.add_transform_controls(
             "/master/handle",
-            scale=0.3,
-            line_width=3.0,
+            scale=HANDLE_SCALE,
+            line_width=HANDLE_LINE_WIDTH,
             depth_test=False,
             position=tuple(self.anchor),
         )
@@ -376,21 +432,38 @@ class WebDevice:
         async def on_hold(event: Any) -> None:
             self.clutch_pulse(event.client_id)
 
-        async def on_release(_event: Any) -> None:
-            self.clutch_release()
+        async def on_release(event: Any) -> None:
+            self.clutch_release(event.client_id)
+
+        async def on_connect(client: Any) -> None:
+            self._clutch_notes[client.client_id] = client.gui.add_markdown(
+                "", order=self.clutch_button.order + 0.01
+            )
+            self._show_holder()
 
         async def on_disconnect(client: Any) -> None:
+            self._clutch_notes.pop(client.client_id, None)
             self.client_disconnected(client.client_id)
 
         self.clutch_button.on_hold(on_hold, callback_hz=HOLD_HZ)
         self.clutch_button.on_click(on_release)
+        srv.on_client_connect(on_connect)
         srv.on_client_disconnect(on_disconnect)
         gui.add_html(_clutch_key_script(self.clutch_button._impl.uuid, CLUTCH_KEY))
+        self.edge_hint = gui.add_markdown(
+            "**Handle at the edge of its box** (the Omni's workspace): the pen stops there. "
+            "Drag it back inside, or let go of the clutch and press Reset.",
+            visible=False,
+        )
         self.frame_dropdown = gui.add_dropdown("Frame", FRAMES, initial_value=s.frame)
-        self.delay_slider = gui.add_slider("Delay [s]", *DELAY_RANGE, initial_value=s.delay)
+        self.delay_slider = gui.add_slider(
+            "Delay [s]", *DELAY_RANGE, initial_value=s.delay, visible=show_delay
+        )
         self.k3_slider = gui.add_slider("k3 [1/s]", *GAIN_RANGE, initial_value=s.k3)
         self.k4_slider = gui.add_slider("k4 [1/s]", *GAIN_RANGE, initial_value=s.k4)
-        self.reset_button = gui.add_button("Reset", color="red")
+        self.reset_button = gui.add_button(
+            "Reset", color="red", hint="Put the handle on the robot's end-effector"
+        )
         self.frame_dropdown.on_update(lambda _e: self._set(frame=self.frame_dropdown.value))
         self.delay_slider.on_update(lambda _e: self._set(delay=float(self.delay_slider.value)))
         self.k3_slider.on_update(lambda _e: self._set(k3=float(self.k3_slider.value)))
@@ -408,6 +481,29 @@ class WebDevice:
         self.handle_moved(np.asarray(target.position), np.asarray(target.wxyz))
 
     # ------------------------------------------------------------------ inputs
+
+    def _changed(self) -> None:
+        if self.on_change is not None:
+            self.on_change()
+
+    def _show_holder(self) -> None:
+        """Write each page's "who holds the clutch" line (after a change of holder)."""
+        holder = self._holder if self._held else None
+        for cid, note in list(self._clutch_notes.items()):
+            if holder is None:
+                text = "Clutch free" if not self._held else "Clutch held (by a script)"
+            elif holder == cid:
+                text = f"**You hold the clutch** (page {cid})"
+            else:
+                text = (
+                    f"**Page {holder} holds the clutch**: yours waits until it lets go (you are page {cid})"
+                )
+            note.content = text
+
+    @property
+    def holder(self) -> int | None:
+        """Client id of the page holding the clutch (``None``: free, or held by a script)."""
+        return self._holder if self._held else None
 
     def handle_moved(self, position: object, wxyz: object) -> None:
         """Take the handle at ``position`` (3,) [m] with orientation ``wxyz`` (world).
@@ -429,48 +525,84 @@ class WebDevice:
             self._t_from = now
             self._p_to = pen_p
             self._R = pen_R
+            edge = clipped != self._clipped
             self._clipped = clipped
             self.handle_position = p.copy()
+        if edge:  # the box turns red and the hint shows while the pen is clipped
+            self.box_handle.colors = EDGE_COLOR if clipped else BOX_COLOR
+            self.edge_hint.visible = clipped
+        self._changed()
 
     def clutch_pulse(self, client_id: int | None = None) -> None:
-        """One hold message (from the page ``client_id``): the clutch is held from now."""
+        """One hold message from the page ``client_id``: the clutch is held from now.
+
+        Unless another page holds it: then nothing changes.
+        """
         with self._clutch_lock:
+            if self._held and self._holder is not None and client_id != self._holder:
+                return
+            new = not self._held
             self._last_hold = self._clock()
             self._held = True
             self._holder = client_id
+        if new:
+            self._clutch_changed()
 
-    def clutch_release(self) -> None:
-        """Release the clutch at once (the button's click: let go, or the pointer lost)."""
+    def clutch_release(self, client_id: int | None = None) -> None:
+        """Release the clutch at once (the button's click: let go, or the pointer lost).
+
+        Unless another page than ``client_id`` holds it (``None``: a script, always).
+        """
         with self._clutch_lock:
-            self._release("click")
+            if client_id is not None and self._holder is not None and client_id != self._holder:
+                return
+            released = self._release("click")
+        if released:
+            self._clutch_changed()
 
     def client_disconnected(self, client_id: int | None) -> None:
         """Release the clutch if the page ``client_id`` held it (its websocket closed)."""
         with self._clutch_lock:
-            if self._holder is None or self._holder == client_id:
-                self._release("disconnect")
+            released = (self._holder is None or self._holder == client_id) and self._release("disconnect")
+        if released:
+            self._clutch_changed()
 
-    def _release(self, reason: str) -> None:
-        """Release a held clutch and count ``reason`` (caller holds ``_clutch_lock``)."""
-        if self._held:
-            self._held = False
-            self._holder = None
-            self.releases[reason] += 1
-            self.last_release = reason
+    def _release(self, reason: str) -> bool:
+        """Release a held clutch and count ``reason``; whether it was held.
+
+        The caller holds ``_clutch_lock``, and calls :meth:`_clutch_changed` after it on True.
+        """
+        if not self._held:
+            return False
+        self._held = False
+        self._holder = None
+        self.releases[reason] += 1
+        self.last_release = reason
+        return True
+
+    def _clutch_changed(self) -> None:
+        self._show_holder()
+        self._changed()
 
     def _clutch_at(self, now: float) -> bool:
         """Whether the clutch is held at wall time ``now`` (applies ``hold_timeout``)."""
         with self._clutch_lock:
-            if self._held and self.hold_timeout is not None and now - self._last_hold >= self.hold_timeout:
-                self._release("timeout")
-            return self._held
+            timed_out = (
+                self._held and self.hold_timeout is not None and now - self._last_hold >= self.hold_timeout
+            ) and self._release("timeout")
+            held = self._held
+        if timed_out:
+            self._clutch_changed()
+        return held
 
     def request_reset(self) -> None:
-        """Put the handle home and ask the loop for a reset (:meth:`take_reset`).
+        """Put the handle on :attr:`reset_to` (or its anchor) and ask for a reset.
 
-        In this order, so that a loop taking the reset finds the handle home already.
+        The handle is unrotated; the loop takes the request with :meth:`take_reset`.
+
+        In this order, so that a loop taking the reset finds the handle there already.
         """
-        self.recentre()
+        self.recentre(None if self.reset_to is None else self.reset_to())
         self._reset = True
 
     @property
@@ -478,8 +610,16 @@ class WebDevice:
         """Address of the page."""
         return f"http://{self._host}:{self.server.get_port()}"
 
-    def recentre(self) -> None:
-        """Move the handle (in the page and here) back to its anchor, unrotated."""
+    def recentre(self, anchor: object = None) -> None:
+        """Move the handle (in the page and here) to its anchor, unrotated.
+
+        A new ``anchor`` (3,) [m] moves the anchor and its box there first (a non-finite
+        one is ignored).
+        """
+        a = None if anchor is None else np.asarray(anchor, dtype=float).reshape(-1)
+        if a is not None and a.shape == (3,) and np.isfinite(a).all():
+            self.anchor = a
+            self.box_handle.position = tuple(a)
         self.handle.position = tuple(self.anchor)
         self.handle.wxyz = (1.0, 0.0, 0.0, 0.0)
         self.handle_moved(self.anchor, (1.0, 0.0, 0.0, 0.0))
@@ -507,10 +647,22 @@ class WebDevice:
     # ------------------------------------------------------------------ Device
 
     def _position_at(self, now: float) -> np.ndarray:
-        if self.smoothing <= 0:
-            return self._p_to
-        s = min(1.0, max(0.0, (now - self._t_from) / self.smoothing))
-        return self._p_from + s * (self._p_to - self._p_from)
+        return pen_position(self._p_from, self._t_from, self._p_to, self.smoothing, now)
+
+    def pen_snapshot(self) -> np.ndarray:
+        """The pen state (:data:`PEN_SIZE`,): what :func:`pen_state` turns into a reading."""
+        held = self._clutch_at(self._clock())
+        with self._lock:
+            return np.concatenate(
+                [
+                    self._p_from,
+                    [self._t_from],
+                    self._p_to,
+                    [self.smoothing],
+                    self._R.ravel(),
+                    [held, self._clipped],
+                ]
+            )
 
     def read(self, t: float) -> DeviceState:
         """Return the pen at time ``t`` [s]: the (interpolated) handle pose, the clutch bit.

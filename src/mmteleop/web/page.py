@@ -1,13 +1,11 @@
-"""The browser page of a run: device and 3D view on one server, and the live master's hook.
+"""The browser page of a run: device, 3D view and the operator's instructions on one server.
 
-``mmteleop master --device web`` runs :meth:`WebPage.on_tick` as a
-:data:`~mmteleop.runtime.live_master.MasterHook`; :mod:`~mmteleop.web.live_demo` uses
-the page's device and view alone.
+:class:`WebPage` is the page in the process that serves it: the live demo's own process
+(:mod:`~mmteleop.web.live_demo`), or the page process of the live master
+(:mod:`~mmteleop.web.process`, which keeps the 1 kHz loop out of viser's way).
 """
 
 from __future__ import annotations
-
-from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -15,13 +13,16 @@ from mmteleop.kinematics import MobileManipulator
 from mmteleop.model import load_robot
 from mmteleop.runtime.config import RunConfig
 from mmteleop.web.device import LiveSettings, WebDevice
-from mmteleop.web.view import VIEW_HZ, WebView
+from mmteleop.web.view import WebView
 
-if TYPE_CHECKING:
-    from mmteleop.channel.message import Delivery
-    from mmteleop.control.master import MasterOutput
-    from mmteleop.control.messages import SlaveFeedback
-    from mmteleop.runtime.live_master import MasterProcess
+#: The "how to drive" panel, first in the GUI.
+HOW_TO = """**How to drive**
+1. Hold **Clutch** (or the key **C**, whatever has focus): the robot follows the handle.
+2. Drag the handle's arrows (move) or rings (turn); the blue box is the Omni's
+   workspace (red at its edge).
+3. Let go to stop; the pink arrow is the force the Omni would push back with.
+4. **Reset** puts the handle on the robot's end-effector. Scroll to zoom, drag the
+   background to turn the view."""
 
 
 class WebPage:
@@ -34,6 +35,10 @@ class WebPage:
         config: The run configuration (master gains and frame, delay, scene, robot).
         port: Port of the page.
         host: Address to serve on (``127.0.0.1``: this machine only).
+        live: The live master's page: no Delay slider (the link injects its delays at
+            its receivers and cannot change them while it runs), and Reset puts the
+            handle on the robot's delivered end-effector (the robot is not reset: it is
+            the slave's).
 
     Attributes:
         device: The :class:`WebDevice` (its ``server`` serves the page).
@@ -43,42 +48,30 @@ class WebPage:
         DeviceUnavailableError: viser is not installed.
     """
 
-    def __init__(self, config: RunConfig, port: int = 8080, host: str = "127.0.0.1") -> None:
+    def __init__(
+        self, config: RunConfig, port: int = 8080, host: str = "127.0.0.1", live: bool = False
+    ) -> None:
         m = config.master
         robot = MobileManipulator(load_robot(config.robot_model or None))
         q0 = np.asarray(config.q0, float) if config.q0 else robot.q_home
         settings = LiveSettings(frame=m.frame, delay=config.link.channel.delay, k3=m.k3, k4=m.k4)
         self.device = WebDevice(
-            host=host, port=port, anchor=robot.fk(q0, m.ee_frame)[:3, 3], scale=m.k1, settings=settings
+            host=host,
+            port=port,
+            anchor=robot.fk(q0, m.ee_frame)[:3, 3],
+            scale=m.k1,
+            settings=settings,
+            show_delay=not live,
         )
+        self.device.server.gui.add_markdown(HOW_TO, order=-2.0)
         self.view = WebView(
             self.device.server,
             robot,
             cylinder=config.scene.cylinder,
             cylinder_height=config.scene.cylinder_height,
             handle_position=lambda: self.device.handle_position,
+            q0=q0,
+            status_order=-1.0,
         )
-
-    def on_tick(
-        self,
-        k: int,
-        t: float,
-        feedback: Delivery[SlaveFeedback] | None,
-        output: MasterOutput,
-        process: MasterProcess,
-    ) -> None:
-        """After a live master's tick: the page's gains, frame and Reset, and the drawing.
-
-        Gains and frame go to the running controller between two ticks (a frame change
-        ends the clutch session there); the delay slider has no effect on a live link,
-        whose delay the slave's side injects. Reset ends the clutch session (the page put
-        the handle home already). The robot is drawn at :data:`VIEW_HZ`.
-        """
-        changes = self.device.settings.take_changes()
-        changes.pop("delay", None)
-        if changes:
-            process.master.set_gains(**changes)
-        if self.device.take_reset():
-            process.master.reset()
-        if k % max(1, round(1.0 / (VIEW_HZ * process.period))) == 0:
-            self.view.update(feedback, output, t)
+        if live:
+            self.device.reset_to = lambda: self.view.ee_position

@@ -2,16 +2,20 @@
 
 :class:`WebView` draws, on a viser server (usually the one of
 :class:`~mmteleop.web.device.WebDevice`; docs/web.md has the table): the robot at the
-*delivered* ``q``, the case-7 cylinder, the delayed-measured end-effector pose and the
-desired one (``p_ee - R_we e``, ``R_we exp(-e_theta)`` with ``e``, ``e_theta`` the
-brackets of (4.13), (4.14)), the force of (4.17) as an arrow at the handle while ``|F| >
-FORCE_THRESHOLD``, and a status label (base mode, ``P_a`` (4.8), feedback age, ``|F|``,
-the master's status). :attr:`WebView.force_visible`, :attr:`WebView.history` and
-:attr:`WebView.status_text` show Python what was drawn.
+*delivered* ``q`` (the Seekur Jr's body and wheels, the arm's links), the case-7
+cylinder, the delayed-measured end-effector pose and the desired one (``p_ee - R_we e``,
+``R_we exp(-e_theta)`` with ``e``, ``e_theta`` the brackets of (4.13), (4.14)), the force
+of (4.17) as an arrow beside the handle (offset towards the camera, so the arm never
+hides it) while ``|F| > FORCE_THRESHOLD``, and a status in the GUI panel (base mode,
+``P_a`` (4.8), feedback age, the force as numbers, the master's status).
+:attr:`WebView.force_visible`, :attr:`WebView.history` and :attr:`WebView.status_text`
+show Python what was drawn. The page opens on a camera framing the robot
+(:func:`frame_camera`).
 
-:meth:`WebView.update` is meant for :data:`VIEW_HZ` (a view thread, or every 33rd tick of a
-1 kHz loop), never every tick: each call queues a few dozen small messages on viser's
-websocket.
+:meth:`WebView.draw` takes a :class:`ViewInput` (numbers only, so it can cross a process
+boundary: :mod:`mmteleop.web.process`); :meth:`WebView.update` the feedback and master
+output. Either is meant for :data:`VIEW_HZ`, never every tick of a 1 kHz loop: each
+call queues a few dozen small messages on viser's websocket.
 """
 
 from __future__ import annotations
@@ -19,7 +23,7 @@ from __future__ import annotations
 import math
 import threading
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -31,18 +35,26 @@ from mmteleop.model.layout import quat_wxyz
 
 #: Rate [Hz] at which the page is redrawn.
 VIEW_HZ = 30.0
-#: Force arrow length per newton [m/N]: the Omni's 3.3 N peak draws 0.83 m, 0.2 N still
-#: clears the handle's centre.
+#: Force arrow length per newton [m/N]: the Omni's 3.3 N peak draws 0.83 m.
 FORCE_SCALE = 0.25
+#: Where the force arrow starts relative to the handle [m, world]: towards the camera
+#: (the robot's right) and up, clear of the arm along any direction of the force.
+FORCE_OFFSET = (0.0, -0.45, 0.15)
+#: Camera: view direction (from the look-at point) and vertical field of view [rad]
+#: (viser's default, so URL camera parameters keep the same projection).
+CAMERA_DIRECTION = (0.35, -1.0, 0.45)
+CAMERA_FOV = math.radians(75.0)
+#: Width [m] of the drawn wheels.
+WHEEL_WIDTH = 0.16
 #: Force norm [N] above which the arrow shows (0.05 N: a tenth of what a hand notices,
 #: well above the rounding noise of a settled loop).
 FORCE_THRESHOLD = 0.05
 #: Best P_a of this arm (robot.toml [home] note), the 100 % of the status label.
 PA_FULL_SCALE = 0.026
-#: Height [m] of the status label above the delivered end-effector (in view with it).
-STATUS_HEIGHT = 0.45
 #: How many updates :attr:`WebView.history` keeps.
 HISTORY = 4000
+#: Bytes of the master's status that :meth:`ViewInput.to_array` keeps.
+STATUS_BYTES = 96
 
 
 @dataclass(frozen=True)
@@ -64,6 +76,107 @@ class ViewSample:
     clutch: bool
 
 
+@dataclass(frozen=True)
+class ViewInput:
+    """What one redraw shows: the delivered feedback and the master's output, as numbers.
+
+    Attributes:
+        q: Delivered configuration (10,), NaN before any feedback.
+        T_world_ee: Delivered ee pose (4, 4), NaN before any feedback.
+        base_moving: Base mode of the feedback.
+        manipulability: ``P_a`` of the feedback.
+        age: Age [s] of the feedback on delivery.
+        force: Master force (3,) [N], joystick frame.
+        error: Bracket of (4.13) (3,) [m].
+        rotation_error: Bracket of (4.14) (3,) [rad].
+        clutch: Whether the master's command had the clutch engaged.
+        status: The master's status (``""``: no output yet).
+    """
+
+    q: np.ndarray = field(default_factory=lambda: np.full(10, np.nan))
+    T_world_ee: np.ndarray = field(default_factory=lambda: np.full((4, 4), np.nan))
+    base_moving: bool = False
+    manipulability: float = float("nan")
+    age: float = float("nan")
+    force: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    error: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    rotation_error: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    clutch: bool = False
+    status: str = ""
+
+    @property
+    def has_feedback(self) -> bool:
+        """Whether a delivered feedback is in it."""
+        return bool(np.isfinite(self.q).all())
+
+    @classmethod
+    def of(cls, feedback: Any, master_output: Any) -> ViewInput:
+        """From a delivered feedback and the master's output.
+
+        ``feedback``: a :class:`~mmteleop.channel.message.Delivery` of a
+        :class:`~mmteleop.control.messages.SlaveFeedback`, the feedback itself, or
+        ``None``; ``master_output``: a :class:`~mmteleop.control.master.MasterOutput` or
+        ``None``.
+        """
+        fb = getattr(getattr(feedback, "message", None), "payload", feedback)
+        out = master_output
+        kw: dict[str, Any] = {}
+        if fb is not None:
+            kw = {
+                "q": np.asarray(fb.q, float),
+                "T_world_ee": np.asarray(fb.T_world_ee, float),
+                "base_moving": bool(fb.base_moving),
+                "manipulability": float(fb.manipulability),
+                "age": float(getattr(feedback, "age", float("nan"))),
+            }
+        if out is not None:
+            kw |= {
+                "force": np.asarray(out.force, float),
+                "error": np.asarray(out.error, float),
+                "rotation_error": np.asarray(out.rotation_error, float),
+                "clutch": bool(out.command.clutch),
+                "status": str(out.status),
+            }
+        return cls(**kw)
+
+    def to_array(self) -> np.ndarray:
+        """All of it as float64 (:data:`VIEW_SIZE`,), the status as UTF-8 bytes."""
+        text = np.frombuffer(self.status.encode()[:STATUS_BYTES].ljust(STATUS_BYTES, b"\0"), np.float64)
+        flags = [self.base_moving, self.manipulability, self.age, self.clutch]
+        return np.concatenate(
+            [self.q, self.T_world_ee.ravel(), flags, self.force, self.error, self.rotation_error, text]
+        )
+
+    @classmethod
+    def from_array(cls, a: np.ndarray) -> ViewInput:
+        """Inverse of :meth:`to_array`."""
+        a = np.asarray(a, np.float64)
+        text = a[39:].tobytes().rstrip(b"\0").decode(errors="replace")
+        return cls(a[0:10], a[10:26].reshape(4, 4), bool(a[26]), float(a[27]), float(a[28]), a[30:33],
+                   a[33:36], a[36:39], bool(a[29]), text)  # fmt: skip
+
+
+#: Length of :meth:`ViewInput.to_array`.
+VIEW_SIZE = 39 + STATUS_BYTES // 8
+
+
+def frame_camera(
+    points: np.ndarray, fov: float = CAMERA_FOV, aspect: float = 1.6
+) -> tuple[np.ndarray, np.ndarray]:
+    """Camera ``(position, look_at)`` [m] that shows ``points`` (n, 3) large.
+
+    Looking at their bounding box's centre along :data:`CAMERA_DIRECTION`, from the distance at
+    which the box's bounding sphere fills the narrower field of view (``aspect`` = width /
+    height of the page).
+    """
+    lo, hi = points.min(axis=0), points.max(axis=0)
+    centre = 0.5 * (lo + hi)
+    radius = 0.5 * float(np.linalg.norm(hi - lo))
+    half = min(fov / 2, math.atan(aspect * math.tan(fov / 2)))
+    d = np.asarray(CAMERA_DIRECTION, float)
+    return centre + d / np.linalg.norm(d) * radius / math.sin(half), centre
+
+
 def _z_to(v: np.ndarray) -> np.ndarray:
     """Quaternion (w, x, y, z) turning +z onto the unit vector ``v``."""
     z = np.array([0.0, 0.0, 1.0])
@@ -83,8 +196,11 @@ class WebView:
         robot: Kinematics of the robot to draw.
         cylinder: ``[x, y, radius]`` [m] of the target cylinder, or empty.
         cylinder_height: Height [m] of its top above the base frame.
-        handle_position: Callable returning the handle's world position (3,) [m], where
-            the force arrow starts; the end-effector's delayed position if ``None``.
+        handle_position: Callable returning the handle's world position (3,) [m], near
+            which the force arrow starts; the end-effector's delayed position if ``None``.
+        q0: Configuration (10,) the camera frames (with the handle's box around the
+            ee); the robot's home by default.
+        status_order: GUI order of the status (viser's ``order``: lower is higher up).
     """
 
     def __init__(
@@ -94,6 +210,8 @@ class WebView:
         cylinder: tuple[float, ...] | list[float] = (),
         cylinder_height: float = 0.45,
         handle_position: Any = None,
+        q0: np.ndarray | None = None,
+        status_order: float | None = None,
     ) -> None:
         self.server = server
         self.robot = robot
@@ -103,12 +221,12 @@ class WebView:
         self.history: deque[ViewSample] = deque(maxlen=HISTORY)
         self.force_visible = False
         self.updates = 0
+        self.ee_position = np.full(3, np.nan)
         sc = server.scene
         floor = -m.base.frame_height
         sc.add_grid("/floor", width=6.0, height=6.0, position=(0.0, 0.0, floor))
-        lx, ly, lz = (float(v) for v in m.base.size)
-        self._base_z = m.base.top_plate_height - lz / 2.0
-        self._base = sc.add_box("/robot/base", dimensions=(lx, ly, lz), color=(200, 170, 60))
+        self._base = sc.add_frame("/robot/base", show_axes=False)
+        self._add_base(m.base)
         # one cylinder per arm DH row with a non-zero offset (sqrt(d^2 + a^2) is fixed)
         self._links: list[tuple[int, float, Any]] = []
         arm_rows = set(m.arm.joints)
@@ -144,28 +262,61 @@ class WebView:
             "/force",
             points=np.zeros((1, 2, 3)),
             colors=(255, 40, 200),
-            shaft_radius=0.012,
-            head_radius=0.03,
-            head_length=0.05,
+            shaft_radius=0.015,
+            head_radius=0.04,
+            head_length=0.06,
             visible=False,
         )
-        # The status is a scene label, not GUI markdown: updating a GUI element at the
-        # view rate re-renders the control panel, which stops the clutch button's hold
-        # timers in the page (measured: one hold message, then none).
-        self.status = sc.add_label(
-            "/status",
-            "waiting for the robot",
-            position=(0.0, 0.0, STATUS_HEIGHT),
-            anchor="bottom-center",
-        )
+        self.status = server.gui.add_markdown("waiting for the robot", order=status_order)
         self.status_text = ""
+        self._frame_camera(robot.q_home if q0 is None else np.asarray(q0, float))
+
+    def _add_base(self, base: Any) -> None:
+        """Draw the Seekur Jr (robot.toml [base]) under ``/robot/base``.
+
+        A body between the wheels' axle height and the top plate, a top plate the full
+        size, four wheels on the track and wheelbase.
+        """
+        sc = self.server.scene
+        lx, ly, _ = (float(v) for v in base.size)
+        r, top = float(base.wheel_radius), float(base.top_plate_height)
+        axle = r - float(base.frame_height)  # wheel centres above the base frame
+        body_w = float(base.track) - WHEEL_WIDTH
+        sc.add_box("/robot/base/body", dimensions=(lx, body_w, top - axle), color=(200, 170, 60),
+                   position=(0.0, 0.0, (top + axle) / 2.0))  # fmt: skip
+        sc.add_box(
+            "/robot/base/plate",
+            dimensions=(lx, ly, 0.03),
+            color=(120, 100, 40),
+            position=(0.0, 0.0, top - 0.015),
+        )
+        c, sn = math.cos(math.pi / 4), math.sin(math.pi / 4)  # cylinder axis z -> y
+        for i, (x, y) in enumerate(
+            (sx * base.wheelbase / 2, sy * base.track / 2) for sx in (1, -1) for sy in (1, -1)
+        ):
+            sc.add_cylinder(f"/robot/base/wheel_{i}", radius=r, height=WHEEL_WIDTH, color=(40, 40, 40),
+                            position=(x, y, axle), wxyz=(c, sn, 0.0, 0.0))  # fmt: skip
+
+    def _frame_camera(self, q0: np.ndarray) -> None:
+        F = self.robot.frames(q0)
+        b = self.robot.model.base
+        lx, ly, _ = b.size
+        corners = np.array([[sx * lx / 2, sy * ly / 2, z] for sx in (-1, 1) for sy in (-1, 1)
+                            for z in (-b.frame_height, b.top_plate_height)])  # fmt: skip
+        c, s = math.cos(q0[2]), math.sin(q0[2])
+        world = corners @ np.array([[c, s, 0], [-s, c, 0], [0, 0, 1]]) + [q0[0], q0[1], 0.0]
+        ee = self.robot.fk(q0, "ee")[:3, 3]
+        reach = ee + np.array([[-0.2, -0.45, -0.3], [0.2, 0.45, 0.3]])  # the handle's box about
+        pos, look = frame_camera(np.vstack([world, F[:, :3, 3], reach]))
+        cam = self.server.initial_camera
+        cam.position, cam.look_at, cam.up = pos, look, (0.0, 0.0, 1.0)
 
     # ------------------------------------------------------------------ drawing
 
     def _draw_robot(self, q: np.ndarray) -> None:
         F = self.robot.frames(q)
         phi = float(q[2])
-        self._base.position = (float(q[0]), float(q[1]), self._base_z)
+        self._base.position = (float(q[0]), float(q[1]), 0.0)
         self._base.wxyz = (math.cos(phi / 2), 0.0, 0.0, math.sin(phi / 2))
         for i, length, h in self._links:
             a, b = F[i - 1][:3, 3], F[i][:3, 3]
@@ -175,68 +326,53 @@ class WebView:
             j.position = tuple(F[row][:3, 3])
 
     def update(self, feedback: Any, master_output: Any, t: float = float("nan")) -> ViewSample:
-        """Show the newest feedback and master output.
+        """Show the newest feedback and master output (see :meth:`ViewInput.of`)."""
+        return self.draw(ViewInput.of(feedback, master_output), t)
 
-        Args:
-            feedback: The delivered :class:`~mmteleop.channel.message.Delivery` of a
-                :class:`~mmteleop.control.messages.SlaveFeedback` (or the feedback
-                itself), or ``None`` before any arrived.
-            master_output: The newest :class:`~mmteleop.control.master.MasterOutput`, or
-                ``None``.
-            t: Time [s] of the data (for :attr:`history`).
+    def draw(self, v: ViewInput, t: float = float("nan")) -> ViewSample:
+        """Show ``v``; ``t`` [s] is the time of the data (for :attr:`history`).
 
         Returns:
             What was shown (also appended to :attr:`history`).
         """
-        fb = getattr(getattr(feedback, "message", None), "payload", feedback)
-        age = float(getattr(feedback, "age", float("nan")))
-        force = np.zeros(3) if master_output is None else np.asarray(master_output.force, float)
-        err = np.zeros(3) if master_output is None else np.asarray(master_output.error, float)
-        clutch = bool(master_output is not None and master_output.command.clutch)
-        fnorm = float(np.linalg.norm(force))
+        fnorm = float(np.linalg.norm(v.force))
         visible = fnorm > FORCE_THRESHOLD
+        f_world = JOYSTICK_TO_ROBOT @ v.force
+        T = v.T_world_ee
         with self.server.atomic():
-            if fb is not None:
-                q = np.asarray(fb.q, dtype=float)
-                if q.shape == (10,) and np.isfinite(q).all():
-                    self._draw_robot(q)
-                T = np.asarray(fb.T_world_ee, dtype=float)
-                if T.shape == (4, 4) and np.isfinite(T).all():
-                    self.measured.position = tuple(T[:3, 3])
-                    self.measured.wxyz = tuple(quat_wxyz(T))
-                    if clutch:
-                        R = T[:3, :3]
-                        R_des = (
-                            R @ Rotation.from_rotvec(-np.asarray(master_output.rotation_error)).as_matrix()
-                        )
-                        T_des = np.eye(4)
-                        T_des[:3, :3] = R_des
-                        T_des[:3, 3] = T[:3, 3] - R @ err  # start + k1 p~*_e (4.13)
-                        self.desired.position = tuple(T_des[:3, 3])
-                        self.desired.wxyz = tuple(quat_wxyz(T_des))
-                    self.desired.visible = clutch
-                    if visible:
-                        origin = (
-                            np.asarray(self._handle_position(), float)
-                            if self._handle_position is not None
-                            else T[:3, 3]
-                        )
-                        tip = origin + FORCE_SCALE * (JOYSTICK_TO_ROBOT @ force)
-                        self.arrow.points = np.stack([origin, tip])[None].astype(np.float32)
-                mode = "moving base" if fb.base_moving else "fixed base"
-                pa = float(fb.manipulability)
-                status = "-" if master_output is None else master_output.status
-                text = (
-                    f"{mode} | P_a {pa:.4f} ({100.0 * pa / PA_FULL_SCALE:.0f} % of best)\n"
-                    f"feedback age {age * 1000:.0f} ms | |F| {fnorm:.2f} N | {status}"
-                )
-                if T.shape == (4, 4) and np.isfinite(T).all():
-                    self.status.position = tuple(T[:3, 3] + [0.0, 0.0, STATUS_HEIGHT])
-                if text != self.status_text:
-                    self.status.text = text
-                    self.status_text = text
+            if v.has_feedback:
+                self._draw_robot(v.q)
+            if np.isfinite(T).all():
+                self.ee_position = T[:3, 3].copy()
+                self.measured.position = tuple(T[:3, 3])
+                self.measured.wxyz = tuple(quat_wxyz(T))
+                if v.clutch:
+                    R = T[:3, :3]
+                    T_des = np.eye(4)
+                    T_des[:3, :3] = R @ Rotation.from_rotvec(-v.rotation_error).as_matrix()
+                    T_des[:3, 3] = T[:3, 3] - R @ v.error  # start + k1 p~*_e (4.13)
+                    self.desired.position = tuple(T_des[:3, 3])
+                    self.desired.wxyz = tuple(quat_wxyz(T_des))
+                self.desired.visible = v.clutch
+                if visible:
+                    near = self._handle_position() if self._handle_position is not None else T[:3, 3]
+                    origin = np.asarray(near, float) + FORCE_OFFSET
+                    tip = origin + FORCE_SCALE * f_world
+                    self.arrow.points = np.stack([origin, tip])[None].astype(np.float32)
             self.arrow.visible = visible
-        sample = ViewSample(float(t), visible, fnorm, float(np.linalg.norm(err)), clutch)
+            if v.has_feedback:
+                mode = "moving base" if v.base_moving else "fixed base"
+                pa = v.manipulability
+                fx, fy, fz = f_world
+                text = (
+                    f"{mode} | P_a {pa:.4f} ({100.0 * pa / PA_FULL_SCALE:.0f} % of best)  \n"
+                    f"feedback age {v.age * 1000:.0f} ms | {v.status or '-'}  \n"
+                    f"force |F| {fnorm:.2f} N (x {fx:+.2f}, y {fy:+.2f}, z {fz:+.2f} N)"
+                )
+                if text != self.status_text:
+                    self.status.content = text
+                    self.status_text = text
+        sample = ViewSample(float(t), visible, fnorm, float(np.linalg.norm(v.error)), v.clutch)
         with self._lock:
             self.force_visible = visible
             self.history.append(sample)
