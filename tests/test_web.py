@@ -671,3 +671,174 @@ def test_box_edges_are_the_twelve_edges_of_the_box():
     lengths = np.sort(np.linalg.norm(e[:, 1] - e[:, 0], axis=1))
     np.testing.assert_allclose(lengths, np.repeat([0.35, 0.6, 0.8], 4))
     np.testing.assert_allclose(np.abs(e).max(axis=(0, 1)), [0.175, 0.4, 0.3])
+
+
+def _master_ticks(pp, proc, fb, stop, outs):
+    """The live master's tick on the page process' pen, at ~500 Hz, against a robot that
+    stays where ``fb`` says (the loop of runtime.live_master without the link)."""
+    k, t0 = 0, time.monotonic()
+    while not stop.is_set():
+        t = time.monotonic() - t0
+        out = proc.master.step(t, pp.read(t), fb)
+        pp.on_tick(k, t, fb, out, proc)
+        outs.append(out)
+        k += 1
+        time.sleep(0.002)
+
+
+def _text(page, needle, timeout=30.0):
+    """Whether the page shows ``needle`` within ``timeout`` s."""
+    return _wait(lambda: needle in page.inner_text("body"), timeout)
+
+
+@needs_viser
+def test_two_pages_one_clutch_owner_and_the_live_page(mm):
+    """Two real Chromium pages on the live master's page process: while page A holds the
+    clutch (key C, typed into a slider's number box), page B's tap and key change nothing
+    and B shows that A holds it; A's drag shows the force arrow, its drag past the box the
+    edge hint; once A lets go, B takes it and A shows that. The pen the loop reads (shared
+    memory) follows. Screenshots: tests/artifacts/web_start.png, web_drag.png, web_edge.png."""
+    if not os.path.exists(CHROMIUM) or shutil.which(CHROMIUM) is None:
+        pytest.skip(f"no browser at {CHROMIUM}: apt-get install chromium")
+    sync_api = pytest.importorskip("playwright.sync_api", reason="playwright missing: pip install playwright")
+    pytest.importorskip("zenoh", reason="the live master needs the [live] extra")
+    from mmteleop.runtime.config import run_config_from_dict
+    from mmteleop.runtime.live_master import MasterProcess
+    from mmteleop.runtime.realtime import live_link_config
+    from mmteleop.web.device import TITLE
+    from mmteleop.web.process import PageProcess
+    from mmteleop.web.view import robot_camera
+
+    cfg = run_config_from_dict({"master": {"frame": "world"}})
+    pp = PageProcess(cfg, port=free_port())
+    proc = MasterProcess(cfg, live_link_config(cfg, "master"), pp, hooks=(pp.on_tick,))
+    q = mm.q_home
+    anchor = mm.fk(q, "ee")[:3, 3]
+    fb = feedback(mm.fk(q, "ee"), q)
+    stop, outs = threading.Event(), []
+    ticker = threading.Thread(target=_master_ticks, args=(pp, proc, fb, stop, outs), daemon=True)
+    ticker.start()
+    cam_pos, look_at = robot_camera(mm, q)
+    ARTIFACTS.mkdir(exist_ok=True)
+    (ARTIFACTS / ".gitignore").write_text("*\n")
+
+    def held():
+        return pp.read(0.0).clutch
+
+    try:
+        with sync_api.sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS, headless=True)
+            a, b = (browser.new_page(viewport={"width": 960, "height": 600}) for _ in range(2))
+            for page in (a, b):
+                page.goto(pp.url)
+                page.wait_for_selector("canvas", state="attached", timeout=60_000)
+            assert _text(a, "Clutch free", 60.0) and _text(b, "Clutch free", 60.0)
+            assert _text(a, "How to drive") and a.title() == TITLE
+            assert "Delay" not in a.inner_text("body")  # live: the link's delays are fixed
+            assert _text(a, "fixed base | P_a", 60.0), "the loop's drawing never reached the page"
+            time.sleep(1.0)  # first frames drawn
+            a.screenshot(path=str(ARTIFACTS / "web_start.png"))
+            box = a.evaluate("""() => { let best = null;
+                for (const c of document.querySelectorAll('canvas')) {
+                  const r = c.getBoundingClientRect();
+                  if (!best || r.width * r.height > best.width * best.height)
+                    best = {x: r.x, y: r.y, width: r.width, height: r.height}; }
+                return best; }""")
+            W, H = box["width"], box["height"]
+            # the robot is shown large: base corners to ee span over a third of the width (half
+            # the part the GUI panel leaves), inside it
+            lx, ly, _ = mm.model.base.size
+            pts = [[sx * lx / 2, sy * ly / 2, 0.0] for sx in (-1, 1) for sy in (-1, 1)] + [anchor]
+            xs = np.array([_project(np.asarray(x), cam_pos, look_at, np.deg2rad(75), W, H)[0] for x in pts])
+            assert xs.max() - xs.min() > W / 3 and xs.min() > 0 and xs.max() < W, xs
+
+            def px(x):
+                return _project(x, cam_pos, look_at, np.deg2rad(75), W, H) + [box["x"], box["y"]]
+
+            # A holds the clutch with C while a slider's number box has the focus
+            focused = a.evaluate("""() => { const e = [...document.querySelectorAll('input')]
+                .find(e => e.value === '2' && e.type !== 'hidden'); e.focus();
+                return document.activeElement === e; }""")
+            assert focused, "the k3 number box did not take the focus"
+            a.keyboard.down("c")
+            assert _wait(held, 30.0), "key C in a number box did not hold the clutch"
+            assert _text(a, "You hold the clutch") and _text(b, "holds the clutch")
+            # B taps its button and types C: A keeps the clutch
+            bid = b.evaluate("() => [...document.querySelectorAll('button')].find("
+                             "e => e.innerText.includes('Clutch')).id")  # fmt: skip
+            b.click(f"[id='{bid}']", timeout=60_000)
+            b.keyboard.press("c")
+            time.sleep(1.0)
+            assert held() and _text(b, "holds the clutch", 5.0), "page B released or stole A's clutch"
+            # A drags the z arrow up: the error grows against the still robot, the arrow shows
+            grab = 0.9 * HANDLE_SCALE
+            start = anchor + [0.0, 0.0, grab]
+            n0 = len(outs)
+            _drag(a, px(start), px(start + [0.0, 0.0, 0.15]), shot=ARTIFACTS / "web_drag.png")
+            assert _wait(lambda: pp.read(0.0).position[1] - P_REST[1] > 0.02, 30.0), (
+                "the drag did not move the pen"
+            )
+            assert max(np.linalg.norm(o.force) for o in outs[n0:]) > 0.05, "no force to draw"
+            # then up past the box's top (0.3 m above the anchor): the pen stops at its face
+            handle_z = anchor[2] + 5.0 * (pp.read(0.0).position[1] - P_REST[1])
+            start = np.array([anchor[0], anchor[1], handle_z + grab])
+            _drag(a, px(start), px(start + [0.0, 0.0, 0.3]))
+            assert _text(a, "Handle at the edge", 30.0), "no edge hint"
+            assert _wait(lambda: pp.pen.read()[18] > 0.5, 10.0)  # the pen was clipped
+            a.screenshot(path=str(ARTIFACTS / "web_edge.png"))
+            assert held()
+            a.keyboard.up("c")
+            assert _wait(lambda: not held(), 30.0) and _text(b, "Clutch free")
+            # now B takes it (its button held); A shows it and cannot release it
+            r = b.evaluate(f"() => {{ const r = document.getElementById('{bid}').getBoundingClientRect();"
+                           " return [r.x + r.width / 2, r.y + r.height / 2]; }")  # fmt: skip
+            b.mouse.move(*r)
+            b.mouse.down()
+            assert _wait(held, 30.0) and _text(a, "holds the clutch") and _text(b, "You hold the clutch")
+            a.keyboard.press("c")
+            a.close()  # A's disconnect does not release B's clutch either
+            time.sleep(1.0)
+            assert held(), "page A released B's clutch"
+            b.mouse.up()
+            assert _wait(lambda: not held(), 30.0)
+            browser.close()
+    finally:
+        stop.set()
+        ticker.join(timeout=5)
+        pp.close()
+    assert (ARTIFACTS / "web_drag.png").stat().st_size > 10_000
+    print(f"[two pages] screenshots in {ARTIFACTS}")
+
+
+@needs_viser
+def test_live_page_reset_puts_the_handle_on_the_robot(mm):
+    """In the live master's page Reset moves the handle and its box onto the delivered
+    end-effector (the robot is the slave's: it stays), the pen to rest; no Delay slider;
+    past the box the hint shows and the box turns red."""
+    from mmteleop.runtime.config import run_config_from_dict
+    from mmteleop.web.device import EDGE_COLOR
+    from mmteleop.web.page import WebPage
+
+    page = WebPage(run_config_from_dict({}), port=free_port(), live=True)
+    try:
+        dev = page.device
+        assert not dev.delay_slider.visible
+        q = mm.q_home.copy()
+        q[0] += 0.3  # the robot drove 0.3 m forward
+        page.view.update(feedback(mm.fk(q, "ee"), q), None)
+        dev.handle_moved(dev.anchor + [0.0, 0.0, 0.5], (1, 0, 0, 0))  # past the box's top
+        assert dev.clipped and dev.edge_hint.visible
+        assert np.all(np.asarray(dev.box_handle.colors) == EDGE_COLOR)
+        dev.handle_moved(dev.anchor + [0.0, 0.1, 0.0], (1, 0, 0, 0))
+        assert not dev.clipped and not dev.edge_hint.visible
+        dev.request_reset()
+        np.testing.assert_allclose(dev.anchor, mm.fk(q, "ee")[:3, 3])
+        np.testing.assert_allclose(dev.handle_position, dev.anchor)
+        np.testing.assert_allclose(dev.box_handle.position, dev.anchor)
+        clock_far = time.monotonic() + 1.0
+        from mmteleop.web.device import pen_state
+
+        np.testing.assert_allclose(pen_state(dev.pen_snapshot(), 0.0, clock_far).position, P_REST, atol=1e-12)
+        assert dev.take_reset()
+    finally:
+        page.device.close()

@@ -529,7 +529,8 @@ class WebDevice:
             self._clipped = clipped
             self.handle_position = p.copy()
         if edge:  # the box turns red and the hint shows while the pen is clipped
-            self.box_handle.colors = EDGE_COLOR if clipped else BOX_COLOR
+            color = EDGE_COLOR if clipped else BOX_COLOR
+            self.box_handle.colors = np.full((12, 2, 3), color, np.uint8)
             self.edge_hint.visible = clipped
         self._changed()
 

@@ -10,7 +10,7 @@ hides it) while ``|F| > FORCE_THRESHOLD``, and a status in the GUI panel (base m
 ``P_a`` (4.8), feedback age, the force as numbers, the master's status).
 :attr:`WebView.force_visible`, :attr:`WebView.history` and :attr:`WebView.status_text`
 show Python what was drawn. The page opens on a camera framing the robot
-(:func:`frame_camera`).
+(:func:`robot_camera`).
 
 :meth:`WebView.draw` takes a :class:`ViewInput` (numbers only, so it can cross a process
 boundary: :mod:`mmteleop.web.process`); :meth:`WebView.update` the feedback and master
@@ -44,6 +44,11 @@ FORCE_OFFSET = (0.0, -0.45, 0.15)
 #: (viser's default, so URL camera parameters keep the same projection).
 CAMERA_DIRECTION = (0.35, -1.0, 0.45)
 CAMERA_FOV = math.radians(75.0)
+#: Camera distance per distance that fits the bounding sphere (< 1: closer; the box's
+#: corners are empty space).
+ZOOM = 0.85
+#: Share of the half width of the view the camera pans right (the GUI panel's side).
+PANEL_SHIFT = 0.25
 #: Width [m] of the drawn wheels.
 WHEEL_WIDTH = 0.16
 #: Force norm [N] above which the arrow shows (0.05 N: a tenth of what a hand notices,
@@ -160,21 +165,32 @@ class ViewInput:
 VIEW_SIZE = 39 + STATUS_BYTES // 8
 
 
-def frame_camera(
-    points: np.ndarray, fov: float = CAMERA_FOV, aspect: float = 1.6
-) -> tuple[np.ndarray, np.ndarray]:
-    """Camera ``(position, look_at)`` [m] that shows ``points`` (n, 3) large.
+def robot_camera(robot: MobileManipulator, q0: np.ndarray, aspect: float = 1.6) -> tuple[np.ndarray, np.ndarray]:
+    """The page's first camera ``(position, look_at)`` [m]: the robot at ``q0`` large.
 
-    Looking at their bounding box's centre along :data:`CAMERA_DIRECTION`, from the distance at
-    which the box's bounding sphere fills the narrower field of view (``aspect`` = width /
-    height of the page).
+    The points framed are the base box's corners, the DH frames' origins and the handle's
+    box about the ee. The camera looks along :data:`CAMERA_DIRECTION` at their bounding
+    box's centre, from :data:`ZOOM` times the distance at which the box's bounding sphere
+    fills the narrower field of view (``aspect`` = width / height of the page), panned so that the robot sits left of
+    centre, clear of the GUI panel on the right (:data:`PANEL_SHIFT`).
     """
+    b = robot.model.base
+    lx, ly, _ = b.size
+    corners = np.array([[sx * lx / 2, sy * ly / 2, z] for sx in (-1, 1) for sy in (-1, 1)
+                        for z in (-b.frame_height, b.top_plate_height)])  # fmt: skip
+    c, s = math.cos(q0[2]), math.sin(q0[2])
+    world = corners @ np.array([[c, s, 0], [-s, c, 0], [0, 0, 1]]) + [q0[0], q0[1], 0.0]
+    reach = robot.fk(q0, "ee")[:3, 3] + np.array([[-0.2, -0.45, -0.3], [0.2, 0.45, 0.3]])
+    points = np.vstack([world, robot.frames(q0)[:, :3, 3], reach])
     lo, hi = points.min(axis=0), points.max(axis=0)
-    centre = 0.5 * (lo + hi)
     radius = 0.5 * float(np.linalg.norm(hi - lo))
-    half = min(fov / 2, math.atan(aspect * math.tan(fov / 2)))
-    d = np.asarray(CAMERA_DIRECTION, float)
-    return centre + d / np.linalg.norm(d) * radius / math.sin(half), centre
+    half = min(CAMERA_FOV / 2, math.atan(aspect * math.tan(CAMERA_FOV / 2)))
+    d = np.asarray(CAMERA_DIRECTION, float) / np.linalg.norm(CAMERA_DIRECTION)
+    distance = ZOOM * radius / math.sin(half)
+    right = np.cross(-d, [0.0, 0.0, 1.0])
+    right /= np.linalg.norm(right)
+    look = 0.5 * (lo + hi) + right * PANEL_SHIFT * distance * math.tan(CAMERA_FOV / 2) * aspect
+    return look + d * distance, look
 
 
 def _z_to(v: np.ndarray) -> np.ndarray:
@@ -269,7 +285,9 @@ class WebView:
         )
         self.status = server.gui.add_markdown("waiting for the robot", order=status_order)
         self.status_text = ""
-        self._frame_camera(robot.q_home if q0 is None else np.asarray(q0, float))
+        pos, look = robot_camera(robot, robot.q_home if q0 is None else np.asarray(q0, float))
+        cam = server.initial_camera
+        cam.position, cam.look_at, cam.up = pos, look, (0.0, 0.0, 1.0)
 
     def _add_base(self, base: Any) -> None:
         """Draw the Seekur Jr (robot.toml [base]) under ``/robot/base``.
@@ -296,20 +314,6 @@ class WebView:
         ):
             sc.add_cylinder(f"/robot/base/wheel_{i}", radius=r, height=WHEEL_WIDTH, color=(40, 40, 40),
                             position=(x, y, axle), wxyz=(c, sn, 0.0, 0.0))  # fmt: skip
-
-    def _frame_camera(self, q0: np.ndarray) -> None:
-        F = self.robot.frames(q0)
-        b = self.robot.model.base
-        lx, ly, _ = b.size
-        corners = np.array([[sx * lx / 2, sy * ly / 2, z] for sx in (-1, 1) for sy in (-1, 1)
-                            for z in (-b.frame_height, b.top_plate_height)])  # fmt: skip
-        c, s = math.cos(q0[2]), math.sin(q0[2])
-        world = corners @ np.array([[c, s, 0], [-s, c, 0], [0, 0, 1]]) + [q0[0], q0[1], 0.0]
-        ee = self.robot.fk(q0, "ee")[:3, 3]
-        reach = ee + np.array([[-0.2, -0.45, -0.3], [0.2, 0.45, 0.3]])  # the handle's box about
-        pos, look = frame_camera(np.vstack([world, F[:, :3, 3], reach]))
-        cam = self.server.initial_camera
-        cam.position, cam.look_at, cam.up = pos, look, (0.0, 0.0, 1.0)
 
     # ------------------------------------------------------------------ drawing
 
