@@ -333,27 +333,39 @@ def test_view_hides_small_forces(server, mm):
 
 @needs_viser
 def test_page_hook_retunes_resets_and_draws_the_running_live_master(mm):
-    """WebPage as a live master's hook: the page's gains reach the running controller
-    (the twist scales with k3 within one clutch session), a frame change and Reset each
-    start a new clutch session, and the page is redrawn every 33rd tick of 1 kHz."""
+    """The page process as a live master's hook: the settings and Resets it publishes
+    reach the running controller (the twist scales with k3 within one clutch session, a
+    frame change and Reset each start a new clutch session), and the view block it draws
+    gets the tick's feedback and output every 33rd tick of 1 kHz."""
     pytest.importorskip("zenoh", reason="the live master needs the [live] extra")
     from mmteleop.runtime.config import run_config_from_dict
     from mmteleop.runtime.live_master import MasterProcess
     from mmteleop.runtime.realtime import live_link_config
-    from mmteleop.web.page import WebPage
+    from mmteleop.web.process import PageProcess, _control
+    from mmteleop.web.view import ViewInput
 
     cfg = run_config_from_dict({"master": {"frame": "world", "k3": 2.0}})
-    page = WebPage(cfg, port=free_port())
-    proc = MasterProcess(cfg, live_link_config(cfg, "master"), page.device, hooks=(page.on_tick,))
+    pp = PageProcess(cfg, port=free_port())
+    proc = MasterProcess(cfg, live_link_config(cfg, "master"), pp, hooks=(pp.on_tick,))
     fb = feedback(mm.fk(mm.q_home, "ee"), mm.q_home)
     rest = handle_to_pen(np.zeros(3), np.eye(3), 5.0, WS, P_REST)
     moved = handle_to_pen(np.array([0.1, 0.0, 0.05]), np.eye(3), 5.0, WS, P_REST)
+    port = int(pp.url.rsplit(":", 1)[1])
+    settings, resets = LiveSettings(frame="world", k3=2.0), 0
+    drawn = SeqBlockReader(pp)
     k = 0
+
+    def page_publishes(reset=False, **changes):
+        """What the page process writes after its sliders or Reset."""
+        nonlocal settings, resets
+        settings = LiveSettings(**{**vars(settings), **changes})
+        resets += reset
+        pp.control.write(_control(settings, resets, port))
 
     def tick(pen):
         nonlocal k
         out = proc.master.step(k * 0.001, DeviceState(k * 0.001, pen[0], pen[1], CLUTCH_BIT), fb)
-        page.on_tick(k, k * 0.001, fb, out, proc)
+        pp.on_tick(k, k * 0.001, fb, out, proc)
         k += 1
         return out
 
@@ -361,24 +373,42 @@ def test_page_hook_retunes_resets_and_draws_the_running_live_master(mm):
         tick(rest)  # the clutch session starts here
         v2 = tick(moved).command.twist_ee[:3]
         assert np.linalg.norm(v2) > 0.1
-        page.device.settings.update(k3=0.5)
+        page_publishes(k3=0.5)
         tick(moved)  # the hook applies it after this tick
         v05 = tick(moved).command.twist_ee[:3]
         np.testing.assert_allclose(v05, 0.25 * v2, rtol=1e-9)  # (4.13): v* = -k3 (...)
-        page.device.settings.update(frame="base")
+        page_publishes(frame="base")
         tick(moved)
         assert np.linalg.norm(tick(moved).desired_change) < 1e-12  # a new session at the pen
         tick(rest)
         assert np.linalg.norm(tick(rest).desired_change) > 0.05
-        page.device.request_reset()
+        page_publishes(reset=True)
         tick(rest)
         assert np.linalg.norm(tick(rest).desired_change) < 1e-12  # Reset: a new session
-        assert not page.device.reset_requested
+        assert drawn.new() is not None  # tick 0's
         while k < 100:
-            tick(rest)
-        assert page.view.updates == 4  # ticks 0, 33, 66, 99
+            out = tick(rest)
+            if (k - 1) % 33 == 0:
+                np.testing.assert_array_equal(drawn.new(), ViewInput.of(fb, out).to_array())
+            else:
+                assert drawn.new() is None, k - 1
     finally:
-        page.device.close()
+        drawn.block.close()  # its view into the shared memory, before the memory closes
+        pp.close()
+
+
+class SeqBlockReader:
+    """A second reader of a page process' view block (the test's own copy counter)."""
+
+    def __init__(self, pp):
+        from mmteleop.web.process import SIZES
+        from mmteleop.web.shared import SeqBlock
+
+        offset = SeqBlock.nbytes(SIZES[0]) + SeqBlock.nbytes(SIZES[1])
+        self.block = SeqBlock(pp._shm.buf, offset, SIZES[2])
+
+    def new(self):
+        return self.block.read_new()
 
 
 # ---------------------------------------------------------------- end to end, real browser
