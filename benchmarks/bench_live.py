@@ -17,12 +17,13 @@ loopback port (default RunConfig: 1 kHz both sides, 100 ms watchdog):
   commanded u was zero relative to the kill.
 - ``page``: master ``--device web`` + slave, and a real headless Chromium (Playwright)
   that opens the page, holds the clutch key and drags the handle up and down for
-  ``--page-duration`` s (the page re-rendering all along): both loops' skipped deadlines
+  ``--page-duration`` s (the page re-rendering all along; the browser at
+  ``--browser-nice`` lower priority, as if elsewhere): both loops' skipped deadlines
   and overruns, tick (body) times p50/p99/max, and the slave's watchdog holds while
   the master drove (spurious: the master never stopped sending), from the slave's log.
 
 Run: ``./py benchmarks/bench_live.py [--duration 10] [--drive 1.0] [--repeat 3]
-[--page-duration 60] [--parts rates,kill,page]``
+[--page-duration 60] [--browser-nice 10] [--parts rates,kill,page]``
 (figures depend on the machine and its load: say which when you quote them).
 """
 
@@ -147,6 +148,12 @@ def _drag_page(url: str, anchor: np.ndarray, duration: float) -> int:
     down until ``duration`` s have passed; returns the number of drags."""
     from playwright.sync_api import sync_playwright
 
+    try:
+        from mmteleop.web.device import HANDLE_SCALE
+    except ImportError:  # the page before the handle grew
+        HANDLE_SCALE = 0.3
+    grab = 0.9 * HANDLE_SCALE  # along the z arrow, clear of the rotation rings
+
     # camera from the robot's right (URL parameters override the page's own camera)
     look = anchor + [0.3, 0.0, 0.0]
     cam = look + [0.0, -2.2, 0.1]
@@ -189,8 +196,8 @@ def _drag_page(url: str, anchor: np.ndarray, duration: float) -> int:
         drags, z, end = 0, 0.0, time.monotonic() + duration
         while time.monotonic() < end:
             dz = 0.15 if drags % 2 == 0 else -0.15
-            a = px(anchor + [0.0, 0.0, 0.27 + z])
-            b = px(anchor + [0.0, 0.0, 0.27 + z + dz])
+            a = px(anchor + [0.0, 0.0, grab + z])
+            b = px(anchor + [0.0, 0.0, grab + z + dz])
             page.mouse.move(*a)
             time.sleep(0.2)
             page.mouse.down()
@@ -206,8 +213,12 @@ def _drag_page(url: str, anchor: np.ndarray, duration: float) -> int:
     return drags
 
 
-def page(duration: float) -> None:
-    """Master with the web page + slave; Chromium drags the handle for ``duration`` s."""
+def page(duration: float, browser_nice: int) -> None:
+    """Master with the web page + slave; Chromium drags the handle for ``duration`` s.
+
+    The browser (and its driver) run ``browser_nice`` lower in priority than the loops:
+    on an operator's own machine it would not share the loops' cores.
+    """
     from mmteleop.kinematics import MobileManipulator
     from mmteleop.model import load_robot
 
@@ -228,6 +239,7 @@ def page(duration: float) -> None:
             )  # fmt: skip
             try:
                 _wait_file(tmp / "m.rdy", master)
+                os.nice(browser_nice)  # the browser and its driver start after this
                 drags = _drag_page(f"http://127.0.0.1:{port}", anchor, duration)
             finally:
                 _stop(master)
@@ -264,6 +276,7 @@ def main() -> None:
     ap.add_argument("--drive", type=float, default=1.0, help="time the killed master drives [s]")
     ap.add_argument("--repeat", type=int, default=3, help="kills to time")
     ap.add_argument("--page-duration", type=float, default=60.0, help="length of the page's drags [s]")
+    ap.add_argument("--browser-nice", type=int, default=10, help="niceness added for the browser")
     ap.add_argument("--parts", default="rates,kill,page", help="which parts to run (comma-separated)")
     args = ap.parse_args()
     parts = set(args.parts.split(","))
@@ -282,7 +295,7 @@ def main() -> None:
         print(f"  (watchdog timeout {1000 * WATCHDOG_TIMEOUT:.0f} ms)")
     if "page" in parts:
         print(f"page: web master + slave, Chromium dragging the handle for {args.page_duration:g} s")
-        page(args.page_duration)
+        page(args.page_duration, args.browser_nice)
 
 
 if __name__ == "__main__":
