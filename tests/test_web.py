@@ -342,7 +342,7 @@ def test_page_hook_retunes_resets_and_draws_the_running_live_master(mm):
     from mmteleop.runtime.live_master import MasterProcess
     from mmteleop.runtime.realtime import live_link_config
     from mmteleop.web.process import PageProcess, _control
-    from mmteleop.web.view import ViewInput
+    from mmteleop.web.view import view_array
 
     cfg = run_config_from_dict({"master": {"frame": "world", "k3": 2.0}})
     pp = PageProcess(cfg, port=free_port())
@@ -389,7 +389,7 @@ def test_page_hook_retunes_resets_and_draws_the_running_live_master(mm):
         while k < 100:
             out = tick(rest)
             if (k - 1) % 33 == 0:
-                np.testing.assert_array_equal(drawn.new(), ViewInput.of(fb, out).to_array())
+                np.testing.assert_array_equal(drawn.new(), view_array(fb, out))
             else:
                 assert drawn.new() is None, k - 1
     finally:

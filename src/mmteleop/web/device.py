@@ -37,6 +37,7 @@ from dataclasses import dataclass, replace
 from typing import Any, get_args
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from mmteleop.configtools import require
 from mmteleop.control.master import JOYSTICK_TO_ROBOT, Frame
@@ -83,17 +84,9 @@ def quat_to_matrix(wxyz: object) -> np.ndarray:
         InvalidInputError: Not 4 finite numbers with a non-zero norm.
     """
     q = np.asarray(wxyz, dtype=float).reshape(-1)
-    n = float(np.linalg.norm(q)) if q.shape == (4,) and np.isfinite(q).all() else 0.0
-    if n < 1e-12:
+    if q.shape != (4,) or not np.isfinite(q).all() or np.linalg.norm(q) < 1e-12:
         raise InvalidInputError("wxyz", "4 finite numbers (w, x, y, z), not all zero", repr(wxyz))
-    w, x, y, z = q / n
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-        ]
-    )
+    return Rotation.from_quat(q[[1, 2, 3, 0]]).as_matrix()
 
 
 def handle_to_pen(
@@ -138,10 +131,7 @@ def handle_to_pen(
 def pen_position(
     p_from: np.ndarray, t_from: float, p_to: np.ndarray, smoothing: float, now: float
 ) -> np.ndarray:
-    """Pen position (3,) [m] at wall time ``now`` [s].
-
-    Linear from ``p_from`` (at ``t_from``) to ``p_to`` over ``smoothing`` s.
-    """
+    """Pen position (3,) [m] at ``now`` [s]: ``p_from`` (at ``t_from``) to ``p_to`` in ``smoothing`` s."""
     if smoothing <= 0:
         return p_to
     s = min(1.0, max(0.0, (now - t_from) / smoothing))
@@ -149,10 +139,7 @@ def pen_position(
 
 
 def pen_state(snapshot: np.ndarray, t: float, now: float) -> DeviceState:
-    """The :class:`DeviceState` (stamped ``t``) of a pen snapshot at wall time ``now`` [s].
-
-    ``snapshot``: a :meth:`WebDevice.pen_snapshot`.
-    """
+    """The :class:`DeviceState` (stamped ``t``) of a :meth:`WebDevice.pen_snapshot` at wall time ``now``."""
     p = pen_position(snapshot[0:3], snapshot[3], snapshot[4:7], snapshot[7], now)
     buttons = CLUTCH_BIT if snapshot[17] > 0.5 else 0
     return DeviceState(t=float(t), position=p, rotation=snapshot[8:17].reshape(3, 3), buttons=buttons)
@@ -482,10 +469,6 @@ class WebDevice:
 
     # ------------------------------------------------------------------ inputs
 
-    def _changed(self) -> None:
-        if self.on_change is not None:
-            self.on_change()
-
     def _show_holder(self) -> None:
         """Write each page's "who holds the clutch" line (after a change of holder)."""
         holder = self._holder if self._held else None
@@ -499,11 +482,6 @@ class WebDevice:
                     f"**Page {holder} holds the clutch**: yours waits until it lets go (you are page {cid})"
                 )
             note.content = text
-
-    @property
-    def holder(self) -> int | None:
-        """Client id of the page holding the clutch (``None``: free, or held by a script)."""
-        return self._holder if self._held else None
 
     def handle_moved(self, position: object, wxyz: object) -> None:
         """Take the handle at ``position`` (3,) [m] with orientation ``wxyz`` (world).
@@ -532,7 +510,7 @@ class WebDevice:
             color = EDGE_COLOR if clipped else BOX_COLOR
             self.box_handle.colors = np.full((12, 2, 3), color, np.uint8)
             self.edge_hint.visible = clipped
-        self._changed()
+        self._clutch_changed(holder=False)
 
     def clutch_pulse(self, client_id: int | None = None) -> None:
         """One hold message from the page ``client_id``: the clutch is held from now.
@@ -581,9 +559,12 @@ class WebDevice:
         self.last_release = reason
         return True
 
-    def _clutch_changed(self) -> None:
-        self._show_holder()
-        self._changed()
+    def _clutch_changed(self, holder: bool = True) -> None:
+        """After a change of the pen state: the pages' "who holds" lines, :attr:`on_change`."""
+        if holder:
+            self._show_holder()
+        if self.on_change is not None:
+            self.on_change()
 
     def _clutch_at(self, now: float) -> bool:
         """Whether the clutch is held at wall time ``now`` (applies ``hold_timeout``)."""

@@ -13,7 +13,7 @@ lock-free blocks (:class:`~mmteleop.web.shared.SeqBlock`):
   clock (``time.monotonic`` is one clock for both processes);
 - ``control`` (page -> loop, when changed, polled at :data:`VIEW_HZ`): frame, k3, k4 and
   the count of Resets, which :meth:`PageProcess.on_tick` hands to the running controller;
-- ``view`` (loop -> page, every 33rd tick at 1 kHz): the :class:`ViewInput` the page draws.
+- ``view`` (loop -> page, every 33rd tick at 1 kHz): the :func:`view_array` the page draws.
 
 The page process ends with the master, or by itself when its parent is gone.
 """
@@ -35,7 +35,7 @@ from mmteleop.model import load_robot
 from mmteleop.runtime.config import RunConfig
 from mmteleop.web.device import FRAMES, PEN_SIZE, LiveSettings, pen_state
 from mmteleop.web.shared import SeqBlock
-from mmteleop.web.view import VIEW_HZ, VIEW_SIZE, ViewInput
+from mmteleop.web.view import VIEW_HZ, VIEW_SIZE, view_array
 
 if TYPE_CHECKING:
     from mmteleop.channel.message import Delivery
@@ -86,7 +86,9 @@ class PageProcess:
             )
         self.max_force = float(load_robot(config.robot_model or None).omni.max_force)
         self.last_force = np.zeros(3)
-        self._shm: SharedMemory | None = SharedMemory(create=True, size=sum(SeqBlock.nbytes(n) for n in SIZES))
+        self._shm: SharedMemory | None = SharedMemory(
+            create=True, size=sum(SeqBlock.nbytes(n) for n in SIZES)
+        )
         self.pen, self.control, self.view = _blocks(self._shm.buf)  # type: ignore[union-attr]
         m = config.master
         self._settings = LiveSettings(frame=m.frame, delay=config.link.channel.delay, k3=m.k3, k4=m.k4)
@@ -111,7 +113,7 @@ class PageProcess:
                 )
         self.url = f"http://{host}:{int(self.control.read()[5])}"
         self.read(0.0)  # the loop's first read and redraw cost what later ones do
-        ViewInput.of(None, None).to_array()
+        view_array(None, None)
 
     # ------------------------------------------------------------------ Device
 
@@ -172,7 +174,7 @@ class PageProcess:
         if not self._every:
             self._every = max(1, round(1.0 / (VIEW_HZ * process.period)))
         if k % self._every == 0:
-            self.view.write(ViewInput.of(feedback, output).to_array())
+            self.view.write(view_array(feedback, output))
 
 
 def serve(config: RunConfig, port: int, host: str, shm_name: str, ready: Any, stop: Any, parent: int) -> None:
@@ -204,7 +206,7 @@ def serve(config: RunConfig, port: int, host: str, shm_name: str, ready: Any, st
                 last = c
             v = view.read_new()
             if v is not None:
-                page.view.draw(ViewInput.from_array(v))
+                page.view.draw(v)
     finally:
         dev.close()
         for b in (pen, control, view):

@@ -12,7 +12,7 @@ hides it) while ``|F| > FORCE_THRESHOLD``, and a status in the GUI panel (base m
 show Python what was drawn. The page opens on a camera framing the robot
 (:func:`robot_camera`).
 
-:meth:`WebView.draw` takes a :class:`ViewInput` (numbers only, so it can cross a process
+:meth:`WebView.draw` takes a :func:`view_array` (numbers only, so it can cross a process
 boundary: :mod:`mmteleop.web.process`); :meth:`WebView.update` the feedback and master
 output. Either is meant for :data:`VIEW_HZ`, never every tick of a 1 kHz loop: each
 call queues a few dozen small messages on viser's websocket.
@@ -23,7 +23,7 @@ from __future__ import annotations
 import math
 import threading
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -58,8 +58,9 @@ FORCE_THRESHOLD = 0.05
 PA_FULL_SCALE = 0.026
 #: How many updates :attr:`WebView.history` keeps.
 HISTORY = 4000
-#: Bytes of the master's status that :meth:`ViewInput.to_array` keeps.
+#: Bytes of the master's status that :func:`view_array` keeps, and its length.
 STATUS_BYTES = 96
+VIEW_SIZE = 39 + STATUS_BYTES // 8
 
 
 @dataclass(frozen=True)
@@ -81,98 +82,41 @@ class ViewSample:
     clutch: bool
 
 
-@dataclass(frozen=True)
-class ViewInput:
-    """What one redraw shows: the delivered feedback and the master's output, as numbers.
+def view_array(feedback: Any, master_output: Any) -> np.ndarray:
+    """What one redraw shows, as float64 (:data:`VIEW_SIZE`,): a frame's numbers.
 
-    Attributes:
-        q: Delivered configuration (10,), NaN before any feedback.
-        T_world_ee: Delivered ee pose (4, 4), NaN before any feedback.
-        base_moving: Base mode of the feedback.
-        manipulability: ``P_a`` of the feedback.
-        age: Age [s] of the feedback on delivery.
-        force: Master force (3,) [N], joystick frame.
-        error: Bracket of (4.13) (3,) [m].
-        rotation_error: Bracket of (4.14) (3,) [rad].
-        clutch: Whether the master's command had the clutch engaged.
-        status: The master's status (``""``: no output yet).
+    ``feedback``: a :class:`~mmteleop.channel.message.Delivery` of a
+    :class:`~mmteleop.control.messages.SlaveFeedback`, the feedback itself, or ``None``
+    (``q`` and the pose NaN); ``master_output``: a
+    :class:`~mmteleop.control.master.MasterOutput` or ``None``. Layout: ``q`` (10),
+    ``T_world_ee`` (16), base moving, ``P_a``, feedback age [s], clutch, force (3) [N],
+    error (3) [m] and rotation error (3) [rad] of (4.13), (4.14), the master's status as
+    :data:`STATUS_BYTES` UTF-8 bytes.
     """
-
-    q: np.ndarray = field(default_factory=lambda: np.full(10, np.nan))
-    T_world_ee: np.ndarray = field(default_factory=lambda: np.full((4, 4), np.nan))
-    base_moving: bool = False
-    manipulability: float = float("nan")
-    age: float = float("nan")
-    force: np.ndarray = field(default_factory=lambda: np.zeros(3))
-    error: np.ndarray = field(default_factory=lambda: np.zeros(3))
-    rotation_error: np.ndarray = field(default_factory=lambda: np.zeros(3))
-    clutch: bool = False
-    status: str = ""
-
-    @property
-    def has_feedback(self) -> bool:
-        """Whether a delivered feedback is in it."""
-        return bool(np.isfinite(self.q).all())
-
-    @classmethod
-    def of(cls, feedback: Any, master_output: Any) -> ViewInput:
-        """From a delivered feedback and the master's output.
-
-        ``feedback``: a :class:`~mmteleop.channel.message.Delivery` of a
-        :class:`~mmteleop.control.messages.SlaveFeedback`, the feedback itself, or
-        ``None``; ``master_output``: a :class:`~mmteleop.control.master.MasterOutput` or
-        ``None``.
-        """
-        fb = getattr(getattr(feedback, "message", None), "payload", feedback)
-        out = master_output
-        kw: dict[str, Any] = {}
-        if fb is not None:
-            kw = {
-                "q": np.asarray(fb.q, float),
-                "T_world_ee": np.asarray(fb.T_world_ee, float),
-                "base_moving": bool(fb.base_moving),
-                "manipulability": float(fb.manipulability),
-                "age": float(getattr(feedback, "age", float("nan"))),
-            }
-        if out is not None:
-            kw |= {
-                "force": np.asarray(out.force, float),
-                "error": np.asarray(out.error, float),
-                "rotation_error": np.asarray(out.rotation_error, float),
-                "clutch": bool(out.command.clutch),
-                "status": str(out.status),
-            }
-        return cls(**kw)
-
-    def to_array(self) -> np.ndarray:
-        """All of it as float64 (:data:`VIEW_SIZE`,), the status as UTF-8 bytes."""
-        text = np.frombuffer(self.status.encode()[:STATUS_BYTES].ljust(STATUS_BYTES, b"\0"), np.float64)
-        flags = [self.base_moving, self.manipulability, self.age, self.clutch]
-        return np.concatenate(
-            [self.q, self.T_world_ee.ravel(), flags, self.force, self.error, self.rotation_error, text]
-        )
-
-    @classmethod
-    def from_array(cls, a: np.ndarray) -> ViewInput:
-        """Inverse of :meth:`to_array`."""
-        a = np.asarray(a, np.float64)
-        text = a[39:].tobytes().rstrip(b"\0").decode(errors="replace")
-        return cls(a[0:10], a[10:26].reshape(4, 4), bool(a[26]), float(a[27]), float(a[28]), a[30:33],
-                   a[33:36], a[36:39], bool(a[29]), text)  # fmt: skip
+    a = np.full(VIEW_SIZE, np.nan)
+    fb = getattr(getattr(feedback, "message", None), "payload", feedback)
+    if fb is not None:
+        a[0:10], a[10:26] = fb.q, np.asarray(fb.T_world_ee).ravel()
+        a[26:29] = fb.base_moving, fb.manipulability, getattr(feedback, "age", np.nan)
+    out = master_output
+    a[29:39] = 0.0
+    if out is not None:
+        a[29], a[30:33], a[33:36], a[36:39] = out.command.clutch, out.force, out.error, out.rotation_error
+    text = b"" if out is None else str(out.status).encode()[:STATUS_BYTES]
+    a[39:] = np.frombuffer(text.ljust(STATUS_BYTES, b"\0"), np.float64)
+    return a
 
 
-#: Length of :meth:`ViewInput.to_array`.
-VIEW_SIZE = 39 + STATUS_BYTES // 8
-
-
-def robot_camera(robot: MobileManipulator, q0: np.ndarray, aspect: float = 1.6) -> tuple[np.ndarray, np.ndarray]:
+def robot_camera(
+    robot: MobileManipulator, q0: np.ndarray, aspect: float = 1.6
+) -> tuple[np.ndarray, np.ndarray]:
     """The page's first camera ``(position, look_at)`` [m]: the robot at ``q0`` large.
 
     The points framed are the base box's corners, the DH frames' origins and the handle's
     box about the ee. The camera looks along :data:`CAMERA_DIRECTION` at their bounding
     box's centre, from :data:`ZOOM` times the distance at which the box's bounding sphere
-    fills the narrower field of view (``aspect`` = width / height of the page), panned so that the robot sits left of
-    centre, clear of the GUI panel on the right (:data:`PANEL_SHIFT`).
+    fills the narrower field of view (``aspect`` = width / height of the page), panned
+    so that the robot sits left of centre, clear of the GUI panel (:data:`PANEL_SHIFT`).
     """
     b = robot.model.base
     lx, ly, _ = b.size
@@ -330,53 +274,53 @@ class WebView:
             j.position = tuple(F[row][:3, 3])
 
     def update(self, feedback: Any, master_output: Any, t: float = float("nan")) -> ViewSample:
-        """Show the newest feedback and master output (see :meth:`ViewInput.of`)."""
-        return self.draw(ViewInput.of(feedback, master_output), t)
+        """Show the newest feedback and master output (see :func:`view_array`)."""
+        return self.draw(view_array(feedback, master_output), t)
 
-    def draw(self, v: ViewInput, t: float = float("nan")) -> ViewSample:
-        """Show ``v``; ``t`` [s] is the time of the data (for :attr:`history`).
+    def draw(self, v: np.ndarray, t: float = float("nan")) -> ViewSample:
+        """Show a :func:`view_array` ``v``; ``t`` [s] is the time of the data (for :attr:`history`).
 
         Returns:
             What was shown (also appended to :attr:`history`).
         """
-        fnorm = float(np.linalg.norm(v.force))
+        q, T, force, err = v[0:10], v[10:26].reshape(4, 4), v[30:33], v[33:36]
+        clutch = bool(v[29])
+        fnorm = float(np.linalg.norm(force))
         visible = fnorm > FORCE_THRESHOLD
-        f_world = JOYSTICK_TO_ROBOT @ v.force
-        T = v.T_world_ee
+        f_world = JOYSTICK_TO_ROBOT @ force
         with self.server.atomic():
-            if v.has_feedback:
-                self._draw_robot(v.q)
+            if np.isfinite(q).all():
+                self._draw_robot(q)
             if np.isfinite(T).all():
                 self.ee_position = T[:3, 3].copy()
                 self.measured.position = tuple(T[:3, 3])
                 self.measured.wxyz = tuple(quat_wxyz(T))
-                if v.clutch:
+                if clutch:
                     R = T[:3, :3]
                     T_des = np.eye(4)
-                    T_des[:3, :3] = R @ Rotation.from_rotvec(-v.rotation_error).as_matrix()
-                    T_des[:3, 3] = T[:3, 3] - R @ v.error  # start + k1 p~*_e (4.13)
+                    T_des[:3, :3] = R @ Rotation.from_rotvec(-v[36:39]).as_matrix()
+                    T_des[:3, 3] = T[:3, 3] - R @ err  # start + k1 p~*_e (4.13)
                     self.desired.position = tuple(T_des[:3, 3])
                     self.desired.wxyz = tuple(quat_wxyz(T_des))
-                self.desired.visible = v.clutch
+                self.desired.visible = clutch
                 if visible:
                     near = self._handle_position() if self._handle_position is not None else T[:3, 3]
                     origin = np.asarray(near, float) + FORCE_OFFSET
                     tip = origin + FORCE_SCALE * f_world
                     self.arrow.points = np.stack([origin, tip])[None].astype(np.float32)
-            self.arrow.visible = visible
-            if v.has_feedback:
-                mode = "moving base" if v.base_moving else "fixed base"
-                pa = v.manipulability
+                mode = "moving base" if v[26] else "fixed base"
+                status = v[39:].tobytes().rstrip(b"\0").decode(errors="replace") or "-"
                 fx, fy, fz = f_world
                 text = (
-                    f"{mode} | P_a {pa:.4f} ({100.0 * pa / PA_FULL_SCALE:.0f} % of best)  \n"
-                    f"feedback age {v.age * 1000:.0f} ms | {v.status or '-'}  \n"
+                    f"{mode} | P_a {v[27]:.4f} ({100.0 * v[27] / PA_FULL_SCALE:.0f} % of best)  \n"
+                    f"feedback age {v[28] * 1000:.0f} ms | {status}  \n"
                     f"force |F| {fnorm:.2f} N (x {fx:+.2f}, y {fy:+.2f}, z {fz:+.2f} N)"
                 )
                 if text != self.status_text:
                     self.status.content = text
                     self.status_text = text
-        sample = ViewSample(float(t), visible, fnorm, float(np.linalg.norm(v.error)), v.clutch)
+            self.arrow.visible = visible
+        sample = ViewSample(float(t), visible, fnorm, float(np.linalg.norm(err)), clutch)
         with self._lock:
             self.force_visible = visible
             self.history.append(sample)
