@@ -17,8 +17,8 @@ loopback port (default RunConfig: 1 kHz both sides, 100 ms watchdog):
   commanded u was zero relative to the kill.
 - ``page``: master ``--device web`` + slave, and a real headless Chromium (Playwright)
   that opens the page, holds the clutch key and drags the handle up and down for
-  ``--page-duration`` s (the page re-rendering all along; the browser at
-  ``--browser-nice`` lower priority, as if elsewhere): both loops' skipped deadlines
+  ``--page-duration`` s (the page re-rendering all along; ``--browser-nice`` lowers the
+  browser's priority): both loops' skipped deadlines
   and overruns, tick (body) times p50/p99/max, and the slave's watchdog holds while
   the master drove (spurious: the master never stopped sending), from the slave's log.
 
@@ -168,7 +168,7 @@ def _drag_page(url: str, anchor: np.ndarray, duration: float) -> int:
     )
     with sync_playwright() as p:
         browser = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS, headless=True)
-        page = browser.new_page(viewport={"width": 960, "height": 600})
+        page = browser.new_page(viewport={"width": 800, "height": 500})
         page.goto(f"{url}/?{q}")
         page.wait_for_selector("canvas", state="attached", timeout=120_000)
         time.sleep(2.0)
@@ -201,7 +201,7 @@ def _drag_page(url: str, anchor: np.ndarray, duration: float) -> int:
             page.mouse.move(*a)
             time.sleep(0.2)
             page.mouse.down()
-            for s in np.linspace(0, 1, 11)[1:]:
+            for s in np.linspace(0, 1, 6)[1:]:
                 page.mouse.move(*(a + (b - a) * s))
                 time.sleep(0.05)
             page.mouse.up()
@@ -216,8 +216,8 @@ def _drag_page(url: str, anchor: np.ndarray, duration: float) -> int:
 def page(duration: float, browser_nice: int) -> None:
     """Master with the web page + slave; Chromium drags the handle for ``duration`` s.
 
-    The browser (and its driver) run ``browser_nice`` lower in priority than the loops:
-    on an operator's own machine it would not share the loops' cores.
+    The browser (and its driver) may run ``browser_nice`` lower in priority than the
+    loops (0: as in the issue, the page open on the loops' machine).
     """
     from mmteleop.kinematics import MobileManipulator
     from mmteleop.model import load_robot
@@ -276,7 +276,7 @@ def main() -> None:
     ap.add_argument("--drive", type=float, default=1.0, help="time the killed master drives [s]")
     ap.add_argument("--repeat", type=int, default=3, help="kills to time")
     ap.add_argument("--page-duration", type=float, default=60.0, help="length of the page's drags [s]")
-    ap.add_argument("--browser-nice", type=int, default=10, help="niceness added for the browser")
+    ap.add_argument("--browser-nice", type=int, default=0, help="niceness added for the browser")
     ap.add_argument("--parts", default="rates,kill,page", help="which parts to run (comma-separated)")
     args = ap.parse_args()
     parts = set(args.parts.split(","))

@@ -23,6 +23,7 @@ from __future__ import annotations
 import importlib.util
 import multiprocessing as mp
 import os
+import signal
 import time
 from multiprocessing.shared_memory import SharedMemory
 from typing import TYPE_CHECKING, Any
@@ -181,6 +182,7 @@ def serve(config: RunConfig, port: int, host: str, shm_name: str, ready: Any, st
     """The page process: serve the page, publish pen and control, draw the view block."""
     from mmteleop.web.page import WebPage
 
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # a terminal's Ctrl-C: the master stops us
     try:
         os.nice(PAGE_NICE)
     except OSError:

@@ -54,7 +54,7 @@ WHEEL_WIDTH = 0.16
 #: Force norm [N] above which the arrow shows (0.05 N: a tenth of what a hand notices,
 #: well above the rounding noise of a settled loop).
 FORCE_THRESHOLD = 0.05
-#: Best P_a of this arm (robot.toml [home] note), the 100 % of the status label.
+#: Best P_a of this arm (robot.toml [home] note), the 100 % of the status.
 PA_FULL_SCALE = 0.026
 #: How many updates :attr:`WebView.history` keeps.
 HISTORY = 4000
