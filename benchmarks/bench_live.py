@@ -5,7 +5,7 @@ watchdog's stop within its timeout + 20 ms, the last command just before the kil
 measured here and printed; the tests judge the same runs by state (counts, sequence
 numbers, the slave's own log), which no load can change.
 
-Three parts, each with real ``python -m mmteleop slave`` / ``master`` processes on a free
+Four parts; the first three with real ``python -m mmteleop slave`` / ``master`` processes on a free
 loopback port (default RunConfig: 1 kHz both sides, 100 ms watchdog):
 
 - ``rates``: master and slave for ``--duration`` s: each loop's ticks, skipped deadlines,
@@ -21,9 +21,12 @@ loopback port (default RunConfig: 1 kHz both sides, 100 ms watchdog):
   browser's priority): both loops' skipped deadlines
   and overruns, tick (body) times p50/p99/max, and the slave's watchdog holds while
   the master drove (spurious: the master never stopped sending), from the slave's log.
+- ``hook``: the web page's per-tick hook as the master's tick calls it, 3300 times (a
+  redraw every 33rd): its time on all ticks and on the redraw ticks, independent of the
+  machine's other load (run it with an older ``src`` on ``PYTHONPATH`` to compare).
 
 Run: ``./py benchmarks/bench_live.py [--duration 10] [--drive 1.0] [--repeat 3]
-[--page-duration 60] [--browser-nice 10] [--parts rates,kill,page]``
+[--page-duration 60] [--browser-nice 0] [--parts rates,kill,page,hook]``
 (figures depend on the machine and its load: say which when you quote them).
 """
 
@@ -270,6 +273,45 @@ def page(duration: float, browser_nice: int) -> None:
         print("  the slave applied no command: no drive to judge")
 
 
+def hook(n: int = 3300) -> None:
+    """Time the page's hook inside a master tick (``WebPage`` before the page process)."""
+    from mmteleop.channel.message import Delivery, Message
+    from mmteleop.control.master import MasterController
+    from mmteleop.control.messages import SlaveFeedback
+    from mmteleop.kinematics import MobileManipulator
+    from mmteleop.runtime.config import run_config_from_dict
+
+    cfg = run_config_from_dict({"master": {"frame": "world"}})
+    mm = MobileManipulator.default()
+    fb = SlaveFeedback(q=mm.q_home, T_world_ee=mm.fk(mm.q_home, "ee"), base_moving=False, manipulability=0.02)
+    delivery = Delivery(Message(seq=0, t_send=0.0, payload=fb), age=0.0)
+    proc = type("Proc", (), {"period": 0.001, "master": MasterController(cfg.master)})()
+    try:
+        from mmteleop.web.process import PageProcess
+
+        page: object = PageProcess(cfg, port=_free_port())
+        name, device = "PageProcess.on_tick (page process)", page
+    except ImportError:  # before the page process: viser and the drawing in this process
+        from mmteleop.web.page import WebPage
+
+        page = WebPage(cfg, port=_free_port())
+        name, device = "WebPage.on_tick (in-process page)", page.device  # type: ignore[attr-defined]
+    try:
+        out = proc.master.step(0.0, device.read(0.0), delivery)  # type: ignore[attr-defined]
+        dt = np.zeros(n)
+        for k in range(n):
+            t0 = time.perf_counter()
+            page.on_tick(k, k * 0.001, delivery, out, proc)  # type: ignore[attr-defined]
+            dt[k] = time.perf_counter() - t0
+    finally:
+        device.close()  # type: ignore[attr-defined]
+    redraw = dt[::33]
+    print(
+        f"  {name}: all ticks p50 {1e6 * np.median(dt):.1f} us, p99 {1e6 * np.percentile(dt, 99):.0f} us; "
+        f"redraw ticks median {1e3 * np.median(redraw):.3f} ms, max {1e3 * redraw.max():.2f} ms"
+    )
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--duration", type=float, default=10.0, help="length of the rates run [s]")
@@ -277,7 +319,7 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=3, help="kills to time")
     ap.add_argument("--page-duration", type=float, default=60.0, help="length of the page's drags [s]")
     ap.add_argument("--browser-nice", type=int, default=0, help="niceness added for the browser")
-    ap.add_argument("--parts", default="rates,kill,page", help="which parts to run (comma-separated)")
+    ap.add_argument("--parts", default="rates,kill,page,hook", help="which parts to run (comma-separated)")
     args = ap.parse_args()
     parts = set(args.parts.split(","))
     if "rates" in parts:
@@ -296,6 +338,9 @@ def main() -> None:
     if "page" in parts:
         print(f"page: web master + slave, Chromium dragging the handle for {args.page_duration:g} s")
         page(args.page_duration, args.browser_nice)
+    if "hook" in parts:
+        print("hook: the web page's per-tick hook inside a 1 kHz master tick (3300 ticks)")
+        hook()
 
 
 if __name__ == "__main__":
