@@ -508,7 +508,7 @@ class WebDevice:
             self.handle_position = p.copy()
         if edge:  # the box turns red and the hint shows while the pen is clipped
             color = EDGE_COLOR if clipped else BOX_COLOR
-            self.box_handle.colors = np.full((12, 2, 3), color, np.uint8)
+            self.box_handle.colors = np.array(color, np.uint8)  # one colour, as created
             self.edge_hint.visible = clipped
         self._clutch_changed(holder=False)
 
