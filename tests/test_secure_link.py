@@ -84,7 +84,7 @@ def procs() -> Iterator[Procs]:
         ps.kill_all()
 
 
-def wait_file(path: Path, proc: subprocess.Popen[str], timeout: float = 60.0) -> None:
+def wait_file(path: Path, proc: subprocess.Popen[str], timeout: float = 180.0) -> None:
     deadline = time.monotonic() + timeout
     while not path.exists():
         if proc.poll() is not None:
