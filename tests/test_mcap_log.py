@@ -177,7 +177,8 @@ def test_full_rate_22_s_run_writes_every_message(tmp_path):
     # its speed is measured by benchmarks/bench_mcap.py, not here
     cols = synthetic_columns(duration=22.0)
     counts = write_mcap(tmp_path / "f.mcap", cols, joint_names=NAMES)
-    assert sum(counts.values()) == 8 * 22001 == len(TOPICS) * cols["t"].size
+    given = [tp for tp in TOPICS if all(c in cols for c in tp.columns)]  # no passivity layer
+    assert sum(counts.values()) == 8 * 22001 == len(given) * cols["t"].size
 
 
 def _env() -> dict[str, str]:

@@ -9,6 +9,7 @@ from mmteleop.configtools import require
 
 Policy = Literal["thesis", "ordered"]
 DelayMode = Literal["feedback", "both"]
+Passivity = Literal["off", "observe", "tdpa"]
 
 
 @dataclass(frozen=True)
@@ -74,10 +75,15 @@ class LinkConfig:
             thesis (docs/thesis.md, reading 11). ``"both"``: both paths get ``channel``, each
             with its own random stream.
         channel: The impaired path(s).
+        passivity: ``"tdpa"``: the time-domain passivity layer watches the energy at
+            both ends of the link and damps what the link would create
+            (:mod:`mmteleop.control.passivity`, docs/delay.md); ``"observe"``: it only
+            watches (energies logged, nothing damped); ``"off"``: no layer.
     """
 
     mode: DelayMode = "feedback"
     channel: ChannelConfig = field(default_factory=ChannelConfig)
+    passivity: Passivity = "off"
 
     def validate(self) -> None:
         """Range checks.
@@ -89,6 +95,11 @@ class LinkConfig:
             self.mode in ("feedback", "both"),
             "mode",
             f"expected one of ['feedback', 'both'], got {self.mode!r}",
+        )
+        require(
+            self.passivity in ("off", "observe", "tdpa"),
+            "passivity",
+            f"expected one of ['off', 'observe', 'tdpa'], got {self.passivity!r}",
         )
         self.channel.validate()
 

@@ -31,6 +31,8 @@ from typing import Any
 from mmteleop.runtime.config import RunConfig, dump_run_config
 
 TIMING_FILE = "timing.json"
+#: The passivity layer's figure, drawn when the run had the layer (link.passivity).
+PASSIVITY_FIGURE = "passivity.png"
 
 
 @dataclass
@@ -180,6 +182,10 @@ def _run_in(
     (folder / TIMING_FILE).write_text(json.dumps(timing, indent=2) + "\n")
     if analyse and not stopped:
         outcome.metrics = analyse_run(folder)
+        if "tdpa_energy" in data:
+            from mmteleop.viz.figures import passivity_figure, save
+
+            save(passivity_figure(data, config.name), folder / PASSIVITY_FIGURE)
     return outcome
 
 

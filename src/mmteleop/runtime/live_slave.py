@@ -52,7 +52,8 @@ from mmteleop.model import load_robot
 from mmteleop.runtime.clock import WallClock
 from mmteleop.runtime.config import RunConfig
 from mmteleop.runtime.realtime import FixedRateLoop, StopFlag, received_stats, write_stats
-from mmteleop.runtime.tick import BW_WIDTH, FEEDBACK_ROWS, compiled_entry, slave_tick
+from mmteleop.control.passivity import new_state
+from mmteleop.runtime.tick import BW_WIDTH, FEEDBACK_ROWS, FW_WIDTH, compiled_entry, slave_tick
 from mmteleop.runtime.watchdog import Watchdog
 from mmteleop.sim import make_plant
 
@@ -165,12 +166,14 @@ class SlaveProcess:
         self.applied_ticks = 0
         self.last_hold_reason = ""  # the watchdog's reason at the last hold (stats)
         self._rest_ticks = 0
-        self._u, self._applied, self._twist, self._row = (
+        self._u, self._applied, self._cmd, self._row = (
             np.zeros(9),
             np.zeros(6),
-            np.zeros(6),
+            np.zeros(FW_WIDTH),  # the command row: the twist first; no passivity layer live yet
             np.zeros(BW_WIDTH),
         )
+        self._twist = self._cmd[:6]
+        self._passivity = new_state("off", self.period)
         self._pose = self.robot.pose_args(self._ee)
         # resolved once (and loaded from numba's cache) before the clock runs
         self._slave_tick = compiled_entry(
@@ -178,8 +181,8 @@ class SlaveProcess:
         )
 
     def _tick_args(self, t: float, seq: int, age: float, clutch: bool, q: np.ndarray) -> tuple:  # type: ignore[type-arg]
-        return (t, seq, age, clutch, self._twist, self._stopping, q, self.period, self.watchdog.state,
-                self.slave.state, self._pose, self._u, self._applied, self._row)  # fmt: skip
+        return (t, seq, age, clutch, self._cmd, self._stopping, q, self.period, self.watchdog.state,
+                self.slave.state, self._pose, self._u, self._applied, self._row, self._passivity)  # fmt: skip
 
     def tick(self, k: int, t: float) -> None:
         """One slave period at clock time ``t`` [s] (deadline ``k``)."""

@@ -15,6 +15,8 @@ from pathlib import Path
 import numpy as np
 from numba import njit
 
+from mmteleop.control import passivity as PV
+
 #: Column name -> width. Frames and units follow docs/conventions.md.
 COLUMNS: dict[str, int] = {
     "t": 1,  # [s]
@@ -39,7 +41,13 @@ COLUMNS: dict[str, int] = {
     "watchdog": 1,  # 1 while the slave holds still for a stale/absent command
     "master_hold": 1,  # 1 while the master holds (bad device input)
     "active_limits": 1,  # number of active joint-limit tasks
+    # passivity layer (docs/delay.md), per channel (linear, angular) [J]: master IN, OUT,
+    # slave IN, OUT; then the power [W] its dampers dissipate at the master, the slave
+    "tdpa_energy": 8,
+    "tdpa_power": 2,
 }
+#: Columns of a part a run may leave out (all NaN: not in :meth:`Recorder.arrays`).
+OPTIONAL = ("tdpa_energy", "tdpa_power")
 
 
 #: Column name -> first index in a row of :attr:`Recorder.buffer`.
@@ -102,7 +110,7 @@ LOG_ORDER = (
     "t", "q", "u_cmd", "u_meas", "twist_master", "twist_slave", "force", "desired_change",
     "measured_change", "error", "ee_pos", "ee_quat", "pen_pos", "pen_quat", "clutch",
     "base_moving", "manipulability", "fwd_age", "bwd_age", "watchdog", "master_hold",
-    "active_limits",
+    "active_limits", "tdpa_energy", "tdpa_power",
 )  # fmt: skip
 
 
@@ -118,7 +126,7 @@ def log_row(  # type: ignore[no-untyped-def]
     has_master, tw_m, force, desired, measured, error, clutch, master_hold,
     has_pen, pen_p, pen_R,
     has_cmd, base_moving, manipulability, active_limits,
-    fwd_age, bwd_age, watchdog,
+    fwd_age, bwd_age, watchdog, px_m, px_s,
 ):  # fmt: skip
     """Fill row ``i`` of the recorder's ``buf``.
 
@@ -152,6 +160,10 @@ def log_row(  # type: ignore[no-untyped-def]
     r[off[17]] = fwd_age
     r[off[18]] = bwd_age
     r[off[19]] = 1.0 if watchdog else 0.0
+    if px_m[PV.X_MODE] != PV.OFF:
+        for k, X in enumerate((px_m, px_s)):
+            _put(r, off[22] + 4 * k, X[PV.X_IN : PV.X_OUT + 2], 4)
+            r[off[23] + k] = X[PV.X_PDISS]
 
 
 #: The offsets array of :func:`log_row`.
@@ -203,7 +215,11 @@ class Recorder:
         """The recorded columns, trimmed to the rows written (1-wide columns flattened)."""
         # copies: the columns stay valid (and contiguous) whatever the run does next
         n = self.n
-        return {k: (v[:n, 0] if v.shape[1] == 1 else v[:n]).copy() for k, v in self.data.items()}
+        out = {k: (v[:n, 0] if v.shape[1] == 1 else v[:n]).copy() for k, v in self.data.items()}
+        for k in OPTIONAL:
+            if np.isnan(out[k]).all():
+                del out[k]
+        return out
 
     def save(self, path: str | Path) -> Path:
         """Write ``timeseries.npz`` (compressed) to ``path`` (a file or a folder)."""

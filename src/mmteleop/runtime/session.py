@@ -26,6 +26,7 @@ from mmteleop.channel import DelayLine
 from mmteleop.channel._line_kernel import capacity
 from mmteleop.channel.delay_line import check_delay
 from mmteleop.control import _master_kernel as MK
+from mmteleop.control import passivity
 from mmteleop.control.master import MasterController, MasterOutput
 from mmteleop.control.messages import SlaveFeedback
 from mmteleop.control.slave import SlaveController
@@ -112,6 +113,10 @@ class Session:
         self.recorder = Recorder(self._n_ticks // self._k_log + 1)
         #: The loop's own arrays (:class:`~mmteleop.runtime.tick.LoopState`).
         self.loop = TK.new_loop_state(self._dt, rates.slave_period, self._k_master, k_slave, self._k_log)
+        #: The passivity layer's (master side, slave side) states (docs/delay.md).
+        mode = config.link.passivity
+        self.passivity = (passivity.new_state(mode, rates.master_period),
+                          passivity.new_state(mode, rates.slave_period))  # fmt: skip
         self.tick = 0
         self._pose = self.robot.pose_args(config.slave.ee_frame)
         self._observe = getattr(self.device, "observe", None)
@@ -272,7 +277,7 @@ class Session:
         L.si[TK.SI_LOG_ROW] = rec.n
         args = (k0, k_end, pen, self.master.state, self.slave.state, self.watchdog.state, self._pose,
                 self._plant_arrays or self.plant.arrays, self.forward.state, self.backward.state,  # type: ignore[attr-defined]
-                (rec.buffer, LOG_OFFSETS), L)  # fmt: skip
+                (rec.buffer, LOG_OFFSETS), L, self.passivity)  # fmt: skip
         if self._kernel is None:
             self._kernel = TK.compiled_entry(TK.run_ticks, *args)
         code = self._kernel(*args)

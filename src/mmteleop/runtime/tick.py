@@ -36,6 +36,7 @@ from numba import njit
 
 from mmteleop.channel._line_kernel import F_CUR_TSEND, NONE, line_receive, line_send
 from mmteleop.control import _master_kernel as MK
+from mmteleop.control import passivity as PV
 from mmteleop.control.messages import MasterCommand, SlaveFeedback
 from mmteleop.control.slave._fast import slave_step
 from mmteleop.kinematics._chain import frame_pose
@@ -52,13 +53,14 @@ from mmteleop.runtime.watchdog import (
 from mmteleop.sim._kernels import DIVERGED as PLANT_DIVERGED
 from mmteleop.sim._kernels import PLANT_EXTERNAL, plant_measure, plant_step
 
-# forward payload row: twist (6), clutch, session
-FW_TWIST, FW_CLUTCH, FW_SESSION, FW_WIDTH = 0, 6, 7, 8
+# forward payload row: twist (6), clutch, session; the passivity layer's anchor (12),
+# master IN (2) and the fractions of its twist its damper took away (2)
+FW_TWIST, FW_CLUTCH, FW_SESSION, FW_ANCHOR, FW_ENERGY, FW_DAMPED, FW_WIDTH = 0, 6, 7, 8, 20, 22, 24
 # backward payload row: q (10), T_world_ee (16, row-major), base_moving, P_a,
-# command_age, watchdog reason code, the number in the reason, max_age
-BW_Q, BW_T, BW_MOVING, BW_PA, BW_CMD_AGE, BW_REASON, BW_REASON_VALUE, BW_MAX_AGE, BW_WIDTH = (
-    0, 10, 26, 27, 28, 29, 30, 31, 32,
-)  # fmt: skip
+# command_age, watchdog reason code, the number in the reason, max_age; the passivity
+# layer's effort (6) and slave IN (2)
+(BW_Q, BW_T, BW_MOVING, BW_PA, BW_CMD_AGE, BW_REASON, BW_REASON_VALUE, BW_MAX_AGE, BW_EFFORT,
+ BW_ENERGY, BW_WIDTH) = (0, 10, 26, 27, 28, 29, 30, 31, 32, 38, 40)  # fmt: skip
 
 # loop floats
 SF_FWD_AGE, SF_BWD_AGE, SF_PA, SF_MASTER_AGE, SF_DT, SF_SLAVE_PERIOD, N_SF = range(7)
@@ -106,6 +108,7 @@ class _CommandRows:
         row[FW_TWIST : FW_TWIST + 6] = c.twist_ee
         row[FW_CLUTCH] = bool(c.clutch)
         row[FW_SESSION] = c.session
+        row[FW_ANCHOR:] = 0.0  # no passivity layer on a command sent from Python
 
     @staticmethod
     def decode(r: np.ndarray) -> MasterCommand:
@@ -126,6 +129,7 @@ class _FeedbackRows:
         row[BW_PA] = f.manipulability
         row[BW_CMD_AGE] = f.command_age
         row[BW_REASON] = WD_OK  # (an object sent from Python comes back as itself)
+        row[BW_EFFORT:] = 0.0
 
     @staticmethod
     def decode(r: np.ndarray) -> SlaveFeedback:
@@ -157,12 +161,13 @@ def compiled_entry(kernel: Any, *args: object) -> Callable[..., Any]:
 
 
 @njit(cache=True)
-def master_tick(t, p, R, flags, fb_row, M, cmd_row, T, q):  # type: ignore[no-untyped-def]
+def master_tick(t, p, R, flags, fb_row, M, cmd_row, T, q, PX):  # type: ignore[no-untyped-def]
     """The master step on the pen ``p``, ``R`` and the feedback row; returns its code.
 
     ``flags`` are the master kernel's ``F_*`` (the feedback is read only with
     ``F_HAS_FEEDBACK``, into the work arrays ``T`` (4, 4) and ``q`` (10,)). The command
-    goes into ``cmd_row``; the force and the other outputs stay in ``M.res``.
+    goes into ``cmd_row``; the force and the other outputs stay in ``M.res``. ``PX`` is
+    the master side of the passivity layer (:func:`~mmteleop.control.passivity.master_port`).
     """
     if flags & MK.F_HAS_FEEDBACK:
         for r in range(4):
@@ -171,6 +176,9 @@ def master_tick(t, p, R, flags, fb_row, M, cmd_row, T, q):  # type: ignore[no-un
         for i in range(10):
             q[i] = fb_row[BW_Q + i]
     code = MK.master_step(t, p, R, flags, T, q, M.P, M.S, M.I, M.res)
+    PV.master_port(PX, code == MK.OK, T, M.res, fb_row[BW_EFFORT : BW_EFFORT + 6],
+                   fb_row[BW_ENERGY : BW_ENERGY + 2], cmd_row[FW_ANCHOR:FW_ENERGY], cmd_row[FW_ENERGY:FW_DAMPED],
+                   cmd_row[FW_DAMPED:])  # fmt: skip
     for i in range(6):
         cmd_row[FW_TWIST + i] = M.res[MK.O_TWIST + i]
     cmd_row[FW_CLUTCH] = 1.0 if code == MK.OK else 0.0
@@ -188,7 +196,7 @@ def _popcount7(mask):  # type: ignore[no-untyped-def]
 
 
 @njit(cache=True)
-def slave_tick(t, seq, age, clutch, twist, stopping, q, dt, WD, SL, FK, u_cmd, applied, fb_row):  # type: ignore[no-untyped-def]
+def slave_tick(t, seq, age, clutch, cmd, stopping, q, dt, WD, SL, FK, u_cmd, applied, fb_row, PX):  # type: ignore[no-untyped-def]
     """Watchdog, slave step under the hold rule, feedback row: one slave period at ``t``.
 
     Args:
@@ -196,7 +204,8 @@ def slave_tick(t, seq, age, clutch, twist, stopping, q, dt, WD, SL, FK, u_cmd, a
         seq: Sequence number of the newest delivered command (-1: none yet).
         age: Its age [s].
         clutch: Its clutch.
-        twist: Its twist (6,) [m/s, rad/s], ee frame.
+        cmd: Its row (``FW_*``): the twist (6,) [m/s, rad/s], ee frame, and what the
+            passivity layer sends.
         stopping: Hold whatever the watchdog says (a live slave shutting down).
         q: The measured configuration (10,).
         dt: Slave period [s].
@@ -206,6 +215,7 @@ def slave_tick(t, seq, age, clutch, twist, stopping, q, dt, WD, SL, FK, u_cmd, a
         u_cmd: Out: the command (9,).
         applied: Out: the twist applied (6,).
         fb_row: Out: the feedback row.
+        PX: The slave side of the passivity layer (:func:`~mmteleop.control.passivity.slave_port`).
 
     Returns:
         ``(slave code, ok, P_a, active limits, T_world_ee)``; a code other than 0 is a
@@ -214,9 +224,11 @@ def slave_tick(t, seq, age, clutch, twist, stopping, q, dt, WD, SL, FK, u_cmd, a
     wf, wi = WD
     ok = watchdog_check(t, seq, age, wf, wi) and not stopping
     for i in range(6):
-        applied[i] = twist[i] if ok and clutch else 0.0
-    code, pa, mask = slave_step(q, applied, dt, not ok, SL, u_cmd)
+        applied[i] = cmd[FW_TWIST + i] if ok and clutch else 0.0
     T = frame_pose(q, *FK)
+    PV.slave_port(PX, ok and clutch, T, cmd[FW_ANCHOR:FW_ENERGY], cmd[FW_ENERGY:FW_DAMPED], cmd[FW_DAMPED:], applied,
+                  fb_row[BW_EFFORT : BW_EFFORT + 6], fb_row[BW_ENERGY : BW_ENERGY + 2])  # fmt: skip
+    code, pa, mask = slave_step(q, applied, dt, not ok, SL, u_cmd)
     if code != 0:
         return code, ok, pa, 0, T
     for i in range(10):
@@ -235,7 +247,7 @@ def slave_tick(t, seq, age, clutch, twist, stopping, q, dt, WD, SL, FK, u_cmd, a
 
 
 @njit(cache=True)
-def run_ticks(k0, k1, PEN, M, SL, WD, FK, PL, FW, BW, LOG, L):  # type: ignore[no-untyped-def]
+def run_ticks(k0, k1, PEN, M, SL, WD, FK, PL, FW, BW, LOG, L, PAS):  # type: ignore[no-untyped-def]
     """Run ticks ``k0 .. k1 - 1`` in the order of the module docstring.
 
     Args:
@@ -254,6 +266,7 @@ def run_ticks(k0, k1, PEN, M, SL, WD, FK, PL, FW, BW, LOG, L):  # type: ignore[n
         BW: The backward line's state.
         LOG: ``(buffer, offsets)`` of the recorder.
         L: The :class:`LoopState`.
+        PAS: The passivity layer's ``(master side, slave side)`` states.
 
     Returns:
         :data:`DONE`, or the code of what stopped it at tick ``L.si[SI_FAIL_TICK]``.
@@ -290,7 +303,7 @@ def run_ticks(k0, k1, PEN, M, SL, WD, FK, PL, FW, BW, LOG, L):  # type: ignore[n
             if flags & MK.F_CLUTCH and seq >= 0:
                 flags |= MK.F_HAS_FEEDBACK
                 age = t - b_lf[F_CUR_TSEND]
-            si[SI_MASTER_CODE] = master_tick(t, pen_p, pen_R, flags, b_cur, M, fw_row, T_fb, q_fb)
+            si[SI_MASTER_CODE] = master_tick(t, pen_p, pen_R, flags, b_cur, M, fw_row, T_fb, q_fb, PAS[0])
             sf[SF_MASTER_AGE] = age
             if line_send(t, fw_row, f_lf, f_li, f_times, f_seqs, f_rows, f_used, f_ha, f_hs, f_hc, f_uni) < 0:
                 si[SI_FAIL_TICK] = k
@@ -310,8 +323,8 @@ def run_ticks(k0, k1, PEN, M, SL, WD, FK, PL, FW, BW, LOG, L):  # type: ignore[n
                 sf[SF_FWD_AGE] = age
             cmd = f_cur
             code, ok, pa, n_active, T_ee = slave_tick(
-                t, seq, age, cmd[FW_CLUTCH] != 0.0, cmd[FW_TWIST : FW_TWIST + 6], False, q,
-                sf[SF_SLAVE_PERIOD], WD, SL, FK, u_cmd, applied, bw_row,
+                t, seq, age, cmd[FW_CLUTCH] != 0.0, cmd, False, q,
+                sf[SF_SLAVE_PERIOD], WD, SL, FK, u_cmd, applied, bw_row, PAS[1],
             )  # fmt: skip
             if code != 0:
                 si[SI_FAIL_TICK] = k
@@ -337,7 +350,7 @@ def run_ticks(k0, k1, PEN, M, SL, WD, FK, PL, FW, BW, LOG, L):  # type: ignore[n
                 res[MK.O_ERROR : MK.O_ERROR + 3], mcode == MK.OK, mcode != MK.OK and mcode != MK.RELEASED,
                 si[SI_HAS_PEN] != 0, pen_p, pen_R,
                 si[SI_HAS_CMD] != 0, SL.flags[0] != 0, sf[SF_PA], si[SI_N_ACTIVE],
-                sf[SF_FWD_AGE], sf[SF_BWD_AGE], si[SI_WD_HOLD] != 0,
+                sf[SF_FWD_AGE], sf[SF_BWD_AGE], si[SI_WD_HOLD] != 0, PAS[0], PAS[1],
             )  # fmt: skip
             si[SI_LOG_ROW] = row + 1
 

@@ -15,6 +15,8 @@ any process. Every function takes the recorded columns
   cylinder of case 7 (Fig. 7.11).
 - :func:`pen_vs_ee_figure`: master (pen, k1-scaled) vs slave change per axis with the
   base mode and the clutch (Fig. 7.12).
+- :func:`passivity_figure`: the passivity layer's energies and dissipated power
+  (docs/delay.md).
 """
 
 from __future__ import annotations
@@ -237,6 +239,44 @@ def pen_vs_ee_figure(data: Mapping[str, np.ndarray], title: str = "") -> Figure:
     ax.set_xlabel("t [s]")
     ax.grid(True, alpha=0.3)
     fig.suptitle(f"{title}: master vs slave position change".lstrip(": "))
+    return fig
+
+
+def passivity_figure(data: Mapping[str, np.ndarray], title: str = "") -> Figure:
+    """The passivity layer's port energies [J], the link's energy, the dampers' power [W].
+
+    Per channel (linear, angular): what entered and left the link at each port
+    (``tdpa_energy``), the link's own energy ``IN - OUT`` summed over both ports (the
+    layer keeps it from going below zero), and the power its dampers dissipated
+    (``tdpa_power``).
+    """
+    t = np.asarray(data["t"], dtype=float)
+    E, P = _col(data, "tdpa_energy", 8), _col(data, "tdpa_power", 2)
+    fig, axs = _figure(4, size=(8.0, 9.0))
+    names = ("master in", "master out", "slave in", "slave out")
+    for c, what in enumerate(("linear", "angular")):
+        ax = axs[c, 0]
+        for k, name in enumerate(names):
+            ax.plot(t, E[:, 2 * k + c], label=name, ls="-" if "in" in name else "--")
+        ax.set_ylabel(f"{what} [J]")
+        ax.grid(True, alpha=0.3)
+    axs[0, 0].legend(loc="best", fontsize="small", ncols=2)
+    link = E[:, 0:2] - E[:, 2:4] + E[:, 4:6] - E[:, 6:8]
+    ax = axs[2, 0]
+    ax.plot(t, link[:, 0], label="linear")
+    ax.plot(t, link[:, 1], label="angular")
+    ax.axhline(0.0, color="0.5", lw=1)
+    ax.set_ylabel("link energy [J]")
+    ax.legend(loc="best", fontsize="small")
+    ax.grid(True, alpha=0.3)
+    ax = axs[3, 0]
+    ax.plot(t, P[:, 0], label="master damper")
+    ax.plot(t, P[:, 1], label="slave damper")
+    ax.set_ylabel("dissipated [W]")
+    ax.set_xlabel("t [s]")
+    ax.legend(loc="best", fontsize="small")
+    ax.grid(True, alpha=0.3)
+    fig.suptitle(f"{title}: passivity layer".lstrip(": "))
     return fig
 
 

@@ -222,6 +222,32 @@ class TeleopStatus(Topic):
         return {**_keyed(self.columns[:8], v[:8]), **vectors}
 
 
+class PassivityStatus(Topic):
+    """The passivity layer's energies and dissipated powers (docs/delay.md), when it ran."""
+
+    schema = "mmteleop_msgs/msg/Passivity"
+    msgdef = _msgdef(
+        "# Time-domain passivity layer on the link; [linear, angular] per field.\n"
+        "std_msgs/Header header\n"
+        "float64[2] master_in        # energy into the link at the master port [J]\n"
+        "float64[2] master_out       # energy out of it at the master port [J]\n"
+        "float64[2] slave_in         # energy into the link at the slave port [J]\n"
+        "float64[2] slave_out        # energy out of it at the slave port [J]\n"
+        "float64 master_dissipated   # power of the master's damper [W]\n"
+        "float64 slave_dissipated    # power of the slave's damper [W]\n"
+    )
+    names: ClassVar[tuple[str, ...]] = ("master_in", "master_out", "slave_in", "slave_out")
+
+    def body(self, lay: Layout, joint_names: Sequence[str]) -> Layout:
+        """Ten float64."""
+        return lay.prim("d", 8, 10)
+
+    def fields(self, v: list[Any], joint_names: Sequence[str]) -> dict[str, Any]:
+        """Four pairs, then two scalars."""
+        pairs = {n: v[2 * i : 2 * i + 2] for i, n in enumerate(self.names)}
+        return {**pairs, "master_dissipated": v[8], "slave_dissipated": v[9]}
+
+
 #: Every topic of the log, in the order they are written per row (schemas: first use).
 TOPICS: tuple[Topic, ...] = (
     ArmJoints("/arm/joint_states", "", ("q", "u_meas")),
@@ -237,4 +263,5 @@ TOPICS: tuple[Topic, ...] = (
         ("clutch", "base_moving", "watchdog", "master_hold", "active_limits", "manipulability")
         + ("fwd_age", "bwd_age", "desired_change", "measured_change", "error"),
     ),
+    PassivityStatus("/link/passivity", "", ("tdpa_energy", "tdpa_power")),
 )
