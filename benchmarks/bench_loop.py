@@ -31,6 +31,7 @@ from numba import njit
 from mmteleop.channel import Delivery, Message
 from mmteleop.control._master_kernel import master_step
 from mmteleop.control.messages import MasterCommand
+from mmteleop.control.passivity import N_X
 from mmteleop.control.slave._fast import slave_step
 from mmteleop.experiments.cases import case_names, case_tables
 from mmteleop.kinematics._chain import frame_pose
@@ -75,10 +76,11 @@ def _time_master(n, t0, p, R, T, q, M):  # type: ignore[no-untyped-def]
 @njit(cache=True)
 def _time_pose_log(n, q, FK, buf, off):  # type: ignore[no-untyped-def]
     z3, z6, z9, e3 = np.zeros(3), np.zeros(6), np.zeros(9), np.eye(3)
+    px = np.zeros(N_X)  # the passivity layer off
     for k in range(n):
         T = frame_pose(q, *FK)
         log_row(buf, k % buf.shape[0], off, 0.0, q, z9, z9, z6, T, True, z6, z3, z3, z3, z3, True,
-                False, True, z3, e3, True, False, 0.02, 0, 1.0, 1.0, False)  # fmt: skip
+                False, True, z3, e3, True, False, 0.02, 0, 1.0, 1.0, False, px, px)  # fmt: skip
 
 
 @njit(cache=True)

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mmteleop.runtime.recorder import COLUMNS
+from mmteleop.runtime.recorder import COLUMNS, OPTIONAL
 
 K1 = 5.0
 RIPPLE_HZ = 5.0
@@ -75,7 +75,7 @@ def synthetic_columns(
         "master_hold": np.zeros(n),
         "active_limits": (t > 9).astype(float),
     }
-    assert set(cols) == set(COLUMNS)
+    assert set(cols) == set(COLUMNS) - set(OPTIONAL)  # a run without the passivity layer
     return cols
 
 

@@ -25,7 +25,7 @@ from mmteleop.devices import (
     thesis_input_moving_base,
 )
 from mmteleop.devices.state import CLUTCH_BIT, clip_force
-from mmteleop.runtime.recorder import COLUMNS, Recorder
+from mmteleop.runtime.recorder import COLUMNS, OPTIONAL, Recorder
 
 
 def test_maker_builds_the_same_frozen_object() -> None:
@@ -127,7 +127,7 @@ def test_recorder_grows_and_keeps_rows() -> None:
         rec.data["q"][i] = k + np.arange(10)
         rec.commit()
     got = rec.arrays()
-    assert rec.capacity >= 5 and set(got) == set(COLUMNS)
+    assert rec.capacity >= 5 and set(got) == set(COLUMNS) - set(OPTIONAL)  # all NaN: left out
     np.testing.assert_array_equal(got["t"], np.arange(5.0))
     np.testing.assert_array_equal(got["q"][:, 3], np.arange(5.0) + 3)
     assert np.isnan(got["force"]).all()

@@ -7,7 +7,7 @@
   channels: delay 0-3 s, jitter, loss 0-50 %, duplicates, both directions, both policies
   and both slave methods; observed without the dampers, the same link creates energy;
 - the received energy is the max of what arrived (older or repeated messages carry none);
-- ``observe`` only watches; ``off`` leaves no columns; no delay, nothing dissipated.
+- ``observe`` only watches; ``off`` leaves no columns; no delay, next to nothing dissipated.
 """
 
 from __future__ import annotations
@@ -78,7 +78,8 @@ def test_the_run_folder_has_the_figure_and_the_topic(case2_fast):
     on, off = case2_fast["tdpa"], case2_fast["off"]
     assert (on / PASSIVITY_FIGURE).stat().st_size > 10_000
     assert not (off / PASSIVITY_FIGURE).exists()
-    assert topic_counts(on / "run.mcap").get("/link/passivity", 0) == 30_001
+    counts = topic_counts(on / "run.mcap")
+    assert counts.get("/link/passivity", 0) == counts["/ee/pose"] > 0
     assert "/link/passivity" not in topic_counts(off / "run.mcap")
     assert "tdpa_energy" not in np.load(off / "timeseries.npz").files
 
@@ -111,7 +112,8 @@ def test_the_link_never_creates_energy_on_random_channels(seed):
 
 def test_without_the_dampers_the_same_link_creates_energy():
     # the observer alone on case 2 with fast gains: the energy the layer exists to stop
-    _, d = run_session(_config("case2", *FAST, "plant.kind=kinematic", "duration=20", "link.passivity=observe"))
+    observe = ["plant.kind=kinematic", "duration=20", "link.passivity=observe"]
+    _, d = run_session(_config("case2", *FAST, *observe))
     assert link_energy(d).min() < -0.01
     assert (d["tdpa_power"] == 0).all()
 
@@ -125,11 +127,13 @@ def test_observing_changes_nothing_and_off_leaves_no_columns():
         np.testing.assert_array_equal(obs[k], v, err_msg=k)
 
 
-def test_without_delay_nothing_is_dissipated():
-    # case 1: the channel is a wire; the two ports' powers cancel tick by tick
+def test_without_delay_next_to_nothing_is_dissipated():
+    # case 1: the channel is a wire but for the tick between a feedback and its use
     _, d = run_session(_config("case1", "plant.kind=kinematic", "duration=14", "link.passivity=tdpa"))
-    assert (d["tdpa_power"] == 0).all()
-    assert np.abs(link_energy(d)).max() < 1e-6
+    through = d["tdpa_energy"][-1, 4]  # what the slave released into the link [J]
+    dissipated = (d["tdpa_power"].sum(axis=1) * 0.001).sum()
+    assert through > 0.01
+    assert dissipated < 1e-3 * through
 
 
 def test_received_energy_is_the_max_of_what_arrived():

@@ -45,6 +45,7 @@ from typing import Any
 import numpy as np
 
 from mmteleop.channel.zenoh import SlaveLink, TransportError, ZenohLinkConfig
+from mmteleop.control.passivity import new_state
 from mmteleop.control.slave import SlaveController
 from mmteleop.errors import MMTeleopError
 from mmteleop.kinematics import MobileManipulator
@@ -52,7 +53,6 @@ from mmteleop.model import load_robot
 from mmteleop.runtime.clock import WallClock
 from mmteleop.runtime.config import RunConfig
 from mmteleop.runtime.realtime import FixedRateLoop, StopFlag, received_stats, write_stats
-from mmteleop.control.passivity import new_state
 from mmteleop.runtime.tick import BW_WIDTH, FEEDBACK_ROWS, FW_WIDTH, compiled_entry, slave_tick
 from mmteleop.runtime.watchdog import Watchdog
 from mmteleop.sim import make_plant

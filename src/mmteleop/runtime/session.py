@@ -164,7 +164,6 @@ class Session:
             return None
         return self.master.output(int(L.si[TK.SI_MASTER_CODE]), float(L.sf[TK.SF_MASTER_AGE]))
 
-
     def retune(
         self,
         *,

@@ -176,8 +176,8 @@ def master_tick(t, p, R, flags, fb_row, M, cmd_row, T, q, PX):  # type: ignore[n
         for i in range(10):
             q[i] = fb_row[BW_Q + i]
     code = MK.master_step(t, p, R, flags, T, q, M.P, M.S, M.I, M.res)
-    PV.master_port(PX, code == MK.OK, T, M.res, fb_row[BW_EFFORT : BW_EFFORT + 6],
-                   fb_row[BW_ENERGY : BW_ENERGY + 2], cmd_row[FW_ANCHOR:FW_ENERGY], cmd_row[FW_ENERGY:FW_DAMPED],
+    PV.master_port(PX, code == MK.OK, T, M.res, fb_row[BW_EFFORT:BW_ENERGY], fb_row[BW_ENERGY:],
+                   cmd_row[FW_ANCHOR:FW_ENERGY], cmd_row[FW_ENERGY:FW_DAMPED],
                    cmd_row[FW_DAMPED:])  # fmt: skip
     for i in range(6):
         cmd_row[FW_TWIST + i] = M.res[MK.O_TWIST + i]
@@ -226,8 +226,8 @@ def slave_tick(t, seq, age, clutch, cmd, stopping, q, dt, WD, SL, FK, u_cmd, app
     for i in range(6):
         applied[i] = cmd[FW_TWIST + i] if ok and clutch else 0.0
     T = frame_pose(q, *FK)
-    PV.slave_port(PX, ok and clutch, T, cmd[FW_ANCHOR:FW_ENERGY], cmd[FW_ENERGY:FW_DAMPED], cmd[FW_DAMPED:], applied,
-                  fb_row[BW_EFFORT : BW_EFFORT + 6], fb_row[BW_ENERGY : BW_ENERGY + 2])  # fmt: skip
+    PV.slave_port(PX, ok and clutch, T, cmd[FW_ANCHOR:FW_ENERGY], cmd[FW_ENERGY:FW_DAMPED],
+                  cmd[FW_DAMPED:], applied, fb_row[BW_EFFORT:BW_ENERGY], fb_row[BW_ENERGY:])  # fmt: skip
     code, pa, mask = slave_step(q, applied, dt, not ok, SL, u_cmd)
     if code != 0:
         return code, ok, pa, 0, T

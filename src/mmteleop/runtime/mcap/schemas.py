@@ -54,6 +54,7 @@ class Topic(ABC):
 
     schema: ClassVar[str]  # ROS 2 message type
     msgdef: ClassVar[str]  # its .msg text: main type first, then dependencies
+    optional: ClassVar[bool] = False  # in the file only if a run has its columns
 
     def packer(self, joint_names: Sequence[str]) -> Packer:
         """CDR packer of the message; it takes the stamp, then :meth:`pack_values`."""
@@ -237,6 +238,7 @@ class PassivityStatus(Topic):
         "float64 slave_dissipated    # power of the slave's damper [W]\n"
     )
     names: ClassVar[tuple[str, ...]] = ("master_in", "master_out", "slave_in", "slave_out")
+    optional = True
 
     def body(self, lay: Layout, joint_names: Sequence[str]) -> Layout:
         """Ten float64."""

@@ -90,19 +90,17 @@ class McapLogger:
         self.joint_names = names
         self.period = period
         self.offset_ns = int(stamp_offset_ns)
-        self.counts: dict[str, int] = {tp.name: 0 for tp in TOPICS}
+        self.counts: dict[str, int] = {tp.name: 0 for tp in TOPICS if not tp.optional}
         self._last_t = -np.inf
         self._stream: IO[bytes] = open(self.path, "wb")  # noqa: SIM115 (closed by close())
         self._writer = _McapWriter(self._stream, chunk_size=chunk_size, compression=CompressionType.ZSTD)
         # The library name predates the package split; kept so the files stay byte-identical.
         self._writer.start(profile="ros2", library="mmteleop mcap_log")
-        schema_ids: dict[str, int] = {}
-        for tp in TOPICS:  # a schema shared by several topics is stored once
-            if tp.schema not in schema_ids:
-                schema_ids[tp.schema] = self._writer.register_schema(tp.schema, "ros2msg", tp.msgdef.encode())
-        self._channels = {
-            tp.name: self._writer.register_channel(tp.name, "cdr", schema_ids[tp.schema]) for tp in TOPICS
-        }
+        self._schema_ids: dict[str, int] = {}
+        self._channels: dict[str, int] = {}
+        for tp in TOPICS:  # an optional topic: at its first message
+            if not tp.optional:
+                self._register(tp)
         self._packers = {tp.name: tp.packer(names) for tp in TOPICS}
         self._checked: set[str] = set()
         if metadata:
@@ -125,6 +123,14 @@ class McapLogger:
         """Write the summary and footer and close the file; safe to call twice."""
         self._finalizer()
 
+    def _register(self, tp: Topic) -> None:
+        if tp.schema not in self._schema_ids:  # a schema shared by several topics is stored once
+            self._schema_ids[tp.schema] = self._writer.register_schema(
+                tp.schema, "ros2msg", tp.msgdef.encode()
+            )
+        self._channels[tp.name] = self._writer.register_channel(tp.name, "cdr", self._schema_ids[tp.schema])
+        self.counts.setdefault(tp.name, 0)
+
     def _check(self, tp: Topic, stamp: tuple[int, int], row: list[Any], data: bytes) -> None:
         """Compare the first message of a topic with mcap-ros2-support's encoding."""
         from mcap_ros2._dynamic import serialize_dynamic
@@ -142,6 +148,8 @@ class McapLogger:
             row = tp.pack_values(arr[i])
             data = self._packers[tp.name].pack([stamp[0], stamp[1], *row])
             if tp.name not in self._checked:
+                if tp.name not in self._channels:
+                    self._register(tp)
                 self._check(tp, stamp, row, data)
             seq = self.counts[tp.name]
             self._writer.add_message(self._channels[tp.name], log_time, data, log_time, seq)
