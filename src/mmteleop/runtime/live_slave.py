@@ -45,6 +45,7 @@ from typing import Any
 import numpy as np
 
 from mmteleop.channel.zenoh import SlaveLink, TransportError, ZenohLinkConfig
+from mmteleop.control.passivity import new_state
 from mmteleop.control.slave import SlaveController
 from mmteleop.errors import MMTeleopError
 from mmteleop.kinematics import MobileManipulator
@@ -53,7 +54,7 @@ from mmteleop.runtime.clock import WallClock
 from mmteleop.runtime.config import RunConfig
 from mmteleop.runtime.events import Console
 from mmteleop.runtime.realtime import FixedRateLoop, StopFlag, received_stats, write_stats
-from mmteleop.runtime.tick import BW_WIDTH, FEEDBACK_ROWS, compiled_entry, slave_tick
+from mmteleop.runtime.tick import BW_WIDTH, FEEDBACK_ROWS, FW_WIDTH, compiled_entry, slave_tick
 from mmteleop.runtime.watchdog import Watchdog
 from mmteleop.sim import make_plant
 
@@ -171,12 +172,14 @@ class SlaveProcess:
         self.applied_ticks = 0
         self.last_hold_reason = ""  # the watchdog's reason at the last hold (stats)
         self._rest_ticks = 0
-        self._u, self._applied, self._twist, self._row = (
+        self._u, self._applied, self._cmd, self._row = (
             np.zeros(9),
             np.zeros(6),
-            np.zeros(6),
+            np.zeros(FW_WIDTH),  # the command row: the twist first; no passivity layer live yet
             np.zeros(BW_WIDTH),
         )
+        self._twist = self._cmd[:6]
+        self._passivity = new_state("off", self.period)
         self._pose = self.robot.pose_args(self._ee)
         # resolved once (and loaded from numba's cache) before the clock runs
         self._slave_tick = compiled_entry(
@@ -184,8 +187,8 @@ class SlaveProcess:
         )
 
     def _tick_args(self, t: float, seq: int, age: float, clutch: bool, q: np.ndarray) -> tuple:  # type: ignore[type-arg]
-        return (t, seq, age, clutch, self._twist, self._stopping, q, self.period, self.watchdog.state,
-                self.slave.state, self._pose, self._u, self._applied, self._row)  # fmt: skip
+        return (t, seq, age, clutch, self._cmd, self._stopping, q, self.period, self.watchdog.state,
+                self.slave.state, self._pose, self._u, self._applied, self._row, self._passivity)  # fmt: skip
 
     def tick(self, k: int, t: float) -> None:
         """One slave period at clock time ``t`` [s] (deadline ``k``)."""
