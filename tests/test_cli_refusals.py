@@ -17,7 +17,6 @@ import threading
 import time
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 from mmteleop.cli import main
@@ -99,22 +98,20 @@ def test_a_run_name_must_be_one_safe_folder_name(name, tmp_path, monkeypatch, ca
 
 
 def test_the_memory_estimate_is_what_a_session_allocates():
-    """The estimate against the arrays a real session and its delay lines allocate."""
-    from mmteleop.channel._line_kernel import capacity
+    """The estimate against the arrays a real session and its delay lines allocate when run."""
     from mmteleop.runtime.session import Session
-    from mmteleop.runtime.tick import BW_WIDTH, FW_WIDTH
 
     config = run_config_from_dict(
         case_tables("case3"), ["duration=2", "link.channel.delay=3", "link.mode=both", "plant.kind=kinematic"]
     )
     s = Session(config)
+    s.run()
     needs = memory_needs(config)
     assert needs["duration"] == RECORDER_COPIES * s.recorder.buffer.nbytes
     ring = 0
-    for line, width in ((s.forward, FW_WIDTH), (s.backward, BW_WIDTH)):
-        cap = capacity(line.config.max_delay, 0.001, 1)  # 1 ms periods: a receive every send
-        a = line.to_arrays(width, lambda p, w=width: np.zeros(w), cap, 0)
-        ring += sum(x.nbytes for x in (a.times, a.seqs, a.rows, a.used, a.ha, a.hs, a.hc))
+    for line in (s.forward, s.backward):
+        st = line.state
+        ring += sum(x.nbytes for x in (st.times, st.seqs, st.rows, st.used, st.ha, st.hs, st.hc))
     assert needs["link.channel.delay"] == ring
 
 

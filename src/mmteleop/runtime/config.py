@@ -249,7 +249,9 @@ def memory_needs(config: RunConfig) -> dict[str, int]:
     line = 0
     for c, width in ((config.link.forward(), FW_WIDTH), (config.link.backward(), BW_WIDTH)):
         # per slot: time, sequence, payload row, used flag; the arrival heap has two per slot
-        line += capacity(c.max_delay, r.physics_dt, between) * (8 + 8 + 8 * width + 1 + 2 * 3 * 8)
+        # (the ring is a power of two of at least 64 slots, as DelayLine.reserve makes it)
+        slots = 1 << max(6, (capacity(c.max_delay, r.physics_dt, between) - 1).bit_length())
+        line += slots * (8 + 8 + 8 * width + 1 + 2 * 3 * 8)
     ch = config.link.channel
     return {
         "duration": RECORDER_COPIES * rows * ROW_WIDTH * 8,
