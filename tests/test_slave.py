@@ -167,9 +167,8 @@ def test_acceleration_limits_hold_over_one_period(method: str) -> None:
     prev = np.zeros(9)
     for k in range(300):
         tw = rng.normal(size=6) * 0.2 if k % 30 else np.zeros(6)
-        cmd = ctrl.step(q, tw, dt)
-        if np.any(tw) and cmd.diagnostics["clamped"] == 0:
-            assert np.all(np.abs(cmd.u - prev) <= ctrl.acceleration_limits * dt * (1 + 1e-9))
+        cmd = ctrl.step(q, tw, dt)  # stops (zero twists) included
+        assert np.all(np.abs(cmd.u - prev) <= ctrl.acceleration_limits * dt * (1 + 1e-9))
         prev = cmd.u
         q = q + MM.M(q) @ cmd.u * dt
 
@@ -177,19 +176,40 @@ def test_acceleration_limits_hold_over_one_period(method: str) -> None:
 # --------------------------------------------------------------- zero twist
 
 
-def test_thesis_zero_twist_gives_zero_u() -> None:
-    ctrl = SlaveController(SlaveConfig(ee_frame="flange", method="thesis"))
+def _moving(ctrl: SlaveController, dt: float) -> tuple[np.ndarray, np.ndarray]:
     q = MM.q_home.copy()
-    for _ in range(20):  # get moving first
-        cmd = ctrl.step(q, np.array([0.05, 0, 0, 0, 0, 0.1]), 0.01)
-        q = q + MM.M(q) @ cmd.u * 0.01
-    assert np.any(cmd.u != 0)
-    cmd = ctrl.step(q, np.zeros(6), 0.01)
-    assert np.all(cmd.u == 0.0)
+    for _ in range(100):  # get moving first
+        cmd = ctrl.step(q, np.array([0.1, 0, 0.05, 0, 0, 0.3]), dt)
+        q = q + MM.M(q) @ cmd.u * dt
+    assert np.abs(cmd.u).max() > 0.1
+    return q, cmd.u
 
 
-def test_smooth_zero_twist_does_not_drift() -> None:
-    ctrl = SlaveController(SlaveConfig(ee_frame="flange"))
+@pytest.mark.parametrize("method", METHODS)
+def test_zero_twist_stops_as_fast_as_the_acceleration_limits_allow(method: str) -> None:
+    """6.3.2's "the control input is set to zero", read as the time-optimal stop: each
+    entry moves towards zero by its limit a dt per period, never past it, then stays."""
+    ctrl, dt = SlaveController(SlaveConfig(ee_frame="flange", method=method)), 0.01
+    q, u = _moving(ctrl, dt)
+    step = ctrl.acceleration_limits * dt
+    for _ in range(int(np.ceil(np.max(np.abs(u) / step))) + 5):
+        want = np.sign(u) * np.maximum(np.abs(u) - step, 0.0)
+        cmd = ctrl.step(q, np.zeros(6), dt)
+        np.testing.assert_allclose(cmd.u, want, rtol=0, atol=1e-15)
+        q, u = q + MM.M(q) @ cmd.u * dt, cmd.u
+    assert np.all(u == 0.0)
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_zero_twist_without_acceleration_limits_is_zero_at_once(method: str) -> None:
+    ctrl = SlaveController(SlaveConfig(ee_frame="flange", method=method, limit_acceleration=False))
+    q, _ = _moving(ctrl, 0.01)
+    assert np.all(ctrl.step(q, np.zeros(6), 0.01).u == 0.0)
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_zero_twist_does_not_drift(method: str) -> None:
+    ctrl = SlaveController(SlaveConfig(ee_frame="flange", method=method))
     q = MM.q_home.copy()
     q[3:] += np.array([0.2, 0.3, -0.4, 0.1, 0.5, -0.2, 0.3])  # posture terms would act
     for _ in range(50):

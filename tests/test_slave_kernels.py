@@ -196,7 +196,7 @@ def test_acceleration_step_bounds_every_change() -> None:
         assert np.dot(d, dt_) == pytest.approx(np.linalg.norm(d) * np.linalg.norm(dt_))
 
 
-def test_position_clamp_never_crosses_and_recovers() -> None:
+def test_position_guard_without_braking_never_crosses_and_recovers() -> None:
     vmax = np.array([1.2, 1.396] + [2.0] * 7)
     lo, hi = MM.q_lower[3:].copy(), MM.q_upper[3:].copy()
     q = MM.q_home.copy()
@@ -204,6 +204,50 @@ def test_position_clamp_never_crosses_and_recovers() -> None:
     q[6] = lo[3] - 0.05  # outside, below
     u = np.full(9, 2.0)
     u[5] = -2.0
-    LIM.position_clamp(u, q, lo, hi, vmax, 0.01)
+    LIM.position_guard(u, np.zeros(9), q, lo, hi, vmax, np.full(9, 0.8), 0.01, False)
     assert q[4] + u[3] * 0.01 < hi[1]
     assert u[5] > 0.0  # moves back up
+
+
+@pytest.mark.parametrize("dt", [0.001, 0.01])
+def test_braking_speed_is_the_discrete_stop_that_ends_at_the_limit(dt: float) -> None:
+    a = 0.8
+    for d in (1e-6, 1e-3, 0.05, 2.0):
+        s = LIM.braking_speed(d, a, dt)
+        assert s * s == pytest.approx(max(2 * a * (d - s * dt - a * dt * dt), 0.0), rel=1e-12, abs=1e-18)
+        # one period at s, then a dt less each period: the joint stops before the limit
+        u, covered = s, 0.0
+        while u > 0:
+            covered += u * dt
+            u = max(u - a * dt, 0.0)
+        assert covered <= d * (1 + 1e-12)
+        # following the bound, it shrinks by no more than a dt per period, and the
+        # joint does not pass the limit (but for rounding, as d goes to 0)
+        for _ in range(1000):
+            d1 = d - s * dt
+            s1 = LIM.braking_speed(d1, a, dt)
+            assert d1 > -1e-15 and s1 >= s - a * dt * (1 + 1e-9)
+            d, s = d1, s1
+
+@pytest.mark.parametrize("dt", [0.002, 0.01])
+def test_position_guard_stops_a_joint_at_full_speed_before_its_limit(dt: float) -> None:
+    """A ramping plant (the new command reached within the period, at a_max) drives qa4
+    at its limit at full speed: the guard alone stops it before the limit, each change
+    within a_max dt, and lets it sit close to the limit."""
+    vmax, amax = np.array([1.2, 1.396] + [2.0] * 7), np.array([1.0, 1.745] + [0.8] * 7)
+    lo, hi = MM.q_lower[3:].copy(), MM.q_upper[3:].copy()
+    q = MM.q_home.copy()
+    u_prev = np.zeros(9)
+    worst = -1.0
+    for _ in range(int(8.0 / dt)):
+        u = np.zeros(9)
+        u[5] = 2.0  # the method's wish: full speed into the upper limit
+        LIM.acceleration_step(u, u_prev, amax, dt)
+        LIM.position_guard(u, u_prev, q, lo, hi, vmax, amax, dt, True)
+        assert np.all(np.abs(u - u_prev) <= amax * dt * (1 + 1e-9))
+        q[6] += 0.5 * (u[5] + u_prev[5]) * dt
+        worst = max(worst, q[6] - hi[3])
+        u_prev = u
+    assert -1e-3 < hi[3] - q[6]
+    print(worst)
+    assert worst <= 0

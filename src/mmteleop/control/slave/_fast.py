@@ -76,7 +76,7 @@ def slave_step(q, tw, dt, hold, SL, out):  # type: ignore[no-untyped-def]
     if code != OK:
         return code, pa, mask
     if hold:
-        hold_brake(u_prev, SL.amax, dt, q, SL.q_lo, SL.q_hi, SL.vmax, out)
+        hold_brake(u_prev, SL.amax, dt, out)
     SL.flags[0] = 1 if moving else 0
     for i in range(9):
         u_prev[i] = out[i]

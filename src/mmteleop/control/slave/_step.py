@@ -22,7 +22,7 @@ from mmteleop.control.slave._geometry import (
 )
 from mmteleop.control.slave._linalg import svd
 from mmteleop.control.slave.base_rule import next_base_moving
-from mmteleop.control.slave.limits import acceleration_step, position_clamp, velocity_scale
+from mmteleop.control.slave.limits import acceleration_step, hold_brake, position_guard, velocity_scale
 from mmteleop.control.slave.smooth import rule_measure, smooth_solve
 from mmteleop.control.slave.thesis import thesis_solve
 
@@ -101,40 +101,27 @@ def control_step(
         colq_bar[2 + k] = ARM0 + k
     for k in range(N_ARM):
         active[k] = 0
-    if method == METHOD_THESIS:
-        if zero_twist:  # 6.3.2: "if the velocity is zero, the control input is set to zero"
-            for i in range(n):
-                u[i] = 0.0
-            P = pa
+    braking = p[C.P_LIMIT_ACC] > 0.0
+    if zero_twist:
+        # 6.3.2's "the control input is set to zero", read as a stop as fast as the
+        # limits allow (docs/thesis.md): the one hold rule, from the previous command
+        if braking:
+            hold_brake(u_prev, amax, dt, u)
         else:
-            P = thesis_solve(q, xi, J, Jb, moving, Ua, sa, Vta, gPa, p, q_lo, q_hi, colq_bar, u, active, diag)  # noqa: E501
+            u[:] = 0.0
+        P = pa
+    elif method == METHOD_THESIS:
+        P = thesis_solve(q, xi, J, Jb, moving, Ua, sa, Vta, gPa, p, q_lo, q_hi, colq_bar, u, active, diag)  # noqa: E501
     else:
         P = smooth_solve(
-            q,
-            xi,
-            J,
-            Jb,
-            moving,
-            zero_twist,
-            Ua,
-            sa,
-            Vta,
-            gPa,
-            p,
-            q_lo,
-            q_hi,
-            vmax,
-            amax,
-            colq_bar,
-            u,
-            active,
-            diag,
-        )  # noqa: E501
+            q, xi, J, Jb, moving, Ua, sa, Vta, gPa, p, q_lo, q_hi, vmax, amax, dt, colq_bar, u,
+            active, diag,
+        )  # fmt: skip
     diag[D.D_P] = P
     diag[D.D_VSCALE] = velocity_scale(u, vmax)
-    if p[C.P_LIMIT_ACC] > 0.0 and not zero_twist:
+    if braking and not zero_twist:
         diag[D.D_ASCALE] = acceleration_step(u, u_prev, amax, dt)
-    diag[D.D_CLAMPED] = position_clamp(u, q, q_lo, q_hi, vmax, dt)
+    diag[D.D_CLAMPED] = position_guard(u, u_prev, q, q_lo, q_hi, vmax, amax, dt, braking)
     res = 0.0
     if not zero_twist:
         for r in range(6):

@@ -106,7 +106,6 @@ def smooth_solve(
     J,
     Jb,
     moving,
-    zero_twist,
     Ua,
     sa,
     Vta,
@@ -116,6 +115,7 @@ def smooth_solve(
     q_hi,
     vmax,
     amax,
+    dt,
     colq_bar,
     u,
     active,
@@ -126,19 +126,13 @@ def smooth_solve(
     eps = p[C.P_EPSILON]
     lo = np.empty(n)
     hi = np.empty(n)
-    smooth_box(q, q_lo, q_hi, vmax, amax, eps, p[C.P_LIMIT_ACC] > 0.0, lo, hi)
+    smooth_box(q, q_lo, q_hi, vmax, amax, eps, p[C.P_LIMIT_ACC] > 0.0, dt, lo, hi)
     a = np.zeros(N_ARM)
     for k in range(N_ARM):
         qk = q[3 + k]
         a[k] = activation(min(q_hi[k] - qk, qk - q_lo[k]), eps)
         active[k] = 1 if a[k] > 0.0 else 0
     P = diag[D.D_P]
-    if zero_twist:
-        for i in range(n):
-            u[i] = min(max(0.0, lo[i]), hi[i])  # recovery only
-        diag[D.D_SIGMA_MIN] = sa[sa.shape[0] - 1]
-        diag[D.D_RANK] = 6
-        return P
     c = p[C.P_C_ALPHA]
     Ub, sb, Vtb = Ua, sa, Vta
     if moving:
