@@ -236,16 +236,7 @@ def ci_campaign():  # type: ignore[no-untyped-def]
     return run_campaign(CI_SESSIONS, CI_SEED, workers=2, duration=CI_DURATION)
 
 
-# Known failures of the product (docs/campaign.md, "Known failures"): a zero twist is
-# commanded at once (control/slave/limits.py exempts a stop), and near a joint limit the
-# position clamp shrinks the command faster than the acceleration limit.
-KNOWN = pytest.mark.xfail(strict=True, reason="docs/campaign.md, Known failures: stops and the limit clamp")
-
-
-@pytest.mark.parametrize(
-    "invariant",
-    [pytest.param(k, marks=KNOWN) if k == "acceleration_command" else k for k in (*CHECKS, "error")],
-)
+@pytest.mark.parametrize("invariant", [*CHECKS, "error"])
 def test_the_ci_campaign_breaks_no_invariant(ci_campaign, invariant):
     summary, results = ci_campaign
     assert summary.done == CI_SESSIONS

@@ -3,7 +3,9 @@
 - Joint limits are the controller's own business: the plant here is the stock kinematic
   plant given a robot description whose arm limits are moved to +-100 rad, so it neither
   clamps nor damps at the real limits; every recorded arm angle must still lie within
-  the real limits, on runs that do reach them.
+  the real limits, on runs that do reach them, whether the plant follows each command at
+  once or ramps it in at the real 0.8 rad/s^2, and with every command within its
+  acceleration limit.
 - Base switching is judged by the literal rule of section 6.3.2 on the recorded P_a:
   a fixed base starts moving exactly when ``P_a < delta_l``, a moving one stops exactly
   when ``P_a > delta_h``, never otherwise; runs that visit the band between the two
@@ -50,25 +52,43 @@ def _run(case: str, *overrides: str, unlimited: bool = False):  # type: ignore[n
 
 
 # Runs that drive the arm into its limits: the 1 s delay overshoot at k1 = 5 (the
-# elbow), and the unstable k3 T = 3 limit cycle.
+# elbow), and the unstable k3 T = 3 limit cycle, also at the campaign's slowest 10 ms
+# slave period (where one period covers the most).
 LIMIT_RUNS = {
     "delay_overshoot": ("case2",),
     "limit_cycle": ("case2", "master.k3=3.0", "duration=12"),
+    "limit_cycle_10ms": ("case2", "master.k3=3.0", "duration=12", "rates.slave_period=0.01"),
 }
 
 
+# The plant follows each command at once (1e-9: rounding), or ramps it in at the arm's
+# real 0.8 rad/s^2 (1e-3 rad, the campaign's tolerance): the guard's braking distance
+# must hold there too, with the controller's own acceleration limit binding.
+PLANT_ACC = {
+    "instant": ("plant.arm_acceleration_limited=false", 1e-9),
+    "ramped": ("plant.arm_acceleration_limited=true", 1e-3),
+}
+
+
+@pytest.mark.parametrize("plant", list(PLANT_ACC))
 @pytest.mark.parametrize("method", METHODS)
 @pytest.mark.parametrize("run", list(LIMIT_RUNS))
-def test_the_controller_keeps_the_joint_limits_on_a_plant_that_does_not(run: str, method: str) -> None:
+def test_the_controller_keeps_the_joint_limits_on_a_plant_that_does_not(
+    run: str, method: str, plant: str
+) -> None:
     case, *over = LIMIT_RUNS[run]
-    _, d = _run(case, *over, f"slave.method={method}", "plant.arm_acceleration_limited=false", unlimited=True)
+    acc, tol = PLANT_ACC[plant]
+    s, d = _run(case, *over, f"slave.method={method}", acc, unlimited=True)
     qa = d["q"][:, 3:]
     assert np.all(np.isfinite(qa))
     below, above = LO - qa, qa - HI
     worst = float(max(below.max(), above.max()))
-    assert worst <= 1e-9, f"{method}: a joint {worst:.3g} rad beyond its limit"
+    assert worst <= tol, f"{method}: a joint {worst:.3g} rad beyond its limit"
     # the run did reach a limit zone, so the property was exercised
     assert float(np.minimum(HI - qa, qa - LO).min()) < 0.15
+    # ... and every commanded u kept the acceleration limits, stops included
+    du = np.abs(np.diff(d["u_cmd"], axis=0)) / s.config.rates.slave_period
+    assert np.all(du <= s.slave.acceleration_limits * (1 + 1e-9))
 
 
 def literal_rule_violations(moving: np.ndarray, pa: np.ndarray, twist: np.ndarray, delta_l: float,

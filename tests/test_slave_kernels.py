@@ -229,6 +229,7 @@ def test_braking_speed_is_the_discrete_stop_that_ends_at_the_limit(dt: float) ->
             assert d1 > -1e-15 and s1 >= s - a * dt * (1 + 1e-9)
             d, s = d1, s1
 
+
 @pytest.mark.parametrize("dt", [0.002, 0.01])
 def test_position_guard_stops_a_joint_at_full_speed_before_its_limit(dt: float) -> None:
     """A ramping plant (the new command reached within the period, at a_max) drives qa4
@@ -249,5 +250,4 @@ def test_position_guard_stops_a_joint_at_full_speed_before_its_limit(dt: float) 
         worst = max(worst, q[6] - hi[3])
         u_prev = u
     assert -1e-3 < hi[3] - q[6]
-    print(worst)
     assert worst <= 0
