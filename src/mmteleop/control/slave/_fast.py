@@ -65,8 +65,9 @@ def slave_step(q, tw, dt, hold, SL, out):  # type: ignore[no-untyped-def]
     """One period on the state ``SL`` (a :class:`SlaveState`); returns ``(code, P_a, mask)``.
 
     ``hold`` (the watchdog holds): the hold rule, :func:`~.limits.hold_brake` from the
-    previous command, instead of the control law's u; the step still runs (zero twist)
-    for P_a and the base mode. ``out`` (9,) is the command; it becomes the previous one.
+    previous command, whatever ``limit_acceleration`` says and with no joint-limit
+    recovery; the step still runs (zero twist) for P_a and the base mode. ``out`` (9,) is
+    the command; it becomes the previous one.
     """
     u_prev = SL.u_prev
     code, moving, pa, mask = checked_step(

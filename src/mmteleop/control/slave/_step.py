@@ -30,26 +30,10 @@ METHOD_SMOOTH, METHOD_THESIS = 0, 1
 
 
 @njit(cache=True)
-def control_step(
-    q,
-    tw,
-    dt,
-    u_prev,
-    moving,
-    method,
-    p,
-    dh,
-    jtype,
-    qidx,
-    target,
-    q_lo,
-    q_hi,
-    vmax,
-    amax,
-    u,
-    active,
-    diag,
-):  # type: ignore[no-untyped-def]  # noqa: E501
+def control_step(  # type: ignore[no-untyped-def]
+    q, tw, dt, u_prev, moving, method, p, dh, jtype, qidx, target, q_lo, q_hi, vmax, amax, u,
+    active, diag,
+):  # fmt: skip
     """One period: fills ``u`` (9,), ``active`` (7,), ``diag``; returns (moving, P_a).
 
     ``tw`` is the twist in the end-effector frame; (4.5) rotates it to the world frame.

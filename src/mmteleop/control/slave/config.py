@@ -112,8 +112,9 @@ class SlaveConfig:
         thesis_singular_speed: The "arbitrary negative value" of 6.3.2 [rad/s] given to
             such a joint (negative is the bent side of the home pose).
         limit_acceleration: Respect the acceleration limits of robot.toml over one
-            period (uniform interpolation from the previous command). A stop (zero
-            twist) is exempt: zero is always commanded at once.
+            period (uniform interpolation from the previous command), stops included:
+            a zero twist brakes at the limits (``limits.hold_brake``). False: zero at
+            once, as 6.3.2 prints it.
         weight_rate: Smooth method: the rate [rad/s] towards a limit at which a joint in
             the limit zone gets its full weighting; below it the weight ramps (C1) from
             none, and a joint leaving the zone is not weighted. 0.05 rad/s is 2.5 % of

@@ -30,8 +30,7 @@
    so the posture terms alone do not fix the base while the command stretches the arm.
 docs/slave.md (``method="smooth"``, issue #11) has the reasoning and the figures.
 
-A zero twist gives u = 0 (no posture motion while the operator is not commanding),
-except for a joint beyond a limit, which the bounds move back in.
+A zero twist never reaches this method: the step brakes (``limits.hold_brake``).
 """
 
 from __future__ import annotations
@@ -100,27 +99,10 @@ def rule_measure(pa, gPa, q, u_prev, q_lo, q_hi, amax, p):  # type: ignore[no-un
 
 
 @njit(cache=True)
-def smooth_solve(
-    q,
-    xi,
-    J,
-    Jb,
-    moving,
-    Ua,
-    sa,
-    Vta,
-    gPa,
-    p,
-    q_lo,
-    q_hi,
-    vmax,
-    amax,
-    dt,
-    colq_bar,
-    u,
-    active,
+def smooth_solve(  # type: ignore[no-untyped-def]
+    q, xi, J, Jb, moving, Ua, sa, Vta, gPa, p, q_lo, q_hi, vmax, amax, dt, colq_bar, u, active,
     diag,
-):  # type: ignore[no-untyped-def]  # noqa: E501
+):  # fmt: skip
     """Desired u (9,) of the smooth method into ``u``; active mask (7,); returns P."""
     n = 9
     eps = p[C.P_EPSILON]
