@@ -177,18 +177,20 @@ def test_acceleration_limits_hold_over_one_period(method: str) -> None:
 
 
 def _moving(ctrl: SlaveController, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Reach forward until the base runs at full speed, the arm moving too."""
     q = MM.q_home.copy()
-    for _ in range(100):  # get moving first
-        cmd = ctrl.step(q, np.array([0.1, 0, 0.05, 0, 0, 0.3]), dt)
+    for _ in range(int(3.0 / dt)):
+        cmd = ctrl.step(q, np.array([1.5, 0, 0, 0, 0, 0]), dt)
         q = q + MM.M(q) @ cmd.u * dt
-    assert np.abs(cmd.u).max() > 0.1
+    assert cmd.u[0] == pytest.approx(ctrl.velocity_limits[0]) and np.abs(cmd.u[2:]).max() > 0.05
     return q, cmd.u
 
 
 @pytest.mark.parametrize("method", METHODS)
 def test_zero_twist_stops_as_fast_as_the_acceleration_limits_allow(method: str) -> None:
-    """6.3.2's "the control input is set to zero", read as the time-optimal stop: each
-    entry moves towards zero by its limit a dt per period, never past it, then stays."""
+    """A clutch release at full speed. 6.3.2's "the control input is set to zero", read
+    as the time-optimal stop: each entry moves towards zero by its limit a dt per period,
+    never past it, then stays."""
     ctrl, dt = SlaveController(SlaveConfig(ee_frame="flange", method=method)), 0.01
     q, u = _moving(ctrl, dt)
     step = ctrl.acceleration_limits * dt
