@@ -38,8 +38,10 @@ SILENT_SHARE = 0.15
 def draw_config(seed: int, index: int, duration: float = 3.0) -> RunConfig:
     """Session ``index``'s configuration in campaign ``seed``.
 
-    ``duration`` [s] is the operator's part: the run is longer by the forward path's
-    largest delay, so that every session has ``duration`` of commands reaching the slave.
+    ``duration`` [s] is the operator's part: the run is longer by the largest round trip,
+    so that every session has ``duration`` of commands reaching the slave and of their
+    feedback reaching the master (and a saved session passes ``mmteleop run``'s check
+    that the run outlasts its round trip).
     """
     rng = np.random.default_rng([int(seed), int(index)])
     u = rng.uniform
@@ -55,7 +57,7 @@ def draw_config(seed: int, index: int, duration: float = 3.0) -> RunConfig:
         "seed": int(rng.integers(2**31)),
     }
     mode = "both" if silent or rng.random() < 0.7 else "feedback"
-    fwd = delay + jitter if mode == "both" else 0.0
+    rt_max = (2.0 if mode == "both" else 1.0) * (delay + jitter)
     round_trip = 2.0 * delay if mode == "both" else delay
     k3 = u(0.5, 5.0) / (1.0 + round_trip)  # up to 2.5x the thesis 2 /s: the limits bind
     sp = float(rng.choice(SLAVE_PERIODS))
@@ -66,7 +68,7 @@ def draw_config(seed: int, index: int, duration: float = 3.0) -> RunConfig:
         q0 = [float(x) for x in (*u(-1.0, 1.0, 2), u(-np.pi, np.pi), *arm)]
     tables: dict[str, Any] = {
         "name": f"campaign-{seed}-{index:05d}",
-        "duration": round(duration + fwd, 3),
+        "duration": round(duration + rt_max, 3),
         "q0": q0,
         "rates": {"slave_period": sp, "log_period": 0.001},
         "master": {
