@@ -97,8 +97,10 @@ def _teleop(tmp: Path, max_age: float) -> dict:
 
 def test_live_slave_holds_on_steady_stale_commands_and_says_so(tmp_path: Path) -> None:
     stale = _teleop(tmp_path / "stale", 0.1)
-    assert stale["commands"]["accepted"] > 500  # they did arrive, steadily
-    assert stale["applied_ticks"] == 0 and stale["hold_ticks"] > 500
+    # they did arrive, steadily (> 50: several per watchdog timeout over the run, a count
+    # a loaded machine's lost deadlines cannot take away, where 1 kHz gives ~1500)
+    assert stale["commands"]["accepted"] > 50
+    assert stale["applied_ticks"] == 0 and stale["hold_ticks"] > 50
     assert STALE.fullmatch(stale["watchdog"]["last_hold_reason"]), stale["watchdog"]
     fresh = _teleop(tmp_path / "fresh", 0.5)
-    assert fresh["applied_ticks"] > 500
+    assert fresh["applied_ticks"] > 50

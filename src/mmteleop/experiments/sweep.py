@@ -379,6 +379,7 @@ def run_sweep(
     """
     from mmteleop.experiments.sweep_table import SweepTable
 
+    out.mkdir(parents=True, exist_ok=True)
     (out / SPEC_FILE).write_text(spec.to_toml())
     table = SweepTable(out)
     todo = [r for r in runs if r.key not in table.keys]
