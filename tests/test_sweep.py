@@ -18,6 +18,7 @@ import pytest
 
 from mmteleop.cli import main
 from mmteleop.errors import ConfigError
+from mmteleop.experiments.batch import scalar_columns
 from mmteleop.experiments.sweep import (
     SweepSpec,
     load_spec,
@@ -25,7 +26,6 @@ from mmteleop.experiments.sweep import (
     plan,
     points,
     run_sweep,
-    scalar_columns,
 )
 from mmteleop.experiments.sweep_plot import critical_gains, map_figure, write_map
 from mmteleop.experiments.sweep_table import JOURNAL, SweepTable, read_journal

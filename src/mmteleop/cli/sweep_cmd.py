@@ -69,7 +69,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     """Plan (every configuration checked first), run what the table lacks, draw the map."""
     from tqdm import tqdm
 
-    from mmteleop.experiments.sweep import plan, run_sweep
+    from mmteleop.experiments.sweep import local_layout, plan, run_sweep
     from mmteleop.experiments.sweep_table import JOURNAL, read_journal
 
     spec = build_spec(args)
@@ -84,7 +84,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     out = prepare_out_dir(args.out or Path("runs") / f"sweep_{name}")
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
     bar = tqdm(desc="sweep", unit="run")
-    where = f"cluster {args.cluster}" if args.cluster else f"{args.workers or 'all'} local processes"
+    procs, threads = local_layout(args.workers)
+    where = f"cluster {args.cluster}" if args.cluster else f"{procs} local processes x {threads} threads"
 
     def tick(finished: int, to_do: int) -> None:
         bar.total = to_do

@@ -6,10 +6,10 @@ keys (``--grid key=start:stop:count`` or ``key=v1,v2,...``, any ``--set`` key of
 :class:`RunConfig` per point, each keyed by the hash of its full configuration (the
 ``config.toml`` ``mmteleop run`` would write), so a resumed sweep knows what it has.
 
-:func:`run_rows` is the unit of work: a list of configurations in, a list of table rows
-out (the scalar entries of ``metrics.json``, verdict first). The local process pool and a
-Dask cluster (:func:`execute`) both call it on chunks of runs, so a batched runner that
-runs many sessions in one compiled call replaces this one function.
+:func:`~mmteleop.experiments.batch.run_rows` is the unit of work: a list of
+configurations in, a list of table rows out (the scalar entries of ``metrics.json``,
+verdict first), its sessions stepped by threads. :func:`execute` runs it here, on a
+local process pool in chunks, or one run per task on a Dask cluster.
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ import itertools
 import os
 import time
 import tomllib
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -28,7 +28,9 @@ import numpy as np
 import tomli_w
 
 from mmteleop.errors import ConfigError
+from mmteleop.experiments.batch import run_rows
 from mmteleop.experiments.cases import case_tables
+from mmteleop.experiments.pool import check_workers, run_pool
 from mmteleop.runtime.config import RunConfig, dump_run_config, run_config_from_dict
 
 SPEC_FILE = "sweep.toml"
@@ -239,83 +241,70 @@ def plan(spec: SweepSpec) -> list[SweepRun]:
     return list(runs.values())
 
 
-def scalar_columns(metrics: dict[str, Any], prefix: str = "") -> dict[str, Any]:
-    """The scalar entries of a nested metrics dict, as ``a.b.c`` columns (lists left out)."""
-    out: dict[str, Any] = {}
-    for k, v in metrics.items():
-        if isinstance(v, dict):
-            out |= scalar_columns(v, f"{prefix}{k}.")
-        elif v is None or isinstance(v, bool | int | float | str):
-            out[f"{prefix}{k}"] = v
-    return out
+def local_layout(workers: int | None) -> tuple[int, int]:
+    """``(processes, session threads in each)``: ``workers`` (default one per 4 CPUs) share the CPUs.
 
-
-def run_rows(configs: Sequence[RunConfig]) -> list[dict[str, Any]]:
-    """Run each configuration headless; one row per run, in order.
-
-    A row holds the scalar entries of what ``mmteleop run`` writes to ``metrics.json``
-    (the same functions on the same data: ``stability.*`` is the verdict and the linear
-    prediction of experiments/verdict.py) and ``wall_time`` [s] of the run and its
-    metrics. The one function a batched runner replaces.
+    Threads per process are capped by the GIL-held share of a run (experiments/batch.py).
     """
-    from mmteleop.experiments.metrics import compute_metrics
-    from mmteleop.experiments.report_data import metrics_config
-    from mmteleop.experiments.verdict import loop_from_config
-    from mmteleop.runtime.session import run_session
-
-    rows = []
-    for config in configs:
-        t0 = time.perf_counter()
-        _, data = run_session(config)
-        cfg = tomllib.loads(dump_run_config(config))  # what metrics.json is computed from
-        metrics = compute_metrics(data, metrics_config(cfg), loop_from_config(cfg))
-        rows.append({**scalar_columns(metrics), "wall_time": time.perf_counter() - t0})
-    return rows
+    check_workers(workers)
+    cpus = os.cpu_count() or 1
+    procs = workers or max(1, cpus // 4)
+    return procs, max(1, cpus // procs)
 
 
-def _quiet_worker() -> None:
-    """Pool workers leave Ctrl-C to the parent, which cancels what has not started."""
-    import signal
-
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
+def _rows_of(job: tuple[list[int], list[RunConfig], int]) -> list[dict[str, Any]]:
+    return run_rows(job[1], job[2])
 
 
 def execute(
-    chunks: Sequence[Sequence[RunConfig]], workers: int | None = None, cluster: str | None = None
-) -> Iterator[tuple[int, list[dict[str, Any]]]]:
-    """``(chunk index, run_rows(chunk))`` for every chunk, in the order they finish.
+    configs: Sequence[RunConfig],
+    on_row: Callable[[int, dict[str, Any]], None],
+    workers: int | None = None,
+    cluster: str | None = None,
+    threads: int | None = None,
+) -> None:
+    """Run every configuration, calling ``on_row(index, row)`` here as each one is done.
+
+    The rows are :func:`~mmteleop.experiments.batch.run_rows`'; a local pool delivers a
+    chunk's rows when the chunk is done.
 
     Args:
-        chunks: Lists of configurations, one task each.
-        workers: Local processes (default: the CPUs; 1 runs here, in this process).
-        cluster: Address of a Dask scheduler (``tcp://host:8786``): the chunks go to its
-            workers instead (docs/sweeps.md, "Cluster").
+        configs: The runs.
+        on_row: Receives each row.
+        workers: Local processes (default: one per 4 CPUs; 1 runs here, in this process);
+            more than one go through :func:`~mmteleop.experiments.pool.run_pool` (Ctrl-C
+            terminates them), each given chunks of runs.
+        cluster: Address of a Dask scheduler (``tcp://host:8786``): each run is a task of
+            its workers instead (docs/sweeps.md, "Cluster").
+        threads: Sessions stepped at once in each process (default: its share of the
+            CPUs; 1: one by one).
 
     Raises:
-        ConfigError: The scheduler cannot be reached, or Dask is not installed.
+        ConfigError: A bad ``workers``, the scheduler cannot be reached, or Dask is not
+            installed.
     """
     if cluster:
-        yield from _on_dask(chunks, cluster)
+        _on_dask(configs, on_row, cluster)
         return
-    n = min(workers or os.cpu_count() or 1, len(chunks))
-    if n <= 1:
-        for i, chunk in enumerate(chunks):
-            yield i, run_rows(chunk)
+    procs, per = local_layout(workers)
+    threads = threads or per
+    if procs == 1:
+        run_rows(configs, threads, on_row)
         return
-    from concurrent.futures import ProcessPoolExecutor, as_completed
+    size = 1 if threads == 1 else 2 * threads  # a chunk keeps each thread busy about twice
+    jobs = [(list(range(i, min(i + size, len(configs)))), list(configs[i : i + size]), threads)
+            for i in range(0, len(configs), size)]  # fmt: skip
 
-    pool = ProcessPoolExecutor(max_workers=n, initializer=_quiet_worker)
-    try:
-        futures = {pool.submit(run_rows, c): i for i, c in enumerate(chunks)}
-        for fut in as_completed(futures):
-            yield futures[fut], fut.result()
-    finally:
-        pool.shutdown(wait=True, cancel_futures=True)
+    def chunk_done(job: tuple[list[int], list[RunConfig], int], rows: list[dict[str, Any]]) -> None:
+        for i, row in zip(job[0], rows, strict=True):
+            on_row(i, row)
+
+    run_pool(_rows_of, jobs, procs, chunk_done)
 
 
 def _on_dask(
-    chunks: Sequence[Sequence[RunConfig]], address: str
-) -> Iterator[tuple[int, list[dict[str, Any]]]]:
+    configs: Sequence[RunConfig], on_row: Callable[[int, dict[str, Any]], None], address: str
+) -> None:
     try:
         from distributed import Client, as_completed
     except ImportError:
@@ -326,10 +315,10 @@ def _on_dask(
         raise ConfigError("--cluster", f"cannot reach a Dask scheduler at {address!r}: {e}") from None
     futures = []
     try:
-        futures = [client.submit(run_rows, c, pure=False) for c in chunks]
+        futures = [client.submit(run_rows, [c], 1, pure=False) for c in configs]
         index = {f.key: i for i, f in enumerate(futures)}
         for fut in as_completed(futures):
-            yield index[fut.key], fut.result()
+            on_row(index[fut.key], fut.result()[0])
     finally:
         client.cancel(futures)
         client.close()
@@ -362,6 +351,7 @@ def run_sweep(
     workers: int | None = None,
     cluster: str | None = None,
     progress: Callable[[int, int], None] | None = None,
+    threads: int | None = None,
 ) -> SweepResult:
     """Run what of ``runs`` (:func:`plan` of ``spec``) the table in ``out`` lacks, row by row.
 
@@ -372,25 +362,30 @@ def run_sweep(
     Args:
         spec: The sweep (written to ``out/sweep.toml``).
         runs: Its runs.
-        out: The sweep folder (exists).
+        out: The sweep folder (made if missing).
         workers: Local processes (:func:`execute`).
         cluster: A Dask scheduler's address instead (:func:`execute`).
         progress: Called as ``progress(finished, to_do)`` as runs finish.
+        threads: Sessions stepped at once in each process (:func:`execute`).
     """
     from mmteleop.experiments.sweep_table import SweepTable
 
+    out.mkdir(parents=True, exist_ok=True)  # prepare_out_dir leaves nothing it made
     (out / SPEC_FILE).write_text(spec.to_toml())
     table = SweepTable(out)
     todo = [r for r in runs if r.key not in table.keys]
     t0 = time.perf_counter()
-    chunks = [todo[i : i + 1] for i in range(len(todo))]  # one run a task until batching lands
     finished = 0
+
+    def on_row(i: int, row: dict[str, Any]) -> None:
+        nonlocal finished
+        table.append([_row(todo[i], row)])
+        finished += 1
+        if progress is not None:
+            progress(finished, len(todo))
+
     try:
-        for i, rows in execute([[r.config for r in c] for c in chunks], workers, cluster):
-            table.append([_row(r, row) for r, row in zip(chunks[i], rows, strict=True)])
-            finished += len(rows)
-            if progress is not None:
-                progress(finished, len(todo))
+        execute([r.config for r in todo], on_row, workers, cluster, threads)
     finally:
         table.write()
     return SweepResult(runs, len(runs) - len(todo), time.perf_counter() - t0)

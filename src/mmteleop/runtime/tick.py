@@ -234,7 +234,7 @@ def slave_tick(t, seq, age, clutch, twist, stopping, q, dt, WD, SL, FK, u_cmd, a
     return code, ok, pa, _popcount7(mask), T
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)  # sweeps run sessions in threads (experiments/batch.py)
 def run_ticks(k0, k1, PEN, M, SL, WD, FK, PL, FW, BW, LOG, L):  # type: ignore[no-untyped-def]
     """Run ticks ``k0 .. k1 - 1`` in the order of the module docstring.
 
