@@ -27,7 +27,7 @@ from mmteleop.experiments.sweep import (
     points,
     run_sweep,
 )
-from mmteleop.experiments.sweep_plot import critical_gains, map_figure, write_map
+from mmteleop.experiments.sweep_plot import critical_gains, integrator_rows, map_figure, write_map
 from mmteleop.experiments.sweep_table import JOURNAL, SweepTable, read_journal
 
 SRC = Path(__file__).resolve().parents[1] / "src"
@@ -304,3 +304,22 @@ def test_the_map_draws_k3_t_equal_pi_over_2_and_the_measured_gains(k3_on_x):
     assert np.allclose(np.asarray(km) * 2 * np.asarray(dm), 1.2)
     with pytest.raises(ConfigError, match="not a column"):
         map_figure(rows, x, "force_ripple.nope")
+
+
+def test_the_delayed_integrator_run_on_a_grid_has_its_boundary_within_10_percent_of_pi_2():
+    """Independent route: the closed form, stable iff k T < pi/2 (dominant root, verdict.py)."""
+    D = "link.channel.delay"
+    grid = [
+        {"master.k3": k, D: d, "stability.linear.round_trip": d, "duration": 30.0}
+        for d in (0.5, 1.0, 2.0)
+        for k in np.linspace(0.2, 4.0, 12)
+    ]
+    rows = integrator_rows(grid, D)
+    assert len(rows) == 36 and {r["stability.label"] for r in rows} >= {"stable, converging", "unstable"}
+    for c in critical_gains(rows, D):
+        assert c["rate_zero_over_pi_2"] == pytest.approx(1.0, abs=0.10), c
+        # the verdict itself calls a slow decay still swinging at the end of 18 s unstable
+        assert c["k3T_over_pi_2"] <= c["rate_zero_over_pi_2"]
+    # the map of these rows draws the same boundary as the integrator's own line
+    k, d = map_figure(rows, "master.k3", D, "stability.rate").axes[0].lines[2].get_data()
+    assert np.allclose(np.asarray(k) * np.asarray(d), math.pi / 2, rtol=0.10)

@@ -4,12 +4,15 @@ Over ``master.k3`` and a key that sets the delay, the map also shows the delayed
 integrator's boundary ``k3 T = pi/2`` (experiments/verdict.py; ``T`` is each run's own
 ``stability.linear.round_trip``, so the linear model's reading of delay, jitter and
 ``link.mode`` is used as it is) and the measured critical gain of each delay column
-(:func:`critical_gains`), also written to ``critical.csv`` and ``critical.json``.
+(:func:`critical_gains`), also written to ``critical.csv`` and ``critical.json``, and the
+same gains measured on the delayed integrator itself over the same grid
+(:func:`integrator_rows`, judged by the same verdict).
 """
 
 from __future__ import annotations
 
 import csv
+import itertools
 import json
 import math
 from collections.abc import Sequence
@@ -22,6 +25,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.colors import BoundaryNorm, ListedColormap
 from matplotlib.figure import Figure
 from matplotlib.patches import Patch
+from numba import njit
 
 from mmteleop.errors import ConfigError
 
@@ -68,6 +72,7 @@ def critical_gains(rows: Sequence[dict[str, Any]], delay_key: str) -> list[dict[
         T = float(np.mean([r[ROUND_TRIP] for r in col if r.get(ROUND_TRIP) is not None] or [math.nan]))
         e: dict[str, Any] = {delay_key: d, "round_trip": T, "k3_stable": None, "k3_unstable": None}
         e |= {"k3_critical": None, "k3T_critical": None, "k3T_over_pi_2": None}
+        e |= {"k3_rate_zero": None, "rate_zero_over_pi_2": None}
         # from the first stable run up: a gain too small to settle in the tail reads marginal
         s0 = next((i for i, r in enumerate(col) if r.get(STABLE) is True), None)
         if s0 is None:  # no stable run: unstable (or undetermined) from the smallest k3 on
@@ -78,7 +83,55 @@ def critical_gains(rows: Sequence[dict[str, Any]], delay_key: str) -> list[dict[
             k = _crossing(col[first - 1], col[first])
             e |= {"k3_stable": col[first - 1][K3], "k3_unstable": col[first][K3], "k3_critical": k}
             e |= {"k3T_critical": k * T, "k3T_over_pi_2": k * T / (math.pi / 2)}
+        # where the swings stop dying out: the envelope rate's first rise through zero.
+        # The verdict calls a slow decay that still swings at the tail's end unstable.
+        rates = [(r[K3], r.get(RATE)) for r in col[s0 or 0 :] if s0 is not None]
+        for (k0, r0), (k1, r1) in itertools.pairwise(rates):
+            if r0 is not None and r1 is not None and r0 < 0 <= r1:
+                k = float(k0 + (k1 - k0) * -r0 / (r1 - r0))
+                e |= {"k3_rate_zero": k, "rate_zero_over_pi_2": k * T / (math.pi / 2)}
+                break
         out.append(e)
+    return out
+
+
+@njit(cache=True)
+def _integrate(k, n_lag, d, dt):  # type: ignore[no-untyped-def]
+    """Error d - m of m' = k (d - m(t - n_lag dt)), explicit steps of ``dt`` (m = 0 before 0)."""
+    m = np.zeros(d.shape)
+    for i in range(d.shape[0] - 1):
+        for j in range(d.shape[1]):
+            m[i + 1, j] = m[i, j] + dt * k * (d[i, j] - (m[i - n_lag, j] if i >= n_lag else 0.0))
+    return d - m
+
+
+def integrator_rows(
+    rows: Sequence[dict[str, Any]], delay_key: str, t_stop: float = 12.0, dt: float = 1e-3
+) -> list[dict[str, Any]]:
+    """The delayed integrator ``m' = k3 (d(t) - m(t - T))`` at every (k3, delay) of ``rows``.
+
+    The linear reading of the position loop (experiments/verdict.py): ``d`` the thesis'
+    fixed-base input (its desired change, stopping at ``t_stop`` [s]), ``T`` each row's
+    ``stability.linear.round_trip``, as long as the row's ``duration``, judged by the same
+    verdict on 100 Hz samples. Rows with the same columns as a sweep's
+    (``stability.*`` of the verdict), so :func:`critical_gains` reads them alike.
+    """
+    from mmteleop.devices.scripted import thesis_input_fixed_base
+    from mmteleop.experiments.metrics import MetricsConfig, stability_verdict
+
+    out, inputs = [], {}
+    for r in rows:
+        if r.get(K3) is None or r.get(ROUND_TRIP) is None:
+            continue
+        n = int(round(float(r.get("duration") or 30.0) / dt))
+        if n not in inputs:
+            t = np.arange(n + 1) * dt
+            inputs[n] = (t, np.array([thesis_input_fixed_base(x) for x in t]))
+        t, d = inputs[n]
+        e = _integrate(float(r[K3]), int(round(r[ROUND_TRIP] / dt)), d, dt)
+        v = stability_verdict(t[::10], e[::10], d[::10], t_stop, MetricsConfig())
+        out.append({K3: r[K3], delay_key: r[delay_key], ROUND_TRIP: r[ROUND_TRIP], STABLE: v.stable,
+                    RATE: v.rate, "stability.label": v.label})  # fmt: skip
     return out
 
 
@@ -130,7 +183,7 @@ def map_figure(rows: Sequence[dict[str, Any]], x: str, y: str, metric: str = "la
 
 
 def _boundary(ax: Axes, rows: Sequence[dict[str, Any]], other: str, k3_on_x: bool) -> None:
-    """The delayed integrator's ``k3 = pi / (2 T)`` and the measured critical gains."""
+    """``k3 = pi / (2 T)``, the measured critical gains, and the integrator's own on this grid."""
     crit = [c for c in critical_gains(rows, other) if c["round_trip"] > 0]
     lims = ax.get_xlim(), ax.get_ylim()
     d = np.array([float(c[other]) for c in crit])
@@ -139,11 +192,14 @@ def _boundary(ax: Axes, rows: Sequence[dict[str, Any]], other: str, k3_on_x: boo
         a, b = np.polyfit(d, T, 1)
         d_fine = np.linspace(d.min(), d.max(), 200)
         d, T = d_fine, np.where(a * d_fine + b > 0, a * d_fine + b, np.nan)
-    k_meas = [math.nan if c["k3_critical"] is None else c["k3_critical"] for c in crit]
-    d_meas = [float(c[other]) for c in crit]
+    def measured(crit: list[dict[str, Any]], key: str) -> tuple[list[float], list[float]]:
+        return [float(c[other]) for c in crit], [math.nan if c[key] is None else c[key] for c in crit]
+
+    ref = [c for c in critical_gains(integrator_rows(rows, other), other) if c["round_trip"] > 0]
     for dd, k, style, label in (
         (d, math.pi / 2 / T, "k--", "k3 T = pi/2 (delayed integrator)"),
-        (d_meas, k_meas, "b^-", "measured critical k3"),
+        (*measured(crit, "k3_critical"), "b^-", "measured critical k3"),
+        (*measured(ref, "k3_rate_zero"), "mo:", "delayed integrator run on this grid: rate = 0"),
     ):
         ax.plot(*((k, dd) if k3_on_x else (dd, k)), style, lw=1.5, ms=5, label=label)
     ax.set_xlim(lims[0])
