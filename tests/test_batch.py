@@ -35,7 +35,7 @@ def test_rows_stepped_in_threads_are_the_rows_of_one_run_after_another():
 def test_a_local_pool_of_processes_gives_the_same_rows():
     configs = _configs("master.k3=0.5,2.0,3.0", duration=3.0)
     rows: dict[int, dict] = {}
-    execute(configs, rows.__setitem__, workers=2, threads=1)
+    execute(configs, rows.__setitem__, workers=2)
     assert _no_wall([rows[i] for i in range(3)]) == _no_wall(batch.run_rows(configs, threads=1))
 
 
@@ -64,21 +64,21 @@ def _count_stretches(monkeypatch) -> dict[str, int]:
     return n
 
 
-def test_the_compiled_loop_lets_other_threads_run(monkeypatch):
-    """run_ticks lets go of the GIL: Python in this thread runs while a session's stretch does.
+def test_the_compiled_loop_lets_other_threads_run():
+    """run_ticks lets go of the GIL: this thread sees a session's tick count in mid-stretch.
 
-    Holding the GIL, this thread could only look between two stretches (20 of them).
+    Holding the GIL, Python here could run only between two compiled stretches of 1000
+    ticks, so it would only ever see whole thousands.
     """
-    n = _count_stretches(monkeypatch)
     session = Session(_configs("master.k3=0.5", duration=20.0)[0])
     worker = threading.Thread(target=session.run)
     worker.start()
-    seen = 0
+    mid = 0
     while worker.is_alive():
-        seen += n["inside"]
+        mid += int(session.loop.si[TK.SI_TICK]) % 1000 != 0
     worker.join()
-    assert n["starts"] == 20 and session.tick == session.n_ticks
-    assert seen > 1000, seen
+    assert session.tick == session.n_ticks
+    assert mid > 0
 
 
 def test_an_exception_in_the_caller_stops_the_running_sessions(monkeypatch):

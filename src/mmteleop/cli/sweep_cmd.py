@@ -38,7 +38,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         "--plant", choices=("mujoco", "kinematic"), default=None, help="plant (default: the case's)"
     )
     p.add_argument("--out", type=Path, default=None, help="output folder (default: runs/sweep_<name>)")
-    p.add_argument("--workers", type=int, default=None, help="local processes (default: CPUs)")
+    p.add_argument("--workers", type=int, default=None, help="processes, one run each (default 1: batched)")
     p.add_argument(
         "--cluster", metavar="ADDRESS", default=None, help="a Dask scheduler, e.g. tcp://host:8786"
     )
@@ -69,7 +69,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     """Plan (every configuration checked first), run what the table lacks, draw the map."""
     from tqdm import tqdm
 
-    from mmteleop.experiments.sweep import local_layout, plan, run_sweep
+    from mmteleop.experiments.sweep import plan, run_sweep
     from mmteleop.experiments.sweep_table import JOURNAL, read_journal
 
     spec = build_spec(args)
@@ -84,8 +84,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     out = prepare_out_dir(args.out or Path("runs") / f"sweep_{name}")
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
     bar = tqdm(desc="sweep", unit="run")
-    procs, threads = local_layout(args.workers)
-    where = f"cluster {args.cluster}" if args.cluster else f"{procs} local processes x {threads} threads"
+    where = f"cluster {args.cluster}" if args.cluster else f"{args.workers} local processes"
+    where = where if args.cluster or (args.workers or 1) > 1 else "1 process, a thread per CPU"
 
     def tick(finished: int, to_do: int) -> None:
         bar.total = to_do

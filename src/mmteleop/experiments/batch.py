@@ -1,14 +1,10 @@
 """Batched runs: many sessions in one process, stepped by threads (docs/sweeps.md "Speed").
 
-The compiled loop (:func:`mmteleop.runtime.tick.run_ticks`) is built with ``nogil``, so
-sessions stepped from different threads run their stretches on different cores at once
-(each session owns all its arrays, and MuJoCo's ``mj_step`` is safe on separate
-``mjData``). Building a session and its metrics are Python and take the GIL in turn:
-about a sixth of a run, which is why a sweep on many cores also splits its runs over a
-few processes (:func:`mmteleop.experiments.sweep.execute`).
-
-A session with a part Python steps every tick (``Session.compiled_unsupported``) would
-hold the GIL throughout, so it runs alone, after the threads are done.
+The compiled loop (:func:`mmteleop.runtime.tick.run_ticks`) lets go of the GIL, so
+sessions in different threads run their stretches on different cores at once (each owns
+its arrays; MuJoCo's ``mj_step`` is safe on separate ``mjData``). A session with a part
+Python steps every tick (``Session.compiled_unsupported``) would hold the GIL
+throughout, so it runs alone, after the others.
 """
 
 from __future__ import annotations
@@ -60,19 +56,11 @@ def run_rows(
     """Run each configuration headless, ``threads`` sessions at a time; one row per run, in order.
 
     A row holds the scalar entries of what ``mmteleop run`` writes to ``metrics.json``
-    (the same functions on the same data: ``stability.*`` is the verdict and the linear
-    prediction of experiments/verdict.py) and ``wall_time`` [s] of the run and its
-    metrics, in its thread.
-
-    Args:
-        configs: The runs.
-        threads: Sessions stepped at once (default: the CPUs; 1: one after another in
-            the calling thread).
-        on_row: Called as ``on_row(index, row)`` in the calling thread as each run ends.
-
-    On any exception in the calling thread (Ctrl-C, SIGTERM's ``SystemExit``) the running
-    sessions stop within 1000 ticks and nothing more starts before it propagates; rows
-    already given to ``on_row`` stand.
+    (the same functions on the same data) and ``wall_time`` [s] of the run and its
+    metrics. ``threads`` defaults to the CPUs (1: in the calling thread); ``on_row(index,
+    row)`` is called in the calling thread as each run ends. On any exception there
+    (Ctrl-C, SIGTERM's ``SystemExit``) the running sessions stop within 1000 ticks and
+    nothing more starts before it propagates; rows given to ``on_row`` stand.
     """
     n = max(1, min(threads or os.cpu_count() or 1, len(configs)))
     rows: list[Row | None] = [None] * len(configs)

@@ -9,14 +9,13 @@ keys (``--grid key=start:stop:count`` or ``key=v1,v2,...``, any ``--set`` key of
 :func:`~mmteleop.experiments.batch.run_rows` is the unit of work: a list of
 configurations in, a list of table rows out (the scalar entries of ``metrics.json``,
 verdict first), its sessions stepped by threads. :func:`execute` runs it here, on a
-local process pool in chunks, or one run per task on a Dask cluster.
+local process pool or on a Dask cluster, one run per task.
 """
 
 from __future__ import annotations
 
 import hashlib
 import itertools
-import os
 import time
 import tomllib
 from collections.abc import Callable, Sequence
@@ -241,19 +240,8 @@ def plan(spec: SweepSpec) -> list[SweepRun]:
     return list(runs.values())
 
 
-def local_layout(workers: int | None) -> tuple[int, int]:
-    """``(processes, session threads in each)``: ``workers`` (default one per 4 CPUs) share the CPUs.
-
-    Threads per process are capped by the GIL-held share of a run (experiments/batch.py).
-    """
-    check_workers(workers)
-    cpus = os.cpu_count() or 1
-    procs = workers or max(1, cpus // 4)
-    return procs, max(1, cpus // procs)
-
-
-def _rows_of(job: tuple[list[int], list[RunConfig], int]) -> list[dict[str, Any]]:
-    return run_rows(job[1], job[2])
+def _one_row(job: tuple[int, RunConfig]) -> dict[str, Any]:
+    return run_rows([job[1]], 1)[0]
 
 
 def execute(
@@ -261,67 +249,45 @@ def execute(
     on_row: Callable[[int, dict[str, Any]], None],
     workers: int | None = None,
     cluster: str | None = None,
-    threads: int | None = None,
 ) -> None:
     """Run every configuration, calling ``on_row(index, row)`` here as each one is done.
 
-    The rows are :func:`~mmteleop.experiments.batch.run_rows`'; a local pool delivers a
-    chunk's rows when the chunk is done.
-
     Args:
         configs: The runs.
-        on_row: Receives each row.
-        workers: Local processes (default: one per 4 CPUs; 1 runs here, in this process);
-            more than one go through :func:`~mmteleop.experiments.pool.run_pool` (Ctrl-C
-            terminates them), each given chunks of runs.
+        on_row: Receives each row (:func:`~mmteleop.experiments.batch.run_rows`').
+        workers: None or 1: batched, in this process, a session thread per CPU. N > 1:
+            one run at a time in each of N processes
+            (:func:`~mmteleop.experiments.pool.run_pool`).
         cluster: Address of a Dask scheduler (``tcp://host:8786``): each run is a task of
             its workers instead (docs/sweeps.md, "Cluster").
-        threads: Sessions stepped at once in each process (default: its share of the
-            CPUs; 1: one by one).
 
     Raises:
         ConfigError: A bad ``workers``, the scheduler cannot be reached, or Dask is not
             installed.
     """
+    check_workers(workers)
     if cluster:
-        _on_dask(configs, on_row, cluster)
-        return
-    procs, per = local_layout(workers)
-    threads = threads or per
-    if procs == 1:
-        run_rows(configs, threads, on_row)
-        return
-    size = 1 if threads == 1 else 2 * threads  # a chunk keeps each thread busy about twice
-    jobs = [(list(range(i, min(i + size, len(configs)))), list(configs[i : i + size]), threads)
-            for i in range(0, len(configs), size)]  # fmt: skip
-
-    def chunk_done(job: tuple[list[int], list[RunConfig], int], rows: list[dict[str, Any]]) -> None:
-        for i, row in zip(job[0], rows, strict=True):
-            on_row(i, row)
-
-    run_pool(_rows_of, jobs, procs, chunk_done)
-
-
-def _on_dask(
-    configs: Sequence[RunConfig], on_row: Callable[[int, dict[str, Any]], None], address: str
-) -> None:
-    try:
-        from distributed import Client, as_completed
-    except ImportError:
-        raise ConfigError("--cluster", "needs Dask: pip install 'mmteleop[cluster]'") from None
-    try:
-        client = Client(address, timeout=CONNECT_TIMEOUT_S)
-    except (OSError, TimeoutError) as e:
-        raise ConfigError("--cluster", f"cannot reach a Dask scheduler at {address!r}: {e}") from None
-    futures = []
-    try:
-        futures = [client.submit(run_rows, [c], 1, pure=False) for c in configs]
-        index = {f.key: i for i, f in enumerate(futures)}
-        for fut in as_completed(futures):
-            on_row(index[fut.key], fut.result()[0])
-    finally:
-        client.cancel(futures)
-        client.close()
+        try:
+            from distributed import Client, as_completed
+        except ImportError:
+            raise ConfigError("--cluster", "needs Dask: pip install 'mmteleop[cluster]'") from None
+        try:
+            client = Client(address := cluster, timeout=CONNECT_TIMEOUT_S)
+        except (OSError, TimeoutError) as e:
+            raise ConfigError("--cluster", f"cannot reach a Dask scheduler at {address!r}: {e}") from None
+        futures = []
+        try:
+            futures = [client.submit(run_rows, [c], 1, pure=False) for c in configs]
+            index = {f.key: i for i, f in enumerate(futures)}
+            for fut in as_completed(futures):
+                on_row(index[fut.key], fut.result()[0])
+        finally:
+            client.cancel(futures)
+            client.close()
+    elif (workers or 1) == 1:
+        run_rows(configs, on_row=on_row)
+    else:
+        run_pool(_one_row, list(enumerate(configs)), workers or 1, lambda job, row: on_row(job[0], row))
 
 
 def _row(run: SweepRun, metrics: dict[str, Any]) -> dict[str, Any]:
@@ -351,7 +317,6 @@ def run_sweep(
     workers: int | None = None,
     cluster: str | None = None,
     progress: Callable[[int, int], None] | None = None,
-    threads: int | None = None,
 ) -> SweepResult:
     """Run what of ``runs`` (:func:`plan` of ``spec``) the table in ``out`` lacks, row by row.
 
@@ -366,7 +331,6 @@ def run_sweep(
         workers: Local processes (:func:`execute`).
         cluster: A Dask scheduler's address instead (:func:`execute`).
         progress: Called as ``progress(finished, to_do)`` as runs finish.
-        threads: Sessions stepped at once in each process (:func:`execute`).
     """
     from mmteleop.experiments.sweep_table import SweepTable
 
@@ -385,7 +349,7 @@ def run_sweep(
             progress(finished, len(todo))
 
     try:
-        execute([r.config for r in todo], on_row, workers, cluster, threads)
+        execute([r.config for r in todo], on_row, workers, cluster)
     finally:
         table.write()
     return SweepResult(runs, len(runs) - len(todo), time.perf_counter() - t0)
