@@ -14,7 +14,7 @@ import threading
 import time
 import tomllib
 from collections.abc import Callable, Sequence
-from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
+from concurrent.futures import ThreadPoolExecutor, as_completed
 from typing import Any
 
 from mmteleop.runtime.config import RunConfig, dump_run_config
@@ -57,7 +57,7 @@ def run_rows(
 
     A row holds the scalar entries of what ``mmteleop run`` writes to ``metrics.json``
     (the same functions on the same data) and ``wall_time`` [s] of the run and its
-    metrics. ``threads`` defaults to the CPUs (1: in the calling thread); ``on_row(index,
+    metrics. ``threads`` defaults to the CPUs (1: one run at a time); ``on_row(index,
     row)`` is called in the calling thread as each run ends. On any exception there
     (Ctrl-C, SIGTERM's ``SystemExit``) the running sessions stop within 1000 ticks and
     nothing more starts before it propagates; rows given to ``on_row`` stand.
@@ -83,11 +83,8 @@ def run_rows(
 
     pool = ThreadPoolExecutor(n, thread_name_prefix="session")
     try:
-        pending = {pool.submit(start, i) for i in range(len(configs))}
-        while pending:
-            finished, pending = wait(pending, return_when=FIRST_COMPLETED)
-            for fut in finished:
-                done(*fut.result())
+        for fut in as_completed([pool.submit(start, i) for i in range(len(configs))]):
+            done(*fut.result())
         for i, s, built in alone:
             done(i, _finish(s, stop, time.perf_counter() - built))
     except BaseException:

@@ -192,6 +192,7 @@ def _boundary(ax: Axes, rows: Sequence[dict[str, Any]], other: str, k3_on_x: boo
         a, b = np.polyfit(d, T, 1)
         d_fine = np.linspace(d.min(), d.max(), 200)
         d, T = d_fine, np.where(a * d_fine + b > 0, a * d_fine + b, np.nan)
+
     def measured(crit: list[dict[str, Any]], key: str) -> tuple[list[float], list[float]]:
         return [float(c[other]) for c in crit], [math.nan if c[key] is None else c[key] for c in crit]
 
