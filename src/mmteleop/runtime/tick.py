@@ -246,7 +246,7 @@ def slave_tick(t, seq, age, clutch, cmd, stopping, q, dt, WD, SL, FK, u_cmd, app
     return code, ok, pa, _popcount7(mask), T
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)  # sweeps run sessions in threads (experiments/batch.py)
 def run_ticks(k0, k1, PEN, M, SL, WD, FK, PL, FW, BW, LOG, L, PAS):  # type: ignore[no-untyped-def]
     """Run ticks ``k0 .. k1 - 1`` in the order of the module docstring.
 
