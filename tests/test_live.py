@@ -376,7 +376,8 @@ def test_killed_master_stops_the_robot_refuses_a_second_and_a_new_one_does_not_j
     braking = u[last_ok:carol_start]
     assert np.all(np.abs(np.diff(braking, axis=0)) <= step + 1e-12)
     assert np.all(np.abs(braking[1:]) <= np.abs(braking[:-1]) + 1e-15)
-    n_stop = int(np.ceil(np.max(np.abs(u[last_ok]) / step)))
+    # (+1: the last braking step may leave a rounding residue of ~1e-17, zeroed the next)
+    n_stop = int(np.ceil(np.max(np.abs(u[last_ok]) / step))) + 1
     assert np.all(speed[last_ok + n_stop : carol_start] == 0.0)
 
     # Carol: nothing moves while her clutch is released ...
