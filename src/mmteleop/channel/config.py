@@ -74,10 +74,14 @@ class LinkConfig:
             thesis (docs/thesis.md, reading 11). ``"both"``: both paths get ``channel``, each
             with its own random stream.
         channel: The impaired path(s).
+        delay_steps: ``[[t, delay], ...]``: from run time ``t`` [s] on, the delayed
+            path(s) have this constant part of the delay [s] (the run retunes its lines
+            at those times); times increasing.
     """
 
     mode: DelayMode = "feedback"
     channel: ChannelConfig = field(default_factory=ChannelConfig)
+    delay_steps: tuple[tuple[float, float], ...] = ()
 
     def validate(self) -> None:
         """Range checks.
@@ -91,6 +95,13 @@ class LinkConfig:
             f"expected one of ['feedback', 'both'], got {self.mode!r}",
         )
         self.channel.validate()
+        times = [t for t, _ in self.delay_steps]
+        require(
+            all(t >= 0.0 and d >= 0.0 for t, d in self.delay_steps) and times == sorted(set(times)),
+            "delay_steps",
+            f"expected [[t, delay], ...] with times >= 0 s increasing and delays >= 0 s, "
+            f"got {[list(x) for x in self.delay_steps]}",
+        )
 
     def forward(self) -> ChannelConfig:
         """Return the configuration of the master-to-slave path."""

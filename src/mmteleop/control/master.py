@@ -58,6 +58,7 @@ import numpy as np
 from mmteleop._frozen import maker
 from mmteleop.configtools import require
 from mmteleop.control import _master_kernel as _K
+from mmteleop.control import gain_schedule as _GS
 from mmteleop.control.messages import MasterCommand, SlaveFeedback
 from mmteleop.control.pen import DeviceState
 from mmteleop.errors import InvalidInputError
@@ -120,6 +121,14 @@ class MasterConfig:
         max_jump: Largest pen displacement between two samples [m] taken as real: the
             diagonal of the Omni's 160 x 120 x 70 mm workspace. A larger one is a fault.
         session: Identifier of this master in every command it sends.
+        gain_schedule: ``"off"``: k3, k4 as set; ``"delay"``: they follow the measured
+            round trip by the rule of :mod:`mmteleop.control.gain_schedule`.
+        schedule_margin: ``c`` of that rule: the fraction of the delayed integrator's
+            ``pi/2`` the scheduled ``k3 (T + T_s)`` keeps to.
+        schedule_slave_lag: ``T_s`` of that rule [s], the slave's own lag.
+        schedule_fall: Time constant [s] of the round trip's filter when it shrinks.
+        predict_period: Step [s] of the predictive display's model of the slave
+            (:mod:`mmteleop.control.predictor`); 0: no prediction.
     """
 
     k1: float = 5.0
@@ -134,6 +143,11 @@ class MasterConfig:
     ee_frame: str = "ee"
     max_jump: float = 0.212
     session: int = 0
+    gain_schedule: Literal["off", "delay"] = "off"
+    schedule_margin: float = 0.6
+    schedule_slave_lag: float = 0.5
+    schedule_fall: float = 2.0
+    predict_period: float = 0.0
 
     def validate(self) -> None:
         """Range checks.
@@ -142,10 +156,10 @@ class MasterConfig:
             ConfigError: A non-positive scaling, gain or limit, a negative stiffness or
                 damping, a window below one sample, or an unknown frame.
         """
-        for name in ("k1", "k2", "k3", "k4", "max_force", "max_jump"):
+        for name in ("k1", "k2", "k3", "k4", "max_force", "max_jump", "schedule_margin", "schedule_fall"):
             v = getattr(self, name)
             require(v > 0.0, name, f"expected a number > 0, got {v!r}")
-        for name in ("Km", "Bm"):
+        for name in ("Km", "Bm", "schedule_slave_lag", "predict_period"):
             v = getattr(self, name)
             require(v >= 0.0, name, f"expected a number >= 0, got {v!r}")
         require(
@@ -157,6 +171,11 @@ class MasterConfig:
             self.frame in ("ee", "base", "world"),
             "frame",
             f"expected one of ['ee', 'base', 'world'], got {self.frame!r}",
+        )
+        require(
+            self.gain_schedule in ("off", "delay"),
+            "gain_schedule",
+            f"expected one of ['off', 'delay'], got {self.gain_schedule!r}",
         )
 
 
@@ -229,6 +248,7 @@ class MasterState(NamedTuple):
     S: np.ndarray  # float state: clutch start, last position, velocity history
     I: np.ndarray  # int state: start valid, last position valid, history length, head  # noqa: E741
     res: np.ndarray  # outputs of the last step (O_*)
+    G: np.ndarray  # the gain schedule's parameters and filter (control/gain_schedule.py)
 
 
 class MasterController:
@@ -258,8 +278,10 @@ class MasterController:
                      (_K.P_SESSION, cfg.session)):  # fmt: skip
             P[i] = v
         window = int(cfg.velocity_window)
+        G = _GS.schedule_array(cfg.gain_schedule == "delay", cfg.schedule_margin, cfg.schedule_slave_lag,
+                               cfg.schedule_fall)  # fmt: skip
         self.state = MasterState(
-            P, np.zeros(_K.state_size(window)), np.zeros(4, dtype=np.int64), np.zeros(_K.N_O)
+            P, np.zeros(_K.state_size(window)), np.zeros(4, dtype=np.int64), np.zeros(_K.N_O), G
         )
 
     @property
@@ -284,6 +306,9 @@ class MasterController:
         self, *, k3: float | None = None, k4: float | None = None, frame: str | None = None
     ) -> None:
         """Change the gains of (4.13)-(4.14) or the frame while running (from the next step).
+
+        Under ``gain_schedule = "delay"`` the schedule sets k3 and k4 again at the next
+        feedback.
 
         A new frame changes the pen-to-ee map, so it ends the clutch session (the next
         step with the button held starts a new one); new gains keep it.
@@ -366,6 +391,9 @@ class MasterController:
                         flags |= _K.F_Q_SHAPE
                         q = _Z10
         st = self.state
+        if st.G[_GS.G_ON] and feedback is not None:
+            age_fw = float(getattr(feedback.message.payload, "command_age", math.inf))
+            _GS.schedule_gains(float(t), _GS.round_trip(float(feedback.age), age_fw), st.G, st.P)
         code = _K.master_step(float(t), p, R, flags, T, q, st.P, st.S, st.I, st.res)
         if code != _K.OK and late is not None and code == late[0]:
             raise late[1]

@@ -196,7 +196,7 @@ class RunConfig:
     scene: SceneConfig = field(default_factory=SceneConfig)
 
     def validate(self) -> None:
-        """Cross-part checks: a folder-safe name, duration, q0 length, one ee frame, the plant's step."""
+        """Cross-part checks: a folder-safe name, duration, q0 length, one ee frame, the steps."""
         require(
             self.name not in ("", ".", "..")
             and not self.name.startswith(".")
@@ -215,6 +215,13 @@ class RunConfig:
             self.master.ee_frame == self.slave.ee_frame,
             "slave.ee_frame",
             f"must equal master.ee_frame = {self.master.ee_frame!r}, got {self.slave.ee_frame!r}",
+        )
+        ratio = self.master.predict_period / self.rates.master_period
+        require(
+            abs(ratio - round(ratio)) < 1e-9,
+            "master.predict_period",
+            f"must be 0 or a whole multiple of rates.master_period = {self.rates.master_period} s, "
+            f"got {self.master.predict_period} s",
         )
         require(
             abs(self.plant.dt - self.rates.physics_dt) < 1e-12,

@@ -39,6 +39,8 @@ COLUMNS: dict[str, int] = {
     "watchdog": 1,  # 1 while the slave holds still for a stale/absent command
     "master_hold": 1,  # 1 while the master holds (bad device input)
     "active_limits": 1,  # number of active joint-limit tasks
+    "pred_ee_now": 3,  # predicted true ee position now, world [m] (control/predictor.py)
+    "pred_ee_arrival": 3,  # predicted ee position when the current command arrives
 }
 
 

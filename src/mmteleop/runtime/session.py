@@ -27,6 +27,7 @@ from mmteleop.channel._line_kernel import capacity
 from mmteleop.channel.delay_line import check_delay
 from mmteleop.control import _master_kernel as MK
 from mmteleop.control.master import MasterController, MasterOutput
+from mmteleop.control.predictor import O_ARRIVAL, O_NOW, O_Q, new_predictor
 from mmteleop.control.messages import SlaveFeedback
 from mmteleop.control.slave import SlaveController
 from mmteleop.devices import (
@@ -102,6 +103,15 @@ class Session:
         self.plant.reset(q0)
         self.slave.reset(base_moving=False)
         self._preroll_feedback(q0)
+        link = config.link
+        steps_max = max((d for _, d in link.delay_steps), default=0.0) + link.channel.jitter
+        #: The predictive display's shadow of the slave (master side; off: period 0).
+        self.predictor = new_predictor(
+            SlaveController(config.slave, robot=self.robot).state,
+            config.master.predict_period,
+            link.forward().max_delay + link.backward().max_delay + 2 * steps_max + 1.0,
+        )
+        self._delay_steps = list(link.delay_steps)
         rates = config.rates
         self._dt = rates.physics_dt
         self._k_master = rates.ticks(rates.master_period)
@@ -159,6 +169,17 @@ class Session:
             return None
         return self.master.output(int(L.si[TK.SI_MASTER_CODE]), float(L.sf[TK.SF_MASTER_AGE]))
 
+
+    @property
+    def prediction(self) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """The predictor's last sample: ``(q now (10,), ee now (3,), ee at arrival (3,))``.
+
+        World frame [m]; ``None`` while it is off or has not started.
+        """
+        out = self.predictor.out
+        if not self.predictor.i[0] or not np.isfinite(out[O_NOW]):
+            return None
+        return out[O_Q : O_Q + 10].copy(), out[O_NOW : O_NOW + 3].copy(), out[O_ARRIVAL : O_ARRIVAL + 3].copy()
 
     def retune(
         self,
@@ -231,6 +252,19 @@ class Session:
         return self.recorder
 
     def _advance(self, k_end: int) -> None:
+        """Run the ticks up to ``k_end`` (exclusive), retuning at ``link.delay_steps``."""
+        while self._delay_steps and self.tick < k_end:
+            t_step, delay = self._delay_steps[0]
+            k_step = max(int(round(t_step / self._dt)), self.tick)
+            if k_step > self.tick:
+                self._advance_to(min(k_end, k_step))
+                continue
+            self._delay_steps.pop(0)
+            self.retune(delay=delay)
+        if self.tick < k_end:
+            self._advance_to(k_end)
+
+    def _advance_to(self, k_end: int) -> None:
         """Run the ticks up to ``k_end`` (exclusive).
 
         All parts compiled: one call for the stretch. Otherwise (and for a single tick,
@@ -272,7 +306,7 @@ class Session:
         L.si[TK.SI_LOG_ROW] = rec.n
         args = (k0, k_end, pen, self.master.state, self.slave.state, self.watchdog.state, self._pose,
                 self._plant_arrays or self.plant.arrays, self.forward.state, self.backward.state,  # type: ignore[attr-defined]
-                (rec.buffer, LOG_OFFSETS), L)  # fmt: skip
+                (rec.buffer, LOG_OFFSETS), L, self.predictor)  # fmt: skip
         if self._kernel is None:
             self._kernel = TK.compiled_entry(TK.run_ticks, *args)
         code = self._kernel(*args)

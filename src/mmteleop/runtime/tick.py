@@ -36,10 +36,12 @@ from numba import njit
 
 from mmteleop.channel._line_kernel import F_CUR_TSEND, NONE, line_receive, line_send
 from mmteleop.control import _master_kernel as MK
+from mmteleop.control.gain_schedule import round_trip, schedule_gains
+from mmteleop.control.predictor import O_ARRIVAL, O_NOW, predictor_sample, predictor_step
 from mmteleop.control.messages import MasterCommand, SlaveFeedback
 from mmteleop.control.slave._fast import slave_step
 from mmteleop.kinematics._chain import frame_pose
-from mmteleop.runtime.recorder import log_row
+from mmteleop.runtime.recorder import OFFSETS, log_row
 from mmteleop.runtime.watchdog import (
     WD_OK,
     WD_STOPPING,
@@ -234,8 +236,22 @@ def slave_tick(t, seq, age, clutch, twist, stopping, q, dt, WD, SL, FK, u_cmd, a
     return code, ok, pa, _popcount7(mask), T
 
 
+_PRED_NOW, _PRED_ARRIVAL = OFFSETS["pred_ee_now"], OFFSETS["pred_ee_arrival"]
+
+
 @njit(cache=True)
-def run_ticks(k0, k1, PEN, M, SL, WD, FK, PL, FW, BW, LOG, L):  # type: ignore[no-untyped-def]
+def _log_prediction(r, t, PR):  # type: ignore[no-untyped-def]
+    """The predictor's sample at ``t`` into the log row ``r`` (left NaN while it is off)."""
+    if PR.i[0] == 0:
+        return
+    predictor_sample(t, PR)
+    for j in range(3):
+        r[_PRED_NOW + j] = PR.out[O_NOW + j]
+        r[_PRED_ARRIVAL + j] = PR.out[O_ARRIVAL + j]
+
+
+@njit(cache=True)
+def run_ticks(k0, k1, PEN, M, SL, WD, FK, PL, FW, BW, LOG, L, PR):  # type: ignore[no-untyped-def]
     """Run ticks ``k0 .. k1 - 1`` in the order of the module docstring.
 
     Args:
@@ -254,6 +270,7 @@ def run_ticks(k0, k1, PEN, M, SL, WD, FK, PL, FW, BW, LOG, L):  # type: ignore[n
         BW: The backward line's state.
         LOG: ``(buffer, offsets)`` of the recorder.
         L: The :class:`LoopState`.
+        PR: The predictor's :class:`~mmteleop.control.predictor.PredictorState`.
 
     Returns:
         :data:`DONE`, or the code of what stopped it at tick ``L.si[SI_FAIL_TICK]``.
@@ -287,6 +304,8 @@ def run_ticks(k0, k1, PEN, M, SL, WD, FK, PL, FW, BW, LOG, L):  # type: ignore[n
                 si[SI_FAIL_TICK] = k
                 return LINE_FULL
             age = math.inf
+            if seq >= 0:  # (off: returns at once)
+                schedule_gains(t, round_trip(t - b_lf[F_CUR_TSEND], b_cur[BW_CMD_AGE]), M.G, M.P)
             if flags & MK.F_CLUTCH and seq >= 0:
                 flags |= MK.F_HAS_FEEDBACK
                 age = t - b_lf[F_CUR_TSEND]
@@ -295,6 +314,9 @@ def run_ticks(k0, k1, PEN, M, SL, WD, FK, PL, FW, BW, LOG, L):  # type: ignore[n
             if line_send(t, fw_row, f_lf, f_li, f_times, f_seqs, f_rows, f_used, f_ha, f_hs, f_hc, f_uni) < 0:
                 si[SI_FAIL_TICK] = k
                 return LINE_FULL
+            predictor_step(t, fw_row[FW_TWIST : FW_TWIST + 6], fw_row[FW_CLUTCH] != 0.0, seq >= 0,
+                           b_cur[BW_Q : BW_Q + 10], b_cur[BW_T : BW_T + 16], b_lf[F_CUR_TSEND],
+                           b_cur[BW_CMD_AGE], PR, FK)  # fmt: skip
             si[SI_HAS_MASTER] = 1
             si[SI_HAS_PEN] = 1
             sf[SF_BWD_AGE] = (t - b_lf[F_CUR_TSEND]) if seq >= 0 else np.nan
@@ -339,6 +361,7 @@ def run_ticks(k0, k1, PEN, M, SL, WD, FK, PL, FW, BW, LOG, L):  # type: ignore[n
                 si[SI_HAS_CMD] != 0, SL.flags[0] != 0, sf[SF_PA], si[SI_N_ACTIVE],
                 sf[SF_FWD_AGE], sf[SF_BWD_AGE], si[SI_WD_HOLD] != 0,
             )  # fmt: skip
+            _log_prediction(buf[row], t, PR)
             si[SI_LOG_ROW] = row + 1
 
         if stock_plant and plant_step(PL, u_cmd, 1) == PLANT_DIVERGED:
