@@ -144,7 +144,7 @@ def predictor_step(t, twist, clutch, has_fb, q_fb, T_fb, t_fb, age_fb, PR, FK): 
     then one shadow step under the command. ``FK``: the ee pose kernel's arguments after
     ``q``.
     """
-    if PR.i[I_ON] == 0 or t < PR.f[F_NEXT]:
+    if PR.i[I_ON] == 0 or t < PR.f[F_NEXT] - 1e-9:  # (a sum of periods rounds)
         return
     P = PR.f[F_PERIOD]
     if PR.i[I_COUNT] == 0:

@@ -15,6 +15,9 @@ any process. Every function takes the recorded columns
   cylinder of case 7 (Fig. 7.11).
 - :func:`pen_vs_ee_figure`: master (pen, k1-scaled) vs slave change per axis with the
   base mode and the clutch (Fig. 7.12).
+- :func:`prediction_figure`: the predictive display's ee position against the truth
+  and the delayed view (docs/delay.md).
+- :func:`delay_step_figure`: runs whose delay steps, with and without scheduled gains.
 """
 
 from __future__ import annotations
@@ -237,6 +240,64 @@ def pen_vs_ee_figure(data: Mapping[str, np.ndarray], title: str = "") -> Figure:
     ax.set_xlabel("t [s]")
     ax.grid(True, alpha=0.3)
     fig.suptitle(f"{title}: master vs slave position change".lstrip(": "))
+    return fig
+
+
+def _delayed(t: np.ndarray, x: np.ndarray, age: np.ndarray) -> np.ndarray:
+    """``x`` as seen ``age`` late: ``x(t - age)`` per column (NaN where no age)."""
+    out = np.stack([np.interp(t - age, t, x[:, j]) for j in range(x.shape[1])], axis=1)
+    out[~np.isfinite(age)] = np.nan
+    return out
+
+
+def prediction_figure(data: Mapping[str, np.ndarray], title: str = "") -> Figure:
+    """True, delayed (as the master sees it) and predicted ee position [m], world frame.
+
+    Per axis, then the distance of the delayed view and of the prediction from the truth.
+    """
+    t = np.asarray(data["t"], dtype=float)
+    ee, pred = _col(data, "ee_pos", 3), _col(data, "pred_ee_now", 3)
+    seen = _delayed(t, ee, _col(data, "bwd_age", 1)[:, 0])
+    fig, axs = _figure(4, size=(8.0, 8.0))
+    for j in range(3):
+        ax = axs[j, 0]
+        ax.plot(t, ee[:, j], color="k", lw=2.5, alpha=0.35, label="true")
+        ax.plot(t, seen[:, j], color=MEASURED, label="delayed view (feedback)")
+        ax.plot(t, pred[:, j], color=DESIRED, ls="--", label="predicted now")
+        ax.set_ylabel(f"{AXES[j]} [m]")
+        ax.grid(True, alpha=0.3)
+    axs[0, 0].legend(loc="best", fontsize="small")
+    ax = axs[3, 0]
+    ax.semilogy(t, np.linalg.norm(seen - ee, axis=1), color=MEASURED, label="delayed view")
+    ax.semilogy(t, np.linalg.norm(pred - ee, axis=1), color=DESIRED, label="prediction")
+    ax.set_ylabel("distance to true [m]")
+    ax.set_xlabel("t [s]")
+    ax.legend(loc="best", fontsize="small")
+    ax.grid(True, alpha=0.3)
+    fig.suptitle(f"{title}: predictive display vs delayed view".lstrip(": "))
+    return fig
+
+
+def delay_step_figure(runs: Mapping[str, Mapping[str, np.ndarray]], title: str = "") -> Figure:
+    """Runs of one delay schedule: |error of (4.13)| [m], the feedback's age, the k3 used.
+
+    The k3 is read off the log: ``-v* . e / |e|^2`` of (4.13) where ``|e| > 1 mm``.
+    """
+    fig, axs = _figure(3, size=(8.0, 7.0))
+    for (label, d), color in zip(runs.items(), (DESIRED, MEASURED, FORCE, BASE), strict=False):
+        t = np.asarray(d["t"], dtype=float)
+        e, v = _col(d, "error", 3), _col(d, "twist_master", 6)[:, :3]
+        n2 = np.sum(e * e, axis=1)
+        axs[0, 0].plot(t, np.sqrt(n2), color=color, label=label)
+        axs[1, 0].plot(t, _col(d, "bwd_age", 1)[:, 0], color=color, label=label)
+        k3 = np.where(n2 > 1e-6, -np.sum(v * e, axis=1) / np.maximum(n2, 1e-300), np.nan)
+        axs[2, 0].plot(t, k3, color=color, label=label)
+    for ax, ylabel in zip(axs[:, 0], ("|error| [m]", "feedback age [s]", "k3 [1/s]"), strict=True):
+        ax.set_ylabel(ylabel)
+        ax.grid(True, alpha=0.3)
+    axs[0, 0].legend(loc="best", fontsize="small")
+    axs[-1, 0].set_xlabel("t [s]")
+    fig.suptitle(f"{title}: a delay that steps, with and without scheduled gains".lstrip(": "))
     return fig
 
 
