@@ -78,3 +78,99 @@ def test_off_by_default_and_one_model_step_per_period() -> None:
     assert pr.f[PD.F_NEXT] == pytest.approx(2.0, abs=1e-9)
     assert pr.ring_t[pr.i[PD.I_HEAD]] == pytest.approx(2.0, abs=1e-9)
     assert np.all(np.diff(np.sort(pr.ring_t[: pr.i[PD.I_COUNT]])) == pytest.approx(0.02))
+
+
+def test_the_page_draws_the_ghost_ahead_of_the_delayed_robot() -> None:
+    """Real Chromium drives the page of a 1 s-delay session: while the robot moves, the
+    ghost's ee is where the true robot is (not where the delayed view shows it); at rest
+    the two coincide. The screenshot of the moving ghost is kept as web_ghost.png."""
+    import os
+    import shutil
+    import threading
+    import time
+
+    from test_web import ARTIFACTS, CHROMIUM, CHROMIUM_ARGS, _drag, _project, _wait, free_port
+
+    if not os.path.exists(CHROMIUM) or shutil.which(CHROMIUM) is None:
+        pytest.skip(f"no browser at {CHROMIUM}: apt-get install chromium")
+    sync_api = pytest.importorskip("playwright.sync_api", reason="playwright missing: pip install playwright")
+    pytest.importorskip("viser")
+    from mmteleop.web.live_demo import LiveDemo
+
+    cfg = run_config_from_dict({"master": {"frame": "world", "predict_period": 0.02, "gain_schedule": "delay"},
+                                "link": {"channel": {"delay": 1.0}},
+                                "rates": {"slave_period": 0.005, "log_period": 0.01}})  # fmt: skip
+    demo = LiveDemo(cfg, port=free_port())
+    dev, view = demo.device, demo.view
+    anchor = dev.anchor.copy()  # the camera of test_web's drags
+    look_at = anchor + np.array([0.3, 0.0, 0.0])
+    cam_pos, fov = look_at + np.array([0.0, -2.2, 0.1]), np.deg2rad(50)
+    cam = dev.server.initial_camera
+    cam.position, cam.look_at, cam.up, cam.fov = cam_pos, look_at, (0.0, 0.0, 1.0), fov
+    threading.Thread(target=demo.run, daemon=True).start()
+    ARTIFACTS.mkdir(exist_ok=True)
+    (ARTIFACTS / ".gitignore").write_text("*\n")
+
+    def gap() -> float:  # ghost ee (now) vs the delayed ee the view draws
+        return float(np.linalg.norm(np.subtract(view.ghost.now.position, view.measured.position)))
+
+    def truth_error() -> float:  # ghost ee vs the simulated robot's true ee, same instant
+        s = demo.session
+        pred = s.prediction
+        if pred is None:
+            return float("inf")
+        return float(np.linalg.norm(pred[1] - s.robot.fk(s.loop.q, "ee")[:3, 3]))
+
+    try:
+        with sync_api.sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS, headless=True)
+            page = browser.new_page(viewport={"width": 960, "height": 600})
+            page.goto(f"http://127.0.0.1:{demo.port}/")
+            page.wait_for_selector("canvas", state="attached", timeout=30_000)
+            assert _wait(lambda: bool(dev.server.get_clients()), 60.0), "the page never connected"
+            assert _wait(lambda: view.ghost.visible, 300.0), "no ghost drawn"
+            box = page.evaluate("""() => { let best = null;
+                for (const c of document.querySelectorAll('canvas')) {
+                  const r = c.getBoundingClientRect();
+                  if (!best || r.width * r.height > best.width * best.height)
+                    best = {x: r.x, y: r.y, width: r.width, height: r.height}; }
+                return best; }""")
+
+            def px(x: np.ndarray) -> np.ndarray:
+                return _project(x, cam_pos, look_at, fov, box["width"], box["height"]) + [box["x"], box["y"]]
+
+            page.mouse.move(box["width"] * 0.2, box["height"] * 0.9)
+            page.keyboard.down("c")
+            assert _wait(lambda: dev.clutch_held, 30.0), "key C did not hold the clutch"
+            start = anchor + [0.0, 0.0, 0.27]
+            worst = [0.0, float("inf")]  # the largest gap seen, the truth error then
+            sampling = threading.Event()
+
+            def sample() -> None:
+                while not sampling.wait(0.01):
+                    g, e = gap(), truth_error()
+                    if g > worst[0]:
+                        worst[:] = [g, e]
+
+            sampler = threading.Thread(target=sample, daemon=True)
+            sampler.start()
+            _drag(page, px(start), px(start + [0.0, 0.0, 0.15]), shot=ARTIFACTS / "web_ghost_drag.png")
+            time.sleep(3.0)  # the robot follows over 1 / k3 ~ 1.6 s
+            sampling.set()
+            sampler.join()
+            # moving: the ghost ran ahead of the delayed robot and sat on the true one
+            assert worst[0] > 0.02, f"the ghost never left the delayed robot ({worst})"
+            # (read from another thread while the loop runs: up to a log period apart)
+            assert worst[1] < 0.25 * worst[0], worst
+            ee = demo.session.robot.fk(demo.session.loop.q, "ee")[:3, 3]
+            for client in dev.server.get_clients().values():  # turn to the robot
+                client.camera.look_at = ee
+                client.camera.position = ee + np.array([0.4, -2.4, 0.8])
+            time.sleep(0.5)
+            page.screenshot(path=str(ARTIFACTS / "web_ghost.png"))
+            # at rest the delayed view catches up with the ghost
+            assert _wait(lambda: gap() < 0.005, 60.0), f"the ghost and the robot never met ({gap()})"
+            page.keyboard.up("c")
+            browser.close()
+    finally:
+        demo.stop()

@@ -270,6 +270,7 @@ def prediction_figure(data: Mapping[str, np.ndarray], title: str = "") -> Figure
     ax = axs[3, 0]
     ax.semilogy(t, np.linalg.norm(seen - ee, axis=1), color=MEASURED, label="delayed view")
     ax.semilogy(t, np.linalg.norm(pred - ee, axis=1), color=DESIRED, label="prediction")
+    ax.set_ylim(bottom=1e-6)
     ax.set_ylabel("distance to true [m]")
     ax.set_xlabel("t [s]")
     ax.legend(loc="best", fontsize="small")

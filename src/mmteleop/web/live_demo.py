@@ -67,7 +67,7 @@ class LiveDemo:
         self.dropped = 0
         self.resets = 0
         self._stop = threading.Event()
-        self._snapshot: tuple[float, Any, Any] = (0.0, None, None)
+        self._snapshot: tuple[float, Any, Any, Any] = (0.0, None, None, None)
 
     @property
     def port(self) -> int:
@@ -116,15 +116,15 @@ class LiveDemo:
                 n += 1
             if n:
                 # the newest master output is the session's (no public accessor yet)
-                self._snapshot = (s.tick * dt, self.device.last_feedback, s.master_output)
+                self._snapshot = (s.tick * dt, self.device.last_feedback, s.master_output, s.prediction)
             else:
                 time.sleep(0.0005)
 
     def _view_loop(self) -> None:
         period = 1.0 / VIEW_HZ
         while not self._stop.wait(period):
-            t, fb, out = self._snapshot
-            self.view.update(fb, out, t)
+            t, fb, out, prediction = self._snapshot
+            self.view.update(fb, out, t, prediction)
 
     def run(self) -> None:
         """Serve and run until :meth:`stop` (or Ctrl-C); then close the device."""

@@ -159,6 +159,9 @@ class WebView:
             anchor="bottom-center",
         )
         self.status_text = ""
+        from mmteleop.web.ghost import Ghost  # (it draws with this module's helpers)
+
+        self.ghost = Ghost(server, robot)
 
     # ------------------------------------------------------------------ drawing
 
@@ -174,7 +177,7 @@ class WebView:
         for j, row in zip(self._joints, self._joint_rows, strict=True):
             j.position = tuple(F[row][:3, 3])
 
-    def update(self, feedback: Any, master_output: Any, t: float = float("nan")) -> ViewSample:
+    def update(self, feedback: Any, master_output: Any, t: float = float("nan"), prediction: Any = None) -> ViewSample:
         """Show the newest feedback and master output.
 
         Args:
@@ -184,6 +187,7 @@ class WebView:
             master_output: The newest :class:`~mmteleop.control.master.MasterOutput`, or
                 ``None``.
             t: Time [s] of the data (for :attr:`history`).
+            prediction: ``Session.prediction``, drawn as the ghost (:mod:`mmteleop.web.ghost`).
 
         Returns:
             What was shown (also appended to :attr:`history`).
@@ -196,6 +200,7 @@ class WebView:
         fnorm = float(np.linalg.norm(force))
         visible = fnorm > FORCE_THRESHOLD
         with self.server.atomic():
+            self.ghost.draw(prediction)
             if fb is not None:
                 q = np.asarray(fb.q, dtype=float)
                 if q.shape == (10,) and np.isfinite(q).all():
