@@ -36,8 +36,9 @@ def row(case: str, extra: list[str], plant: str, schedule: str) -> dict[str, obj
     s = Session(cfg)
     m = compute_metrics(s.run().arrays())
     st = m["stability"]
-    return {"lag": m["lag"]["combined"], "rmse": m["rmse"]["norm"], "ripple": m["force_ripple"]["combined"],
-            "verdict": st.get("label", st.get("stable")), "k3": float(s.master.state.P[2])}  # fmt: skip
+    return {"lag": m["lag"]["combined"], "rmse": m["rmse"]["norm"],
+            "ripple": m["force_ripple"]["combined"], "verdict": st.get("label", st.get("stable")),
+            "k3": float(s.master.state.P[2])}  # fmt: skip
 
 
 def main() -> None:
@@ -51,8 +52,8 @@ def main() -> None:
         for schedule in ("delay", "off") if a.fixed else ("delay",):
             r = row(case, extra, a.plant, schedule)
             gains = "scheduled" if schedule == "delay" else "fixed"
-            print(f"| {name} | {gains} | {r['lag']:.2f} | {r['rmse']:.4f} | {r['ripple']:.3g} | {r['verdict']} "
-                  f"| {r['k3']:.3f} |", flush=True)  # fmt: skip
+            print(f"| {name} | {gains} | {r['lag']:.2f} | {r['rmse']:.4f} | {r['ripple']:.3g} "
+                  f"| {r['verdict']} | {r['k3']:.3f} |", flush=True)  # fmt: skip
 
 
 if __name__ == "__main__":

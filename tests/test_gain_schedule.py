@@ -105,7 +105,8 @@ def test_the_loop_commands_4_13_with_the_scheduled_gain() -> None:
     assert k3.min() == pytest.approx(GS.scheduled_k3(2.0 - GS.RISE, 0.6, 0.5), rel=0.01)
     assert k3[-1] == pytest.approx(GS.scheduled_k3(1.0 + 0.9 * np.exp(-7 / 2.0), 0.6, 0.5), rel=0.02)
     on = d["clutch"] == 1.0
-    np.testing.assert_allclose(d["twist_master"][on, :3], -k3[on, None] * d["error"][on], rtol=1e-9, atol=1e-15)
+    want = -k3[on, None] * d["error"][on]
+    np.testing.assert_allclose(d["twist_master"][on, :3], want, rtol=1e-9, atol=1e-15)
 
 
 def test_the_live_master_schedules_as_the_tick() -> None:

@@ -97,7 +97,8 @@ def test_the_page_draws_the_ghost_ahead_of_the_delayed_robot() -> None:
     pytest.importorskip("viser")
     from mmteleop.web.live_demo import LiveDemo
 
-    cfg = run_config_from_dict({"master": {"frame": "world", "predict_period": 0.02, "gain_schedule": "delay"},
+    master = {"frame": "world", "predict_period": 0.02, "gain_schedule": "delay"}
+    cfg = run_config_from_dict({"master": master,
                                 "link": {"channel": {"delay": 1.0}},
                                 "rates": {"slave_period": 0.005, "log_period": 0.01}})  # fmt: skip
     demo = LiveDemo(cfg, port=free_port())

@@ -27,8 +27,8 @@ from mmteleop.channel._line_kernel import capacity
 from mmteleop.channel.delay_line import check_delay
 from mmteleop.control import _master_kernel as MK
 from mmteleop.control.master import MasterController, MasterOutput
-from mmteleop.control.predictor import O_ARRIVAL, O_NOW, O_Q, new_predictor
 from mmteleop.control.messages import SlaveFeedback
+from mmteleop.control.predictor import O_ARRIVAL, O_NOW, O_Q, new_predictor
 from mmteleop.control.slave import SlaveController
 from mmteleop.devices import (
     Device,
@@ -169,7 +169,6 @@ class Session:
             return None
         return self.master.output(int(L.si[TK.SI_MASTER_CODE]), float(L.sf[TK.SF_MASTER_AGE]))
 
-
     @property
     def prediction(self) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
         """The predictor's last sample: ``(q now (10,), ee now (3,), ee at arrival (3,))``.
@@ -179,7 +178,8 @@ class Session:
         out = self.predictor.out
         if not self.predictor.i[0] or not np.isfinite(out[O_NOW]):
             return None
-        return out[O_Q : O_Q + 10].copy(), out[O_NOW : O_NOW + 3].copy(), out[O_ARRIVAL : O_ARRIVAL + 3].copy()
+        return (out[O_Q : O_Q + 10].copy(), out[O_NOW : O_NOW + 3].copy(),
+                out[O_ARRIVAL : O_ARRIVAL + 3].copy())  # fmt: skip
 
     def retune(
         self,

@@ -37,8 +37,8 @@ from numba import njit
 from mmteleop.channel._line_kernel import F_CUR_TSEND, NONE, line_receive, line_send
 from mmteleop.control import _master_kernel as MK
 from mmteleop.control.gain_schedule import round_trip, schedule_gains
-from mmteleop.control.predictor import O_ARRIVAL, O_NOW, predictor_sample, predictor_step
 from mmteleop.control.messages import MasterCommand, SlaveFeedback
+from mmteleop.control.predictor import O_ARRIVAL, O_NOW, predictor_sample, predictor_step
 from mmteleop.control.slave._fast import slave_step
 from mmteleop.kinematics._chain import frame_pose
 from mmteleop.runtime.recorder import OFFSETS, log_row

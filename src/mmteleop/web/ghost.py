@@ -38,9 +38,9 @@ class Ghost:
         self._base = sc.add_box("/ghost/base", dimensions=(lx, ly, lz), color=GHOST, opacity=OPACITY)
         radii = dict(zip(m.arm.joints, m.arm.link_radius, strict=True))
         self._links = [
-            (i, math.hypot(r.d, r.a), sc.add_cylinder(f"/ghost/link_{r.name}", radius=float(radii[r.name]),
-                                                     height=math.hypot(r.d, r.a), color=GHOST, opacity=OPACITY))
-            for i, r in enumerate(m.dh) if r.name in radii and math.hypot(r.d, r.a) > 1e-9
+            (i, h, sc.add_cylinder(f"/ghost/link_{r.name}", radius=float(radii[r.name]), height=h,
+                                   color=GHOST, opacity=OPACITY))
+            for i, r in enumerate(m.dh) if r.name in radii and (h := math.hypot(r.d, r.a)) > 1e-9
         ]  # fmt: skip
         self.now = sc.add_icosphere("/ghost/ee_now", radius=0.04, color=GHOST)
         self.arrival = sc.add_icosphere("/ghost/ee_arrival", radius=0.025, color=(40, 120, 255))

@@ -177,7 +177,9 @@ class WebView:
         for j, row in zip(self._joints, self._joint_rows, strict=True):
             j.position = tuple(F[row][:3, 3])
 
-    def update(self, feedback: Any, master_output: Any, t: float = float("nan"), prediction: Any = None) -> ViewSample:
+    def update(
+        self, feedback: Any, master_output: Any, t: float = float("nan"), prediction: Any = None
+    ) -> ViewSample:
         """Show the newest feedback and master output.
 
         Args:
