@@ -74,6 +74,8 @@ def synthetic_columns(
         "watchdog": np.zeros(n),
         "master_hold": np.zeros(n),
         "active_limits": (t > 9).astype(float),
+        "pred_ee_now": np.full((n, 3), np.nan),  # the predictor is off
+        "pred_ee_arrival": np.full((n, 3), np.nan),
     }
     assert set(cols) == set(COLUMNS)
     return cols

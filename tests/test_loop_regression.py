@@ -37,7 +37,9 @@ def test_loop_matches_reference_time_series(case: str) -> None:
     overrides = ["duration=3", "plant.kind=kinematic", "rates.log_period=0.01"]
     s = Session(run_config_from_dict(case_tables(case), overrides))
     got = s.run().arrays()
-    assert sorted(got) == sorted(ref)
+    assert set(ref) <= set(got)
+    for name in ("pred_ee_now", "pred_ee_arrival"):  # newer columns: the predictor is off
+        assert np.isnan(got[name]).all(), name
     for name, want in ref.items():
         assert got[name].shape == want.shape, name
         np.testing.assert_allclose(got[name], want, rtol=0.0, atol=1e-9, equal_nan=True, err_msg=name)

@@ -175,3 +175,24 @@ def test_the_page_draws_the_ghost_ahead_of_the_delayed_robot() -> None:
             browser.close()
     finally:
         demo.stop()
+
+
+def test_the_figures_draw_what_the_log_holds() -> None:
+    from mmteleop.viz.figures import delay_step_figure, prediction_figure
+
+    t = np.arange(0.0, 10.0, 0.01)
+    ee = np.stack([0.1 * t, np.zeros_like(t), np.full_like(t, 0.5)], axis=1)  # 0.1 m/s along x
+    d = {"t": t, "ee_pos": ee, "pred_ee_now": ee + 1e-3, "bwd_age": np.full_like(t, 1.0)}
+    fig = prediction_figure(d, "synthetic")
+    x = fig.axes[0]
+    true, seen, pred = x.get_lines()[:3]
+    np.testing.assert_allclose(pred.get_ydata(), ee[:, 0] + 1e-3)
+    late = t >= 1.0  # the delayed view is the truth 1 s ago: 0.1 m behind
+    np.testing.assert_allclose(seen.get_ydata()[late], 0.1 * (t[late] - 1.0), atol=1e-12)
+    dist_seen, dist_pred = fig.axes[3].get_lines()
+    np.testing.assert_allclose(dist_seen.get_ydata()[late], 0.1, atol=1e-12)
+    np.testing.assert_allclose(dist_pred.get_ydata(), np.sqrt(3) * 1e-3, rtol=1e-9)
+    e = np.stack([0.1 + 0 * t, 0 * t, 0 * t], axis=1)  # (4.13) with k3 = 0.7
+    run = {"t": t, "error": e, "twist_master": np.concatenate([-0.7 * e, 0 * e], axis=1), "bwd_age": 0 * t}
+    fig = delay_step_figure({"a": run})
+    np.testing.assert_allclose(fig.axes[2].get_lines()[0].get_ydata(), 0.7, rtol=1e-12)
