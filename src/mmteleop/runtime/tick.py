@@ -241,9 +241,7 @@ _PRED_NOW, _PRED_ARRIVAL = OFFSETS["pred_ee_now"], OFFSETS["pred_ee_arrival"]
 
 @njit(cache=True)
 def _log_prediction(r, t, PR):  # type: ignore[no-untyped-def]
-    """The predictor's sample at ``t`` into the log row ``r`` (left NaN while it is off)."""
-    if PR.i[0] == 0:
-        return
+    """The predictor's sample at ``t`` into the log row ``r``."""
     predictor_sample(t, PR)
     for j in range(3):
         r[_PRED_NOW + j] = PR.out[O_NOW + j]
@@ -304,7 +302,7 @@ def run_ticks(k0, k1, PEN, M, SL, WD, FK, PL, FW, BW, LOG, L, PR):  # type: igno
                 si[SI_FAIL_TICK] = k
                 return LINE_FULL
             age = math.inf
-            if seq >= 0:  # (off: returns at once)
+            if seq >= 0 and M.G[0] != 0.0:  # the gain schedule is on
                 schedule_gains(t, round_trip(t - b_lf[F_CUR_TSEND], b_cur[BW_CMD_AGE]), M.G, M.P)
             if flags & MK.F_CLUTCH and seq >= 0:
                 flags |= MK.F_HAS_FEEDBACK
@@ -314,9 +312,10 @@ def run_ticks(k0, k1, PEN, M, SL, WD, FK, PL, FW, BW, LOG, L, PR):  # type: igno
             if line_send(t, fw_row, f_lf, f_li, f_times, f_seqs, f_rows, f_used, f_ha, f_hs, f_hc, f_uni) < 0:
                 si[SI_FAIL_TICK] = k
                 return LINE_FULL
-            predictor_step(t, fw_row[FW_TWIST : FW_TWIST + 6], fw_row[FW_CLUTCH] != 0.0, seq >= 0,
-                           b_cur[BW_Q : BW_Q + 10], b_cur[BW_T : BW_T + 16], b_lf[F_CUR_TSEND],
-                           b_cur[BW_CMD_AGE], PR, FK)  # fmt: skip
+            if PR.i[0] != 0:  # the predictor is on
+                predictor_step(t, fw_row[FW_TWIST : FW_TWIST + 6], fw_row[FW_CLUTCH] != 0.0, seq >= 0,
+                               b_cur[BW_Q : BW_Q + 10], b_cur[BW_T : BW_T + 16], b_lf[F_CUR_TSEND],
+                               b_cur[BW_CMD_AGE], PR, FK)  # fmt: skip
             si[SI_HAS_MASTER] = 1
             si[SI_HAS_PEN] = 1
             sf[SF_BWD_AGE] = (t - b_lf[F_CUR_TSEND]) if seq >= 0 else np.nan
@@ -361,7 +360,8 @@ def run_ticks(k0, k1, PEN, M, SL, WD, FK, PL, FW, BW, LOG, L, PR):  # type: igno
                 si[SI_HAS_CMD] != 0, SL.flags[0] != 0, sf[SF_PA], si[SI_N_ACTIVE],
                 sf[SF_FWD_AGE], sf[SF_BWD_AGE], si[SI_WD_HOLD] != 0,
             )  # fmt: skip
-            _log_prediction(buf[row], t, PR)
+            if PR.i[0] != 0:
+                _log_prediction(buf[row], t, PR)
             si[SI_LOG_ROW] = row + 1
 
         if stock_plant and plant_step(PL, u_cmd, 1) == PLANT_DIVERGED:
