@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mmteleop.runtime.recorder import COLUMNS
+from mmteleop.runtime.recorder import COLUMNS, OPTIONAL
 
 K1 = 5.0
 RIPPLE_HZ = 5.0
@@ -77,7 +77,7 @@ def synthetic_columns(
         "pred_ee_now": np.full((n, 3), np.nan),  # the predictor is off
         "pred_ee_arrival": np.full((n, 3), np.nan),
     }
-    assert set(cols) == set(COLUMNS)
+    assert set(cols) == set(COLUMNS) - set(OPTIONAL)  # a run without the passivity layer
     return cols
 
 

@@ -9,6 +9,7 @@ from mmteleop.configtools import require
 
 Policy = Literal["thesis", "ordered"]
 DelayMode = Literal["feedback", "both"]
+Passivity = Literal["off", "observe", "tdpa"]
 
 
 @dataclass(frozen=True)
@@ -77,11 +78,16 @@ class LinkConfig:
         delay_steps: ``[[t, delay], ...]``: from run time ``t`` [s] on, the delayed
             path(s) have this constant part of the delay [s] (the run retunes its lines
             at those times); times increasing.
+        passivity: ``"tdpa"``: the time-domain passivity layer watches the energy at
+            both ends of the link and damps what the link would create
+            (:mod:`mmteleop.control.passivity`, docs/delay.md); ``"observe"``: it only
+            watches (energies logged, nothing damped); ``"off"``: no layer.
     """
 
     mode: DelayMode = "feedback"
     channel: ChannelConfig = field(default_factory=ChannelConfig)
     delay_steps: tuple[tuple[float, float], ...] = ()
+    passivity: Passivity = "off"
 
     def validate(self) -> None:
         """Range checks.
@@ -93,6 +99,11 @@ class LinkConfig:
             self.mode in ("feedback", "both"),
             "mode",
             f"expected one of ['feedback', 'both'], got {self.mode!r}",
+        )
+        require(
+            self.passivity in ("off", "observe", "tdpa"),
+            "passivity",
+            f"expected one of ['off', 'observe', 'tdpa'], got {self.passivity!r}",
         )
         self.channel.validate()
         times = [t for t, _ in self.delay_steps]

@@ -19,7 +19,17 @@ from mmteleop.errors import MMTeleopError
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser with every command registered."""
-    from mmteleop.cli import demo_cmd, experiments_cmd, live_cmd, model_cmd, report_cmd, run_cmd, sweep_cmd
+    from mmteleop.cli import (
+        campaign_cmd,
+        demo_cmd,
+        experiments_cmd,
+        keys_cmd,
+        live_cmd,
+        model_cmd,
+        report_cmd,
+        run_cmd,
+        sweep_cmd,
+    )
 
     parser = argparse.ArgumentParser(
         prog="mmteleop",
@@ -28,7 +38,17 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="version", version=f"mmteleop {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
-    for module in (model_cmd, run_cmd, experiments_cmd, sweep_cmd, report_cmd, demo_cmd, live_cmd):
+    for module in (
+        model_cmd,
+        run_cmd,
+        experiments_cmd,
+        sweep_cmd,
+        campaign_cmd,
+        report_cmd,
+        demo_cmd,
+        live_cmd,
+        keys_cmd,
+    ):
         module.register(sub)
     return parser
 

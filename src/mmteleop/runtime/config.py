@@ -88,10 +88,11 @@ class DeviceConfig:
             of case 7 (:mod:`mmteleop.devices.operator`) aiming at the top of
             ``scene.cylinder``. Live runs choose ``web`` or ``omni`` on the command line.
         input: ``"fixed_base"`` / ``"moving_base"``: the thesis' predefined inputs of
-            section 7.3.1 / 7.3.2; ``"still"``: the pen does not move.
+            section 7.3.1 / 7.3.2; ``"still"``: the pen does not move; ``"random"``: the
+            fault campaign's operator drawn from ``seed`` (devices/random_input.py).
         clutch_from: Time [s] the scripted operator presses the clutch (held after).
         operator: Which of the three simulated operators (1, 2: new; 3: practised).
-        seed: Seed of the simulated operator's motor noise.
+        seed: Seed of the simulated operator's motor noise or of the random input.
         end_after_done: Simulated operator: a headless run ends this long [s] (of run
             time) after the operator says it is done, so that a run of the thesis'
             placement does not idle to the end of a duration sized for the farthest
@@ -100,7 +101,7 @@ class DeviceConfig:
     """
 
     kind: Literal["scripted", "operator"] = "scripted"
-    input: Literal["fixed_base", "moving_base", "still"] = "fixed_base"
+    input: Literal["fixed_base", "moving_base", "still", "random"] = "fixed_base"
     clutch_from: float = 0.0
     operator: int = 1
     seed: int = 0
@@ -255,7 +256,9 @@ def memory_needs(config: RunConfig) -> dict[str, int]:
     line = 0
     for c, width in ((config.link.forward(), FW_WIDTH), (config.link.backward(), BW_WIDTH)):
         # per slot: time, sequence, payload row, used flag; the arrival heap has two per slot
-        line += capacity(c.max_delay, r.physics_dt, between) * (8 + 8 + 8 * width + 1 + 2 * 3 * 8)
+        # (the ring is a power of two of at least 64 slots, as DelayLine.reserve makes it)
+        slots = 1 << max(6, (capacity(c.max_delay, r.physics_dt, between) - 1).bit_length())
+        line += slots * (8 + 8 + 8 * width + 1 + 2 * 3 * 8)
     ch = config.link.channel
     return {
         "duration": RECORDER_COPIES * rows * ROW_WIDTH * 8,

@@ -45,14 +45,16 @@ from typing import Any
 import numpy as np
 
 from mmteleop.channel.zenoh import SlaveLink, TransportError, ZenohLinkConfig
+from mmteleop.control.passivity import new_state
 from mmteleop.control.slave import SlaveController
 from mmteleop.errors import MMTeleopError
 from mmteleop.kinematics import MobileManipulator
 from mmteleop.model import load_robot
 from mmteleop.runtime.clock import WallClock
 from mmteleop.runtime.config import RunConfig
+from mmteleop.runtime.events import Console
 from mmteleop.runtime.realtime import FixedRateLoop, StopFlag, received_stats, write_stats
-from mmteleop.runtime.tick import BW_WIDTH, FEEDBACK_ROWS, compiled_entry, slave_tick
+from mmteleop.runtime.tick import BW_WIDTH, FEEDBACK_ROWS, FW_WIDTH, compiled_entry, slave_tick
 from mmteleop.runtime.watchdog import Watchdog
 from mmteleop.sim import make_plant
 
@@ -110,7 +112,8 @@ class SlaveOptions:
     Attributes:
         duration: Stop after this long [s] of wall time; ``None``: until Ctrl-C/SIGTERM.
         stats_path: Write the final statistics (JSON) here; empty for none.
-        log_path: Write the time series (``.npz``, :data:`LOG_COLUMNS`) here; empty for none.
+        log_path: Write the time series (``.npz``, :data:`LOG_COLUMNS`) here, and the
+            console's events beside it (``<stem>.events.mcap``, :mod:`.events`); empty for none.
         ready_path: Create this file once the link is open and the loop about to start
             (for a parent process that waits); empty for none.
         stop_timeout: Longest time [s] the stopping phase waits for the robot to rest.
@@ -154,7 +157,11 @@ class SlaveProcess:
         self.watchdog = Watchdog(config.watchdog.timeout, self._max_age)
         self.clock = WallClock()
         self.link_config = link
-        self.link = SlaveLink(link, clock=self.clock.now)
+        lp = self.options.log_path
+        self.events = Console(
+            "slave", self.clock.now, str(Path(lp).with_suffix("")) + ".events.mcap" if lp else ""
+        )
+        self.link = SlaveLink(link, clock=self.clock.now, events=self.events)
         self.loop = FixedRateLoop(self.period, self.clock)
         self.stop = StopFlag()
         self.log = _Log() if self.options.log_path else None
@@ -165,12 +172,14 @@ class SlaveProcess:
         self.applied_ticks = 0
         self.last_hold_reason = ""  # the watchdog's reason at the last hold (stats)
         self._rest_ticks = 0
-        self._u, self._applied, self._twist, self._row = (
+        self._u, self._applied, self._cmd, self._row = (
             np.zeros(9),
             np.zeros(6),
-            np.zeros(6),
+            np.zeros(FW_WIDTH),  # the command row: the twist first; no passivity layer live yet
             np.zeros(BW_WIDTH),
         )
+        self._twist = self._cmd[:6]
+        self._passivity = new_state("off", self.period)
         self._pose = self.robot.pose_args(self._ee)
         # resolved once (and loaded from numba's cache) before the clock runs
         self._slave_tick = compiled_entry(
@@ -178,8 +187,8 @@ class SlaveProcess:
         )
 
     def _tick_args(self, t: float, seq: int, age: float, clutch: bool, q: np.ndarray) -> tuple:  # type: ignore[type-arg]
-        return (t, seq, age, clutch, self._twist, self._stopping, q, self.period, self.watchdog.state,
-                self.slave.state, self._pose, self._u, self._applied, self._row)  # fmt: skip
+        return (t, seq, age, clutch, self._cmd, self._stopping, q, self.period, self.watchdog.state,
+                self.slave.state, self._pose, self._u, self._applied, self._row, self._passivity)  # fmt: skip
 
     def tick(self, k: int, t: float) -> None:
         """One slave period at clock time ``t`` [s] (deadline ``k``)."""
@@ -207,6 +216,7 @@ class SlaveProcess:
             self.hold_ticks += 1
             if not self._stopping:
                 self.last_hold_reason = self.watchdog.reason
+        self.events.watchdog(ok, STATUS_STOPPING if self._stopping else self.watchdog.reason)
         self.link.send(t, FEEDBACK_ROWS.decode(self._row))
         u = self._u.copy()
         dk = k - self._k_prev if self._k_prev >= 0 else 1
@@ -264,6 +274,7 @@ class SlaveProcess:
                 rest_time = self.clock.now() - t_stop
         finally:
             self.link.close()
+            self.events.close()
         stats = self.statistics(epoch, rest_time)
         write_stats(opt.stats_path, stats)
         if self.log is not None:
@@ -283,6 +294,7 @@ class SlaveProcess:
             "commands": received_stats(s),
             "feedback": {"sent": s.sent},
             "masters": {"grants": self.link.lock.grants, "refused": self.link.lock.refused},
+            "events": dict(self.events.counts),
             "applied_ticks": self.applied_ticks,
             "hold_ticks": self.hold_ticks,
             "watchdog": {"last_hold_reason": self.last_hold_reason},

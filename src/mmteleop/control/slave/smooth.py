@@ -30,8 +30,7 @@
    so the posture terms alone do not fix the base while the command stretches the arm.
 docs/slave.md (``method="smooth"``, issue #11) has the reasoning and the figures.
 
-A zero twist gives u = 0 (no posture motion while the operator is not commanding),
-except for a joint beyond a limit, which the bounds move back in.
+A zero twist never reaches this method: the step brakes (``limits.hold_brake``).
 """
 
 from __future__ import annotations
@@ -100,45 +99,22 @@ def rule_measure(pa, gPa, q, u_prev, q_lo, q_hi, amax, p):  # type: ignore[no-un
 
 
 @njit(cache=True)
-def smooth_solve(
-    q,
-    xi,
-    J,
-    Jb,
-    moving,
-    zero_twist,
-    Ua,
-    sa,
-    Vta,
-    gPa,
-    p,
-    q_lo,
-    q_hi,
-    vmax,
-    amax,
-    colq_bar,
-    u,
-    active,
+def smooth_solve(  # type: ignore[no-untyped-def]
+    q, xi, J, Jb, moving, Ua, sa, Vta, gPa, p, q_lo, q_hi, vmax, amax, dt, colq_bar, u, active,
     diag,
-):  # type: ignore[no-untyped-def]  # noqa: E501
+):  # fmt: skip
     """Desired u (9,) of the smooth method into ``u``; active mask (7,); returns P."""
     n = 9
     eps = p[C.P_EPSILON]
     lo = np.empty(n)
     hi = np.empty(n)
-    smooth_box(q, q_lo, q_hi, vmax, amax, eps, p[C.P_LIMIT_ACC] > 0.0, lo, hi)
+    smooth_box(q, q_lo, q_hi, vmax, amax, eps, p[C.P_LIMIT_ACC] > 0.0, dt, lo, hi)
     a = np.zeros(N_ARM)
     for k in range(N_ARM):
         qk = q[3 + k]
         a[k] = activation(min(q_hi[k] - qk, qk - q_lo[k]), eps)
         active[k] = 1 if a[k] > 0.0 else 0
     P = diag[D.D_P]
-    if zero_twist:
-        for i in range(n):
-            u[i] = min(max(0.0, lo[i]), hi[i])  # recovery only
-        diag[D.D_SIGMA_MIN] = sa[sa.shape[0] - 1]
-        diag[D.D_RANK] = 6
-        return P
     c = p[C.P_C_ALPHA]
     Ub, sb, Vtb = Ua, sa, Vta
     if moving:
