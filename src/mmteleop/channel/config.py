@@ -75,6 +75,9 @@ class LinkConfig:
             thesis (docs/thesis.md, reading 11). ``"both"``: both paths get ``channel``, each
             with its own random stream.
         channel: The impaired path(s).
+        delay_steps: ``[[t, delay], ...]``: from run time ``t`` [s] on, the delayed
+            path(s) have this constant part of the delay [s] (the run retunes its lines
+            at those times); times increasing.
         passivity: ``"tdpa"``: the time-domain passivity layer watches the energy at
             both ends of the link and damps what the link would create
             (:mod:`mmteleop.control.passivity`, docs/delay.md); ``"observe"``: it only
@@ -83,6 +86,7 @@ class LinkConfig:
 
     mode: DelayMode = "feedback"
     channel: ChannelConfig = field(default_factory=ChannelConfig)
+    delay_steps: tuple[tuple[float, float], ...] = ()
     passivity: Passivity = "off"
 
     def validate(self) -> None:
@@ -102,6 +106,13 @@ class LinkConfig:
             f"expected one of ['off', 'observe', 'tdpa'], got {self.passivity!r}",
         )
         self.channel.validate()
+        times = [t for t, _ in self.delay_steps]
+        require(
+            all(t >= 0.0 and d >= 0.0 for t, d in self.delay_steps) and times == sorted(set(times)),
+            "delay_steps",
+            f"expected [[t, delay], ...] with times >= 0 s increasing and delays >= 0 s, "
+            f"got {[list(x) for x in self.delay_steps]}",
+        )
 
     def forward(self) -> ChannelConfig:
         """Return the configuration of the master-to-slave path."""

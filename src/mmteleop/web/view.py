@@ -229,6 +229,9 @@ class WebView:
         )
         self.status = server.gui.add_markdown("waiting for the robot", order=status_order)
         self.status_text = ""
+        from mmteleop.web.ghost import Ghost  # (it draws with this module's helpers)
+
+        self.ghost = Ghost(server, robot)
         pos, look = robot_camera(robot, robot.q_home if q0 is None else np.asarray(q0, float))
         cam = server.initial_camera
         cam.position, cam.look_at, cam.up = pos, look, (0.0, 0.0, 1.0)
@@ -273,8 +276,14 @@ class WebView:
         for j, row in zip(self._joints, self._joint_rows, strict=True):
             j.position = tuple(F[row][:3, 3])
 
-    def update(self, feedback: Any, master_output: Any, t: float = float("nan")) -> ViewSample:
-        """Show the newest feedback and master output (see :func:`view_array`)."""
+    def update(
+        self, feedback: Any, master_output: Any, t: float = float("nan"), prediction: Any = None
+    ) -> ViewSample:
+        """Show the newest feedback and master output (see :func:`view_array`).
+
+        ``prediction``: ``Session.prediction``, drawn as the ghost (:mod:`mmteleop.web.ghost`).
+        """
+        self.ghost.draw(prediction)
         return self.draw(view_array(feedback, master_output), t)
 
     def draw(self, v: np.ndarray, t: float = float("nan")) -> ViewSample:
