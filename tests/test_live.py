@@ -24,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import wait_file
 
 pytest.importorskip("zenoh")
 
@@ -251,15 +252,6 @@ def procs(tmp_path: Path) -> Iterator[Procs]:
         yield ps
     finally:
         ps.kill_all()
-
-
-def wait_file(path: Path, proc: subprocess.Popen[str], timeout: float = 180.0) -> None:
-    deadline = time.monotonic() + timeout
-    while not path.exists():
-        if proc.poll() is not None:
-            raise AssertionError(f"exited {proc.returncode}: {proc.communicate()[1]}")
-        assert time.monotonic() < deadline, f"{path.name} not ready within {timeout} s"
-        time.sleep(0.02)
 
 
 def finish(proc: subprocess.Popen[str], timeout: float) -> tuple[int, str]:

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from helpers import largest_canvas
 
 from mmteleop.control import predictor as PD
 from mmteleop.experiments.cases import case_tables
@@ -130,12 +131,7 @@ def test_the_page_draws_the_ghost_ahead_of_the_delayed_robot() -> None:
             page.wait_for_selector("canvas", state="attached", timeout=30_000)
             assert _wait(lambda: bool(dev.server.get_clients()), 60.0), "the page never connected"
             assert _wait(lambda: view.ghost.visible, 300.0), "no ghost drawn"
-            box = page.evaluate("""() => { let best = null;
-                for (const c of document.querySelectorAll('canvas')) {
-                  const r = c.getBoundingClientRect();
-                  if (!best || r.width * r.height > best.width * best.height)
-                    best = {x: r.x, y: r.y, width: r.width, height: r.height}; }
-                return best; }""")
+            box = largest_canvas(page)
 
             def px(x: np.ndarray) -> np.ndarray:
                 return _project(x, cam_pos, look_at, fov, box["width"], box["height"]) + [box["x"], box["y"]]

@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import wait_file
 
 zenoh = pytest.importorskip("zenoh")
 pytest.importorskip("cryptography")
@@ -82,15 +83,6 @@ def procs() -> Iterator[Procs]:
         yield ps
     finally:
         ps.kill_all()
-
-
-def wait_file(path: Path, proc: subprocess.Popen[str], timeout: float = 180.0) -> None:
-    deadline = time.monotonic() + timeout
-    while not path.exists():
-        if proc.poll() is not None:
-            raise AssertionError(f"exited {proc.returncode}: {proc.communicate()[1]}")
-        assert time.monotonic() < deadline, f"{path.name} not ready within {timeout} s"
-        time.sleep(0.02)
 
 
 def stop(proc: subprocess.Popen[str], timeout: float = 20.0) -> str:

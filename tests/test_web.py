@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import largest_canvas
 from scipy.spatial.transform import Rotation
 
 from mmteleop.channel.message import Delivery, Message
@@ -523,13 +524,7 @@ def test_browser_master_end_to_end():
             # kernels when the numba cache is cold: 40 s on a loaded 2-core machine)
             assert _wait(lambda: dev.last_feedback is not None, 300.0), "the loop never ran"
             print(f"[e2e] page up t={time.monotonic() - T0:.1f}s")
-            # the 3D canvas (the largest one), read without Playwright's actionability waits
-            box = page.evaluate("""() => { let best = null;
-                for (const c of document.querySelectorAll('canvas')) {
-                  const r = c.getBoundingClientRect();
-                  if (!best || r.width * r.height > best.width * best.height)
-                    best = {x: r.x, y: r.y, width: r.width, height: r.height}; }
-                return best; }""")
+            box = largest_canvas(page)
             W, H = box["width"], box["height"]
 
             def px(x):
@@ -768,12 +763,7 @@ def test_two_pages_one_clutch_owner_and_the_live_page(mm):
             assert _text(a, "fixed base | P_a", 60.0), "the loop's drawing never reached the page"
             time.sleep(1.0)  # first frames drawn
             a.screenshot(path=str(ARTIFACTS / "web_start.png"))
-            box = a.evaluate("""() => { let best = null;
-                for (const c of document.querySelectorAll('canvas')) {
-                  const r = c.getBoundingClientRect();
-                  if (!best || r.width * r.height > best.width * best.height)
-                    best = {x: r.x, y: r.y, width: r.width, height: r.height}; }
-                return best; }""")
+            box = largest_canvas(a)
             W, H = box["width"], box["height"]
             # the robot is shown large: base corners to ee span over a third of the width (half
             # the part the GUI panel leaves), inside it
