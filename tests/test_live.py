@@ -167,7 +167,7 @@ def test_a_simulated_operator_master_watches_the_feedback_at_device_time() -> No
     device, hooks = open_master_device("scripted", config, 0)
     twin, blind = make_device(config), make_device(config)
     proc = MasterProcess(config, live_link_config(config, "master"), device, hooks=hooks)
-    proc._t_dev0 = 10.0
+    proc.t_device0 = 10.0
     mm = MobileManipulator(load_robot())
     fb = Delivery(Message(0, 0.0, SlaveFeedback(mm.q_home, mm.fk(mm.q_home, "ee"), False, 0.02)), 0.0)
     for k in range(0, 3000, 10):

@@ -105,7 +105,7 @@ def feedback_observer(observe: Callable[[float, Delivery[SlaveFeedback] | None],
     For a device that watches the robot (a simulated operator aims by what it sees): it
     sees the feedback before its next read, as in the headless session.
     """
-    return lambda k, t, feedback, output, process: observe(t - process._t_dev0, feedback)
+    return lambda k, t, feedback, output, process: observe(t - process.t_device0, feedback)
 
 
 @dataclass(frozen=True)
@@ -160,7 +160,7 @@ class MasterProcess:
         self.loop = FixedRateLoop(self.period, self.clock)
         self.stop = StopFlag()
         self.hooks = tuple(hooks)
-        self._t_dev0 = 0.0
+        self.t_device0 = 0.0  # clock time [s] at which the device's time is 0 (set at start)
         self.force_writes = 0
         self.clutch_ticks = 0
         self.hold_ticks = 0
@@ -169,7 +169,7 @@ class MasterProcess:
 
     def tick(self, k: int, t: float) -> None:
         """One master period at clock time ``t`` [s] (deadline ``k``)."""
-        t_dev = t - self._t_dev0
+        t_dev = t - self.t_device0
         pen = self.device.read(t_dev)
         fb = self.link.receive(t)
         out = self.master.step(t, pen, fb)
@@ -198,13 +198,13 @@ class MasterProcess:
                 self.link.connect()
                 if self.options.ready_path:
                     Path(self.options.ready_path).touch()
-                self._t_dev0 = self.clock.now()
-                until = self._t_dev0 + self.options.duration if self.options.duration else None
+                self.t_device0 = self.clock.now()
+                until = self.t_device0 + self.options.duration if self.options.duration else None
                 self.loop.run(self.tick, self.stop, until)
                 # Leave the robot still: clutch released, then Bye (in close()).
                 t_last = self.clock.now()
                 self.link.send(t_last, MasterCommand(np.zeros(6), clutch=False))
-                self.device.write_force(t_last - self._t_dev0, np.zeros(3))
+                self.device.write_force(t_last - self.t_device0, np.zeros(3))
                 self._drain(t_last)
         finally:
             self.device.close()
