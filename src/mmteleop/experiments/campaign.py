@@ -15,7 +15,6 @@ import csv
 import json
 import time
 from collections.abc import Callable, Mapping
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -23,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from mmteleop.experiments.invariants import CHECKS, Limits, Violation, check_run
+from mmteleop.experiments.pool import run_pool
 from mmteleop.model import load_robot
 from mmteleop.runtime.config import RunConfig, dump_run_config, run_config_from_dict
 from mmteleop.runtime.session import run_session
@@ -213,24 +213,18 @@ def run_campaign(
             progress(len(results), sessions)
 
     try:
-        if workers <= 1:
-            for i in range(sessions):
-                done(run_one(seed, i, duration, lim))
-        else:
-            with ProcessPoolExecutor(max_workers=workers) as pool:
-                futures = [pool.submit(run_one, seed, i, duration, lim) for i in range(sessions)]
-                try:
-                    for f in as_completed(futures):
-                        done(f.result())
-                except BaseException:
-                    pool.shutdown(wait=False, cancel_futures=True)
-                    raise
+        jobs = [(seed, i, duration, lim) for i in range(sessions)]
+        run_pool(_run_job, jobs, workers, on_result=lambda job, r: done(r))
     finally:
         results.sort(key=lambda r: r.index)
         _summarise(summary, results, time.perf_counter() - t0)
         if out is not None:
             write_campaign(out, summary, results)
     return summary, results
+
+
+def _run_job(job: tuple[int, int, float, dict[str, object] | None]) -> SessionResult:
+    return run_one(*job)
 
 
 def _summarise(s: CampaignSummary, results: list[SessionResult], wall: float) -> None:
