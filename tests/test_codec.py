@@ -28,7 +28,9 @@ def arrays(n: int) -> st.SearchStrategy[np.ndarray]:
     return st.lists(floats, min_size=n, max_size=n).map(np.array)
 
 
-commands = st.builds(MasterCommand, twist_ee=arrays(6), clutch=st.booleans(), session=u64)
+commands = st.builds(
+    MasterCommand, twist_ee=arrays(6), clutch=st.booleans(), session=u64, passivity=arrays(16)
+)
 feedbacks = st.builds(
     SlaveFeedback,
     q=arrays(10),
@@ -38,6 +40,7 @@ feedbacks = st.builds(
     command_age=floats,
     status=st.text(max_size=40),
     extra=st.dictionaries(st.text(max_size=20), floats, max_size=5),
+    passivity=arrays(8),
 )
 others = st.one_of(
     st.builds(Ping, origin=u64),
@@ -91,6 +94,7 @@ def feedback(**kw: object) -> SlaveFeedback:
         base_moving=True,
         manipulability=0.25,
         command_age=0.0125,
+        passivity=np.arange(8.0) / 3,
     )
     base.update(kw)
     return SlaveFeedback(**base)  # type: ignore[arg-type]
@@ -111,25 +115,43 @@ def test_feedback_layout_matches_documented_offsets() -> None:
             ("base_moving", "u1"),
             ("manip", "<f8"),
             ("age", "<f8"),
+            ("passivity", "<f8", 8),
             ("status_len", "<u2"),
             ("status", "S2"),
             ("n_extra", "<u2"),
         ]
     )
-    assert len(data) == dt.itemsize == 249
+    assert len(data) == dt.itemsize == 313
     r = np.frombuffer(data, dtype=dt)[0]
     assert (r["schema"], r["version"], r["seq"], r["t_send"]) == (2, VERSION, 12345, 6.5)
     np.testing.assert_array_equal(r["q"], fb.q)
     np.testing.assert_array_equal(r["T"].reshape(4, 4), fb.T_world_ee)  # row-major
     assert (r["base_moving"], r["manip"], r["age"]) == (1, 0.25, 0.0125)
+    np.testing.assert_array_equal(r["passivity"], fb.passivity)
     assert (r["status_len"], r["status"], r["n_extra"]) == (2, b"ok", 0)
 
 
 def test_command_layout_matches_documented_offsets() -> None:
-    cmd = MasterCommand(twist_ee=np.array([1, 2, 3, 4, 5, 6.0]), clutch=True, session=2**63 + 5)
+    port = np.arange(16.0) - 7.5
+    cmd = MasterCommand(twist_ee=np.array([1, 2, 3, 4, 5, 6.0]), clutch=True, session=2**63 + 5, passivity=port)
     data = encode(Message(7, -1.5, cmd))
-    assert len(data) == 75
-    assert struct.unpack("<BBQd6dBQ", data) == (1, VERSION, 7, -1.5, 1, 2, 3, 4, 5, 6, 1, 2**63 + 5)
+    assert len(data) == 203
+    assert struct.unpack("<BBQd6dBQ16d", data) == (1, VERSION, 7, -1.5, 1, 2, 3, 4, 5, 6, 1, 2**63 + 5, *port)
+
+
+def test_version_1_messages_are_refused_by_their_version_not_misread() -> None:
+    # A peer of version 1 (no passivity blocks: 75-byte commands, 249-byte feedback).
+    v1_cmd = struct.pack("<BBQd6dBQ", 1, 1, 7, -1.5, 1, 2, 3, 4, 5, 6, 1, 9)
+    v1_fb = struct.pack("<BBQd26dBdd", 2, 1, 3, 0.5, *range(26), 0, 0.25, 0.0) + b"\x02\x00ok\x00\x00"
+    for data in (v1_cmd, v1_fb):
+        with pytest.raises(DecodeError, match=r"'header\.version': expected version 2; got 1") as e:
+            codec.decode_checked(data)
+        assert e.value.field == "header.version"
+    # the same bytes with this version's byte are refused by their length
+    with pytest.raises(DecodeError, match=r"'command\.length': expected 203 bytes; got 75 bytes"):
+        decode(v1_cmd[:1] + bytes([VERSION]) + v1_cmd[2:])
+    with pytest.raises(DecodeError, match=r"'feedback\.length': expected at least 311 bytes; got 249 bytes"):
+        decode(v1_fb[:1] + bytes([VERSION]) + v1_fb[2:])
 
 
 def test_feedback_with_status_and_extra_round_trips() -> None:
@@ -151,14 +173,14 @@ def good_command_bytes() -> bytes:
             "header.schema",
             "expected one of [1, 2, 3, 4, 5, 6, 7]; got 9",
         ),
-        (lambda b: b[:1] + b"\x02" + b[2:], "header.version", "expected version 1; got 2"),
+        (lambda b: b[:1] + b"\x01" + b[2:], "header.version", "expected version 2; got 1"),
         (
-            lambda b: b[:-9] + b"\x02" + b[-8:],
+            lambda b: b[:66] + b"\x02" + b[67:],
             "command.clutch",
             "expected a bool byte 0 or 1; got 2",
         ),
-        (lambda b: b + b"\x00", "command.length", "expected 75 bytes; got 76 bytes"),
-        (lambda b: b[:-1], "command.length", "expected 75 bytes; got 74 bytes"),
+        (lambda b: b + b"\x00", "command.length", "expected 203 bytes; got 204 bytes"),
+        (lambda b: b[:-1], "command.length", "expected 203 bytes; got 202 bytes"),
     ],
 )
 def test_bad_command_bytes_name_the_field(mutate, field: str, text: str) -> None:  # type: ignore[no-untyped-def]
@@ -174,7 +196,7 @@ def test_bad_feedback_tail_names_the_field() -> None:
     with pytest.raises(DecodeError, match=r"'feedback\.status': expected valid UTF-8"):
         decode(good[:-6] + b"\x02\x00\xff\xfe\x00\x00")
     with pytest.raises(
-        DecodeError, match=r"'feedback\.length': expected 249 bytes; got 250 bytes \(trailing"
+        DecodeError, match=r"'feedback\.length': expected 313 bytes; got 314 bytes \(trailing"
     ):
         decode(good + b"\x00")
     with pytest.raises(DecodeError, match=r"'feedback\.extra\[0\]\.value': expected a float64"):
@@ -220,6 +242,10 @@ def test_encode_refuses_bad_payloads() -> None:
         encode(Message(0, 0.0, feedback(q=np.zeros(9))))
     with pytest.raises(InvalidInputError, match=r"'command\.twist_ee': expected an array of shape \(6,\)"):
         encode(Message(0, 0.0, MasterCommand(np.zeros(3), True)))
+    with pytest.raises(InvalidInputError, match=r"'command\.passivity': expected an array of shape \(16,\)"):
+        encode(Message(0, 0.0, MasterCommand(np.zeros(6), True, 0, np.zeros(8))))
+    with pytest.raises(InvalidInputError, match=r"'feedback\.passivity': expected an array of shape \(8,\)"):
+        encode(Message(0, 0.0, feedback(passivity=np.zeros(16))))
     with pytest.raises(InvalidInputError, match=r"'message\.seq': expected an integer in \[0, 2\*\*64\)"):
         encode(Message(-1, 0.0, MasterCommand(np.zeros(6), True)))
     with pytest.raises(InvalidInputError, match=r"'message\.payload': expected one of MasterCommand"):
@@ -245,7 +271,8 @@ def test_decode_checked_agrees_with_the_guard_finiteness_rule() -> None:
     for i in range(3000):
         t_send = float(rng.choice([1.5, 1.5, 1.5, np.nan, np.inf, 1.7e308]))
         if i % 2:
-            p: object = MasterCommand(_sparse_bad(rng.normal(size=6), rng), bool(i % 3), i)
+            port = _sparse_bad(rng.normal(size=16), rng) if i % 3 == 0 else np.zeros(16)
+            p: object = MasterCommand(_sparse_bad(rng.normal(size=6), rng), bool(i % 3), i, port)
         else:
             extra = {"k": float(rng.choice([0.1, np.nan]))} if i % 7 == 0 else {}
             p = SlaveFeedback(
@@ -256,6 +283,7 @@ def test_decode_checked_agrees_with_the_guard_finiteness_rule() -> None:
                 command_age=float(rng.choice([0.001, np.inf, -0.001, np.nan, 0.0])),
                 status="ok" if i % 5 else "estop",
                 extra=extra,
+                passivity=_sparse_bad(rng.normal(size=8), rng) if i % 4 == 0 else np.zeros(8),
             )
         data = encode(Message(i, t_send, p))
         msg, finite = decode_checked(data, type(p))

@@ -194,13 +194,14 @@ def test_intake_refuses_other_stream_types() -> None:
 
 def _packed_number_by_number(seq: int, t: float, p: Any, session: int) -> bytes:
     """The wire bytes as the documented layout says, field by field (independent route)."""
+    port = [*map(float, np.ravel(p.passivity))]
     if isinstance(p, MasterCommand):
         return struct.pack(
-            "<BBQd6dBQ", 1, 1, seq, t, *map(float, np.ravel(p.twist_ee)), int(p.clutch), session
+            "<BBQd6dBQ16d", 1, 2, seq, t, *map(float, np.ravel(p.twist_ee)), int(p.clutch), session, *port
         )
     nums = [*map(float, np.ravel(p.q)), *map(float, np.ravel(p.T_world_ee))]
     return struct.pack(
-        "<BBQd26dBdd", 2, 1, seq, t, *nums, int(p.base_moving), p.manipulability, p.command_age
+        "<BBQd26dBdd8d", 2, 2, seq, t, *nums, int(p.base_moving), p.manipulability, p.command_age, *port
     ) + (b"\x02\x00ok\x00\x00")
 
 
@@ -214,9 +215,12 @@ def test_encoded_arrays_are_their_numbers_whatever_the_memory_layout(seed: int) 
         MasterCommand(big[0, :6].astype(">f8"), True, 5),  # big-endian
         MasterCommand(big[0, :6].astype(np.float32), True, 5),
         MasterCommand(list(big[1, :6]), True, 5),  # type: ignore[arg-type]
+        MasterCommand(big[0, :6].copy(), True, 5, big[:, 2:4].ravel()),  # a strided passivity block
+        MasterCommand(big[0, :6].copy(), True, 5, big[:2].ravel().astype(">f8")),
         SlaveFeedback(rng.normal(size=10), big[:4, :4], True, 0.2, 0.1),
         SlaveFeedback(rng.normal(size=10), big[:4, :4].T, False, 0.2, math.inf),  # Fortran order
         SlaveFeedback(rng.normal(size=20)[::2], big[::2, ::2].astype(">f8"), True, 0.2, 0.0),
+        SlaveFeedback(rng.normal(size=10), big[:4, :4], True, 0.2, 0.1, passivity=big[:, 5]),
     ]
     for p in cases:
         assert encode_fields(11, 2.5, p, 5) == _packed_number_by_number(11, 2.5, p, 5)

@@ -50,7 +50,7 @@ def _u64(rng: np.random.Generator) -> int:
 
 
 def _command(rng: np.random.Generator) -> MasterCommand:
-    return MasterCommand(_floats(rng, 6), bool(rng.integers(2)), _u64(rng))
+    return MasterCommand(_floats(rng, 6), bool(rng.integers(2)), _u64(rng), _floats(rng, 16))
 
 
 def _feedback(rng: np.random.Generator) -> SlaveFeedback:
@@ -61,6 +61,7 @@ def _feedback(rng: np.random.Generator) -> SlaveFeedback:
         bool(rng.integers(2)),
         float(_floats(rng, 1)[0]),
         float(_floats(rng, 1)[0]),
+        passivity=_floats(rng, 8),
     )
 
 
@@ -85,6 +86,7 @@ def _same_message(c: Message, p: Message) -> None:
         _same_array(c.payload.twist_ee, p.payload.twist_ee)
         assert type(c.payload.clutch) is bool and c.payload.clutch == p.payload.clutch
         assert type(c.payload.session) is int and c.payload.session == p.payload.session
+        _same_array(c.payload.passivity, p.payload.passivity)
     else:
         fc, fp = c.payload, p.payload
         _same_array(fc.q, fp.q)
@@ -94,6 +96,7 @@ def _same_message(c: Message, p: Message) -> None:
             fc.command_age, fp.command_age
         )
         assert fc.status == fp.status == "ok" and fc.extra == fp.extra == {}
+        _same_array(fc.passivity, fp.passivity)
 
 
 def _outcome(fn, *args):  # type: ignore[no-untyped-def]
@@ -135,6 +138,11 @@ class _Sub(np.ndarray):
         "twist shape",
         "twist subclass",
         "twist big-endian",
+        "command passivity list",
+        "command passivity shape",
+        "command passivity float32",
+        "feedback passivity strided",
+        "feedback passivity shape",
         "clutch numpy",
         "clutch int",
         "session numpy",
@@ -187,6 +195,13 @@ def test_uncommon_inputs_give_what_python_gives(case: str) -> None:
             "twist big-endian": tw.astype(">f8"),
         }[case]
         args = (seq, t, MasterCommand(w, True, 3))  # type: ignore[arg-type]
+    elif case.startswith("command passivity"):
+        pv = {"command passivity list": [0.5] * 16, "command passivity shape": np.zeros(8),
+              "command passivity float32": np.ones(16, np.float32)}[case]  # fmt: skip
+        args = (seq, t, MasterCommand(tw, True, 3, pv))  # type: ignore[arg-type]
+    elif case.startswith("feedback passivity"):
+        pv = {"feedback passivity strided": np.arange(16.0)[::2], "feedback passivity shape": np.zeros(16)}[case]
+        args = (seq, t, SlaveFeedback(q, T, True, 0.3, 0.001, passivity=pv))
     elif case.startswith("clutch"):
         args = (seq, t, MasterCommand(tw, {"clutch numpy": np.bool_(True), "clutch int": 1}[case], 3))  # type: ignore[arg-type]
     elif case.startswith("session"):
@@ -211,7 +226,8 @@ def test_uncommon_inputs_give_what_python_gives(case: str) -> None:
         args = (seq, t)
     c, p = _outcome(codec.encode_fields, *args), _outcome(PY["encode_fields"], *args)
     assert c == p
-    if case in ("seq bool", "seq negative", "twist shape", "session text"):
+    if case in ("seq bool", "seq negative", "twist shape", "session text", "command passivity shape",
+                "feedback passivity shape"):  # fmt: skip
         assert c[0] == "error" and c[1] is InvalidInputError  # what Python says of it
 
 
@@ -250,8 +266,8 @@ def test_scan_finiteness_of_each_field() -> None:
     cmd = codec.encode(Message(1, 1.0, MasterCommand(np.zeros(6), True, 2)))
     fb = codec.encode(Message(1, 1.0, SlaveFeedback(np.zeros(10), np.eye(4), False, 0.2, 0.0)))
     for data, name, offsets in (
-        (cmd, "scan_command", range(10, 66, 8)),
-        (fb, "scan_feedback", [*range(10, 226, 8), 227, 235]),
+        (cmd, "scan_command", [*range(10, 66, 8), *range(75, 203, 8)]),
+        (fb, "scan_feedback", [*range(10, 226, 8), 227, 235, *range(243, 307, 8)]),
     ):
         for off in offsets:
             for bad in (math.nan, math.inf, -math.inf):
@@ -337,7 +353,7 @@ def test_a_build_for_another_layout_is_not_used() -> None:
         "import importlib\n"
         "from mmteleop.channel import _wire, codec\n"
         "assert codec.COMPILED\n"
-        "_wire.VERSION = 2\n"
+        "_wire.VERSION = codec.VERSION + 1\n"
         "importlib.reload(codec)\n"
         "assert not codec.COMPILED and codec.encode_fields is codec.PYTHON_HOT_PATH['encode_fields']\n"
     )

@@ -16,9 +16,10 @@
  *
  * Offsets (codec.py's module docstring): schema 0, version 1, seq 2 (u64), t_send 10
  * (f64), then the payload from 18. Command: twist 18 (6 f64), clutch 66 (u8), session 67
- * (u64), 75 bytes. Feedback: q 18 (10 f64), T_world_ee 98 (16 f64, row-major),
- * base_moving 226 (u8), manipulability 227, command_age 235 (f64), status "ok" and no
- * extra as the 6 bytes 02 00 'o' 'k' 00 00 from 243: 249 bytes.
+ * (u64), passivity 75 (16 f64), 203 bytes. Feedback: q 18 (10 f64), T_world_ee 98 (16
+ * f64, row-major), base_moving 226 (u8), manipulability 227, command_age 235 (f64),
+ * passivity 243 (8 f64), status "ok" and no extra as the 6 bytes 02 00 'o' 'k' 00 00 from
+ * 307: 313 bytes.
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
@@ -33,9 +34,13 @@
 #error "the wire format is little-endian and this module copies bytes as they are"
 #endif
 
-#define VERSION 1
-#define CMD_SIZE 75
-#define FB_SIZE 243
+#define VERSION 2
+#define CMD_PORT 75 /* the passivity blocks: offset, number of f64 */
+#define CMD_PORT_N 16
+#define CMD_SIZE (CMD_PORT + 8 * CMD_PORT_N)
+#define FB_PORT 243
+#define FB_PORT_N 8
+#define FB_SIZE (FB_PORT + 8 * FB_PORT_N)
 #define FB_OK_SIZE (FB_SIZE + 6)
 static const unsigned char OK_TAIL[6] = {2, 0, 'o', 'k', 0, 0};
 
@@ -43,7 +48,7 @@ static const unsigned char OK_TAIL[6] = {2, 0, 'o', 'k', 0, 0};
 static PyObject *Message_t, *Command_t, *Feedback_t;
 static PyObject *py_scan_command, *py_scan_feedback, *py_build_command, *py_build_feedback, *py_encode_fields;
 static PyObject *k_seq, *k_t_send, *k_payload, *k_twist, *k_clutch, *k_session;
-static PyObject *k_q, *k_T, *k_moving, *k_manip, *k_age, *k_status, *k_extra, *s_ok;
+static PyObject *k_q, *k_T, *k_moving, *k_manip, *k_age, *k_status, *k_extra, *k_port, *s_ok;
 static PyObject *empty_tuple;
 
 static inline uint64_t rd_u64(const unsigned char *p) {
@@ -112,9 +117,10 @@ static PyObject *scan_command(PyObject *self, PyObject *data) {
     if (!PyBytes_CheckExact(data)) return PyObject_CallOneArg(py_scan_command, data);
     const unsigned char *u = (const unsigned char *)PyBytes_AS_STRING(data);
     if (PyBytes_GET_SIZE(data) != CMD_SIZE || u[0] != 1 || u[1] != VERSION || u[66] > 1) Py_RETURN_NONE;
-    /* t_send and the twist */
-    return Py_BuildValue("(KdOK)", (unsigned long long)rd_u64(u + 2), rd_f64(u + 10),
-                         all_finite(u + 10, 7) ? Py_True : Py_False, (unsigned long long)rd_u64(u + 67));
+    /* t_send, the twist and the passivity block */
+    int finite = all_finite(u + 10, 7) && all_finite(u + CMD_PORT, CMD_PORT_N);
+    return Py_BuildValue("(KdOK)", (unsigned long long)rd_u64(u + 2), rd_f64(u + 10), finite ? Py_True : Py_False,
+                         (unsigned long long)rd_u64(u + 67));
 }
 
 static PyObject *scan_feedback(PyObject *self, PyObject *data) {
@@ -124,8 +130,10 @@ static PyObject *scan_feedback(PyObject *self, PyObject *data) {
     if (PyBytes_GET_SIZE(data) != FB_OK_SIZE || u[0] != 2 || u[1] != VERSION ||
         memcmp(u + FB_SIZE, OK_TAIL, sizeof OK_TAIL) != 0 || u[226] > 1)
         Py_RETURN_NONE;
-    /* t_send, q, T and manipulability finite; command_age >= 0 (inf is fine, NaN is not) */
-    int finite = all_finite(u + 10, 27) && isfinite(rd_f64(u + 227)) && rd_f64(u + 235) >= 0.0;
+    /* t_send, q, T, manipulability and the passivity block finite; command_age >= 0 (inf
+     * is fine, NaN is not) */
+    int finite = all_finite(u + 10, 27) && isfinite(rd_f64(u + 227)) && rd_f64(u + 235) >= 0.0 &&
+                 all_finite(u + FB_PORT, FB_PORT_N);
     return Py_BuildValue("(KdOi)", (unsigned long long)rd_u64(u + 2), rd_f64(u + 10), finite ? Py_True : Py_False, 0);
 }
 
@@ -134,12 +142,13 @@ static PyObject *build_command(PyObject *self, PyObject *data) {
     if (!PyBytes_CheckExact(data) || PyBytes_GET_SIZE(data) != CMD_SIZE)
         return PyObject_CallOneArg(py_build_command, data);
     const unsigned char *u = (const unsigned char *)PyBytes_AS_STRING(data);
-    npy_intp d6[1] = {6};
+    npy_intp d6[1] = {6}, dp[1] = {CMD_PORT_N};
     PyObject *c = new_obj(Command_t);
     if (c == NULL) return NULL;
     if (set_field(c, k_twist, new_array(u + 18, 1, d6, 6)) < 0 ||
         set_field(c, k_clutch, PyBool_FromLong(u[66] == 1)) < 0 ||
-        set_field(c, k_session, PyLong_FromUnsignedLongLong(rd_u64(u + 67))) < 0) {
+        set_field(c, k_session, PyLong_FromUnsignedLongLong(rd_u64(u + 67))) < 0 ||
+        set_field(c, k_port, new_array(u + CMD_PORT, 1, dp, CMD_PORT_N)) < 0) {
         Py_DECREF(c);
         return NULL;
     }
@@ -151,7 +160,7 @@ static PyObject *build_feedback(PyObject *self, PyObject *data) {
     if (!PyBytes_CheckExact(data) || PyBytes_GET_SIZE(data) != FB_OK_SIZE)
         return PyObject_CallOneArg(py_build_feedback, data);
     const unsigned char *u = (const unsigned char *)PyBytes_AS_STRING(data);
-    npy_intp d10[1] = {10}, d44[2] = {4, 4};
+    npy_intp d10[1] = {10}, d44[2] = {4, 4}, dp[1] = {FB_PORT_N};
     PyObject *f = new_obj(Feedback_t);
     if (f == NULL) return NULL;
     if (set_field(f, k_q, new_array(u + 18, 1, d10, 10)) < 0 ||
@@ -159,7 +168,7 @@ static PyObject *build_feedback(PyObject *self, PyObject *data) {
         set_field(f, k_moving, PyBool_FromLong(u[226] == 1)) < 0 ||
         set_field(f, k_manip, PyFloat_FromDouble(rd_f64(u + 227))) < 0 ||
         set_field(f, k_age, PyFloat_FromDouble(rd_f64(u + 235))) < 0 || set_field(f, k_status, Py_NewRef(s_ok)) < 0 ||
-        set_field(f, k_extra, PyDict_New()) < 0) {
+        set_field(f, k_extra, PyDict_New()) < 0 || set_field(f, k_port, new_array(u + FB_PORT, 1, dp, FB_PORT_N)) < 0) {
         Py_DECREF(f);
         return NULL;
     }
@@ -200,39 +209,41 @@ static int is_empty_ok(PyObject *status, PyObject *extra) {
 
 /* 1: written, 0: not the common case, -1: error set. */
 static int encode_command(PyObject *p, PyObject *session, unsigned char *buf) {
-    static const npy_intp s6[1] = {6};
-    PyObject *tw = PyObject_GetAttr(p, k_twist), *cl = PyObject_GetAttr(p, k_clutch), *se = NULL;
+    static const npy_intp s6[1] = {6}, sp[1] = {CMD_PORT_N};
+    PyObject *tw = PyObject_GetAttr(p, k_twist), *cl = PyObject_GetAttr(p, k_clutch), *se = NULL, *pv = NULL;
     int r = -1;
-    if (tw == NULL || cl == NULL) goto done;
+    if (tw == NULL || cl == NULL || (pv = PyObject_GetAttr(p, k_port)) == NULL) goto done;
     se = session == Py_None ? PyObject_GetAttr(p, k_session) : Py_NewRef(session);
     if (se == NULL) goto done;
-    const unsigned char *a = f8_data(tw, 1, s6);
+    const unsigned char *a = f8_data(tw, 1, s6), *b = f8_data(pv, 1, sp);
     uint64_t s;
     r = 0;
-    if (a == NULL || !PyBool_Check(cl) || !as_u64(se, &s)) goto done;
+    if (a == NULL || b == NULL || !PyBool_Check(cl) || !as_u64(se, &s)) goto done;
     buf[0] = 1;
     memcpy(buf + 18, a, 48);
     buf[66] = cl == Py_True;
     memcpy(buf + 67, &s, 8);
+    memcpy(buf + CMD_PORT, b, 8 * CMD_PORT_N);
     r = 1;
 done:
     Py_XDECREF(tw);
     Py_XDECREF(cl);
     Py_XDECREF(se);
+    Py_XDECREF(pv);
     return r;
 }
 
 static int encode_feedback(PyObject *p, unsigned char *buf) {
-    static const npy_intp s10[1] = {10}, s44[2] = {4, 4};
-    PyObject *f[7] = {NULL};
-    PyObject *names[7] = {k_q, k_T, k_moving, k_manip, k_age, k_status, k_extra};
+    static const npy_intp s10[1] = {10}, s44[2] = {4, 4}, sp[1] = {FB_PORT_N};
+    PyObject *f[8] = {NULL};
+    PyObject *names[8] = {k_q, k_T, k_moving, k_manip, k_age, k_status, k_extra, k_port};
     int r = -1;
-    for (int i = 0; i < 7; i++)
+    for (int i = 0; i < 8; i++)
         if ((f[i] = PyObject_GetAttr(p, names[i])) == NULL) goto done;
-    const unsigned char *q = f8_data(f[0], 1, s10), *T = f8_data(f[1], 2, s44);
+    const unsigned char *q = f8_data(f[0], 1, s10), *T = f8_data(f[1], 2, s44), *pv = f8_data(f[7], 1, sp);
     r = 0;
-    if (q == NULL || T == NULL || !PyBool_Check(f[2]) || !PyFloat_Check(f[3]) || !PyFloat_Check(f[4]) ||
-        !is_empty_ok(f[5], f[6]))
+    if (q == NULL || T == NULL || pv == NULL || !PyBool_Check(f[2]) || !PyFloat_Check(f[3]) ||
+        !PyFloat_Check(f[4]) || !is_empty_ok(f[5], f[6]))
         goto done;
     double m = PyFloat_AsDouble(f[3]), g = PyFloat_AsDouble(f[4]); /* float(): numpy's too */
     buf[0] = 2;
@@ -241,10 +252,11 @@ static int encode_feedback(PyObject *p, unsigned char *buf) {
     buf[226] = f[2] == Py_True;
     memcpy(buf + 227, &m, 8);
     memcpy(buf + 235, &g, 8);
+    memcpy(buf + FB_PORT, pv, 8 * FB_PORT_N);
     memcpy(buf + FB_SIZE, OK_TAIL, sizeof OK_TAIL);
     r = 1;
 done:
-    for (int i = 0; i < 7; i++) Py_XDECREF(f[i]);
+    for (int i = 0; i < 8; i++) Py_XDECREF(f[i]);
     return r;
 }
 
@@ -318,7 +330,7 @@ PyMODINIT_FUNC PyInit__wire(void) {
                  {&k_twist, "twist_ee"},    {&k_clutch, "clutch"},       {&k_session, "session"},
                  {&k_q, "q"},               {&k_T, "T_world_ee"},        {&k_moving, "base_moving"},
                  {&k_manip, "manipulability"}, {&k_age, "command_age"}, {&k_status, "status"},
-                 {&k_extra, "extra"},       {&s_ok, "ok"}};
+                 {&k_extra, "extra"},       {&k_port, "passivity"}, {&s_ok, "ok"}};
     for (size_t i = 0; i < sizeof names / sizeof names[0]; i++)
         if ((*names[i].slot = PyUnicode_InternFromString(names[i].text)) == NULL) return NULL;
     if ((empty_tuple = PyTuple_New(0)) == NULL) return NULL;

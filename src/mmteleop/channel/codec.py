@@ -11,17 +11,25 @@ Every message is the envelope :class:`~mmteleop.channel.message.Message` (``seq`
     10     8     t_send      float64 [s], sender's clock
     18     ...   payload, by schema:
 
-    command   twist_ee 6 x float64, clutch uint8 (0/1), session uint64      (57 bytes)
+    command   twist_ee 6 x float64, clutch uint8 (0/1), session uint64,
+              passivity 16 x float64                                     (185 bytes)
     feedback  q 10 x float64, T_world_ee 16 x float64 (row-major), base_moving
               uint8 (0/1), manipulability float64, command_age float64,
-              status (uint16 length + UTF-8), extra (uint16 count, then per entry
-              uint8 key length + UTF-8 key + float64 value)  (231 bytes for "ok", no extra)
+              passivity 8 x float64, status (uint16 length + UTF-8), extra (uint16
+              count, then per entry uint8 key length + UTF-8 key + float64 value)
+              (295 bytes for "ok", no extra)
     ping      origin uint64
     pong      ping_seq uint64, t0 float64, t1 float64, answerer uint64
     hello     session uint64, nonce uint64, challenge uint64, name (uint16 length + UTF-8)
     reply     session uint64, accepted uint8 (0/1), nonce uint64,
               reason (uint16 length + UTF-8)
     bye       session uint64
+
+``passivity`` is the passivity layer's block as the compiled tick's rows hold it
+(:data:`~mmteleop.control.messages.COMMAND_PORT_WIDTH`,
+:data:`~mmteleop.control.messages.FEEDBACK_PORT_WIDTH`; docs/delay.md). Version 1 had
+no such block (commands of 75 bytes, feedback of 243 + status): its messages are refused
+by their version byte, never read as this layout.
 
 Decoding is strict: a wrong length, an unknown schema or version, a bool byte other than
 0 or 1, invalid UTF-8 or trailing bytes raise :class:`DecodeError` naming the field.
@@ -49,10 +57,10 @@ from mmteleop._frozen import maker
 from mmteleop.channel.clock_sync import Ping, Pong
 from mmteleop.channel.message import Message
 from mmteleop.channel.receiver_guard import Bye, Hello, HelloReply, payload_is_finite
-from mmteleop.control.messages import MasterCommand, SlaveFeedback
+from mmteleop.control.messages import COMMAND_PORT_WIDTH, FEEDBACK_PORT_WIDTH, MasterCommand, SlaveFeedback
 from mmteleop.errors import InvalidInputError, MMTeleopError
 
-VERSION = 1
+VERSION = 2  # 2: the passivity blocks (1: without them)
 SCHEMA_IDS: dict[type, int] = {
     MasterCommand: 1,
     SlaveFeedback: 2,
@@ -67,8 +75,8 @@ SCHEMA_NAMES = {v: k.__name__ for k, v in SCHEMA_IDS.items()}
 MSG_DECODE = "message field '{field}': expected {expected}; got {got}"
 
 _HEAD = struct.Struct("<BBQd")
-_CMD = struct.Struct("<BBQd6dBQ")
-_FB = struct.Struct("<BBQd26dBdd")
+_CMD = struct.Struct(f"<BBQd6dBQ{COMMAND_PORT_WIDTH}d")
+_FB = struct.Struct(f"<BBQd26dBdd{FEEDBACK_PORT_WIDTH}d")
 _PING = struct.Struct("<BBQdQ")
 _PONG = struct.Struct("<BBQdQddQ")
 _HELLO = struct.Struct("<BBQdQQQ")
@@ -81,6 +89,7 @@ _OK_TAIL = b"\x02\x00ok\x00\x00"  # status "ok", no extra: the common case, preb
 _HEAD_SIZE, _CMD_SIZE, _FB_SIZE = _HEAD.size, _CMD.size, _FB.size
 _FB_OK_SIZE = _FB.size + len(_OK_TAIL)
 _CMD_TAIL = struct.Struct("<BQ")  # clutch, session
+_CMD_PORT, _FB_PORT = _HEAD_SIZE + 57, _HEAD_SIZE + 225  # offsets of the passivity blocks
 _FB_TAIL = struct.Struct("<Bdd")  # base_moving, manipulability, command_age
 # From offset 2, the fields that are not arrays (the arrays are skipped, "x" padding).
 _CMD_FIELDS = struct.Struct("<Qd48xBQ")  # seq, t_send, clutch, session
@@ -180,19 +189,27 @@ def encode_fields(seq: int, t_send: float, payload: Any, session: int | None = N
         sess = p.session if session is None else session
         if type(sess) is not int or not 0 <= sess < _U64_END:
             sess = _uint64(sess, "command.session")
-        return _HEAD.pack(1, VERSION, seq, t) + tw.tobytes() + _CMD_TAIL.pack(1 if p.clutch else 0, sess)
+        pv = p.passivity
+        if type(pv) is not _ndarray or pv.dtype is not _LE_F8 or pv.shape != (COMMAND_PORT_WIDTH,):
+            pv = _array(pv, (COMMAND_PORT_WIDTH,), "command.passivity")
+        return b"".join((_HEAD.pack(1, VERSION, seq, t), tw.tobytes(),
+                         _CMD_TAIL.pack(1 if p.clutch else 0, sess), pv.tobytes()))  # fmt: skip
     if kind is SlaveFeedback:
         q, T = p.q, p.T_world_ee
         if type(q) is not _ndarray or q.dtype is not _LE_F8 or q.shape != (10,):
             q = _array(q, (10,), "feedback.q")
         if type(T) is not _ndarray or T.dtype is not _LE_F8 or T.shape != (4, 4):
             T = _array(T, (4, 4), "feedback.T_world_ee")
+        pv = p.passivity
+        if type(pv) is not _ndarray or pv.dtype is not _LE_F8 or pv.shape != (FEEDBACK_PORT_WIDTH,):
+            pv = _array(pv, (FEEDBACK_PORT_WIDTH,), "feedback.passivity")
         head = b"".join(
             (
                 _HEAD.pack(2, VERSION, seq, t),
                 q.tobytes(),
                 T.tobytes(),
                 _FB_TAIL.pack(1 if p.base_moving else 0, float(p.manipulability), float(p.command_age)),
+                pv.tobytes(),
             )
         )
         if p.status == "ok" and not p.extra:
@@ -346,7 +363,7 @@ def scan_command(data: bytes) -> tuple[int, float, bool, int] | None:
     """What a receiver checks of a command, read without building it.
 
     Checks the bytes byte for byte as :func:`decode` would for the common layout (the
-    only layout of a command: schema 1, this version, 75 bytes, a clutch byte 0 or 1).
+    only layout of a command: schema 1, this version, 203 bytes, a clutch byte 0 or 1).
 
     Returns:
         ``(seq, t_send, finite, session)``, ``finite`` as :func:`decode_checked` says
@@ -355,8 +372,8 @@ def scan_command(data: bytes) -> tuple[int, float, bool, int] | None:
     if len(data) == _CMD_SIZE and data[0] == 1 and data[1] == VERSION:
         v = _CMD.unpack(data)
         if v[10] <= 1:
-            s = sum(v[3:10])  # t_send and the twist: see _all_finite
-            return v[2], v[3], s - s == 0.0 or _all_finite(v[3:10]), v[11]
+            s = sum(v[3:10]) + sum(v[12:])  # t_send, twist, passivity block: see _all_finite
+            return v[2], v[3], s - s == 0.0 or _all_finite(v[3:10] + v[12:]), v[11]
     return None
 
 
@@ -373,8 +390,8 @@ def scan_feedback(data: bytes) -> tuple[int, float, bool, int] | None:
     if len(data) == _FB_OK_SIZE and data[0] == 2 and data[1] == VERSION and data[_FB_SIZE:] == _OK_TAIL:
         v = _FB.unpack_from(data)
         if v[30] <= 1:
-            s = sum(v[3:30]) + v[31]  # t_send, q, T, manipulability
-            finite = (s - s == 0.0 or _all_finite(v[3:30] + v[31:32])) and v[32] >= 0.0  # NaN fails >=
+            s = sum(v[3:30]) + v[31] + sum(v[33:])  # t_send, q, T, manipulability, passivity
+            finite = (s - s == 0.0 or _all_finite(v[3:30] + v[31:32] + v[33:])) and v[32] >= 0.0  # NaN: False
             return v[2], v[3], finite, 0
     return None
 
@@ -383,14 +400,17 @@ def build_command(data: bytes) -> Message[MasterCommand]:
     """The command message of bytes :func:`scan_command` accepted (not checked again)."""
     seq, t_send, clutch, session = _CMD_FIELDS.unpack_from(data, 2)
     tw = _frombuffer(data, "<f8", 6, _HEAD_SIZE).copy()
-    return _message(seq, t_send, _command(tw, clutch == 1, session))
+    pv = _frombuffer(data, "<f8", COMMAND_PORT_WIDTH, _CMD_PORT).copy()
+    return _message(seq, t_send, _command(tw, clutch == 1, session, pv))
 
 
 def build_feedback(data: bytes) -> Message[SlaveFeedback]:
     """The feedback message of bytes :func:`scan_feedback` accepted (not checked again)."""
     seq, t_send, moving, manip, age = _FB_FIELDS.unpack_from(data, 2)
     a = _frombuffer(data, "<f8", 26, _HEAD_SIZE).copy()  # q and T in one copy
-    return _message(seq, t_send, _feedback(a[:10], a[10:].reshape(4, 4), moving == 1, manip, age, "ok", {}))
+    pv = _frombuffer(data, "<f8", FEEDBACK_PORT_WIDTH, _FB_PORT).copy()
+    payload = _feedback(a[:10], a[10:].reshape(4, 4), moving == 1, manip, age, "ok", {}, pv)
+    return _message(seq, t_send, payload)
 
 
 def _decode_general(data: bytes, expect: type | None) -> Message[Any]:
@@ -409,6 +429,7 @@ def _decode_general(data: bytes, expect: type | None) -> Message[Any]:
             twist_ee=np.frombuffer(data, "<f8", 6, _HEAD.size).copy(),
             clutch=_bool(v[10], "command.clutch"),
             session=v[11],
+            passivity=np.frombuffer(data, "<f8", COMMAND_PORT_WIDTH, _CMD_PORT).copy(),
         )
     elif sid == 2:
         _at_least(data, _FB.size + 4, "feedback")
@@ -440,6 +461,7 @@ def _decode_general(data: bytes, expect: type | None) -> Message[Any]:
             command_age=v[32],
             status=status,
             extra=extra,
+            passivity=np.frombuffer(data, "<f8", FEEDBACK_PORT_WIDTH, _FB_PORT).copy(),
         )
     elif sid == 3:
         _exact(data, _PING.size, "ping")

@@ -103,11 +103,12 @@ def payload_is_finite(payload: Any) -> bool:
     NaN or negative.
     """
     if isinstance(payload, MasterCommand):
-        return _finite(payload.twist_ee)
+        return _finite(payload.twist_ee) and _finite(payload.passivity)
     if isinstance(payload, SlaveFeedback):
         age = payload.command_age
         return (
             _finite(payload.q)
+            and _finite(payload.passivity)
             and _finite(payload.T_world_ee)
             and math.isfinite(payload.manipulability)
             and not math.isnan(age)
