@@ -49,6 +49,17 @@ def new_state(mode: str, dt: float) -> np.ndarray:
     return X
 
 
+def ledger(X: np.ndarray) -> dict[str, object]:
+    """One side's books (for statistics).
+
+    Its mode, ``IN``, ``OUT``, ``RECV`` per channel (linear, angular) [J] and what its
+    damper dissipated [J].
+    """
+    mode = next(k for k, v in MODES.items() if v == X[X_MODE])
+    return {"mode": mode, "in": X[X_IN : X_IN + 2].tolist(), "out": X[X_OUT : X_OUT + 2].tolist(),
+            "recv": X[X_RECV : X_RECV + 2].tolist(), "dissipated": float(X[X_DISS])}  # fmt: skip
+
+
 @njit(cache=True)
 def _dot3(a, i, b, j):  # type: ignore[no-untyped-def]
     return a[i] * b[j] + a[i + 1] * b[j + 1] + a[i + 2] * b[j + 2]

@@ -74,6 +74,17 @@ def new_predictor(slave_state: tuple, period: float, horizon: float) -> Predicto
                           np.zeros((n, 10)), np.zeros((n, 3)), np.full(N_OUT, np.nan))  # fmt: skip
 
 
+def prediction(PR: PredictorState) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """The last sample: ``(q now (10,), ee now (3,), ee at arrival (3,))``, world frame [m].
+
+    ``None`` while the predictor is off or has not started.
+    """
+    out = PR.out
+    if not PR.i[I_ON] or not np.isfinite(out[O_NOW]):
+        return None
+    return out[O_Q : O_Q + 10].copy(), out[O_NOW : O_NOW + 3].copy(), out[O_ARRIVAL : O_ARRIVAL + 3].copy()
+
+
 @njit(cache=True)
 def _find(PR, s):  # type: ignore[no-untyped-def]
     """``(slot a, slot b, weight of b)`` of time ``s`` in the history (clamped to its ends)."""

@@ -29,7 +29,7 @@ from mmteleop.control import _master_kernel as MK
 from mmteleop.control import passivity
 from mmteleop.control.master import MasterController, MasterOutput
 from mmteleop.control.messages import SlaveFeedback
-from mmteleop.control.predictor import O_ARRIVAL, O_NOW, O_Q, new_predictor
+from mmteleop.control.predictor import PredictorState, new_predictor, prediction
 from mmteleop.control.slave import SlaveController
 from mmteleop.devices import (
     Device,
@@ -83,6 +83,20 @@ def make_device(config: RunConfig) -> Device:
     return ScriptedDevice(inputs[dev.input], clutch=lambda t: t >= start)
 
 
+def make_predictor(config: RunConfig, robot: MobileManipulator) -> PredictorState:
+    """The predictive display's shadow of the slave for ``config`` (off: period 0).
+
+    Its history reaches back over the longest round trip the link's delays allow.
+    """
+    link = config.link
+    steps_max = max((d for _, d in link.delay_steps), default=0.0) + link.channel.jitter
+    return new_predictor(
+        SlaveController(config.slave, robot=robot).state,
+        config.master.predict_period,
+        link.forward().max_delay + link.backward().max_delay + 2 * steps_max + 1.0,
+    )
+
+
 class Session:
     """One headless teleoperation run, built from a :class:`RunConfig`.
 
@@ -107,15 +121,9 @@ class Session:
         self.plant.reset(q0)
         self.slave.reset(base_moving=False)
         self._preroll_feedback(q0)
-        link = config.link
-        steps_max = max((d for _, d in link.delay_steps), default=0.0) + link.channel.jitter
         #: The predictive display's shadow of the slave (master side; off: period 0).
-        self.predictor = new_predictor(
-            SlaveController(config.slave, robot=self.robot).state,
-            config.master.predict_period,
-            link.forward().max_delay + link.backward().max_delay + 2 * steps_max + 1.0,
-        )
-        self._delay_steps = list(link.delay_steps)
+        self.predictor = make_predictor(config, self.robot)
+        self._delay_steps = list(config.link.delay_steps)
         rates = config.rates
         self._dt = rates.physics_dt
         self._k_master = rates.ticks(rates.master_period)
@@ -183,11 +191,7 @@ class Session:
 
         World frame [m]; ``None`` while it is off or has not started.
         """
-        out = self.predictor.out
-        if not self.predictor.i[0] or not np.isfinite(out[O_NOW]):
-            return None
-        return (out[O_Q : O_Q + 10].copy(), out[O_NOW : O_NOW + 3].copy(),
-                out[O_ARRIVAL : O_ARRIVAL + 3].copy())  # fmt: skip
+        return prediction(self.predictor)
 
     def retune(
         self,

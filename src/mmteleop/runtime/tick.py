@@ -5,7 +5,10 @@ lines' ``state``, the watchdog's, the plant's ``arrays``, the recorder's buffer)
 steps through one compiled kernel. This module composes them:
 
 - :func:`master_tick`: pen sample + the newest feedback row -> master step (4.13)-(4.18)
-  -> command row (the force stays in the master's outputs);
+  -> :func:`master_outputs` (the passivity layer's master port, the command row, the
+  predictor; the force stays in the master's outputs). The live master
+  (:mod:`mmteleop.runtime.live_master`) steps its controller in Python and calls
+  :func:`master_outputs` after it;
 - :func:`slave_tick`: watchdog -> slave step under the hold rule -> feedback row. The
   live slave (:mod:`mmteleop.runtime.live_slave`) calls it between the Zenoh receive
   and send;
@@ -38,7 +41,7 @@ from mmteleop.channel._line_kernel import F_CUR_TSEND, NONE, line_receive, line_
 from mmteleop.control import _master_kernel as MK
 from mmteleop.control import passivity as PV
 from mmteleop.control.gain_schedule import round_trip, schedule_gains
-from mmteleop.control.messages import MasterCommand, SlaveFeedback
+from mmteleop.control.messages import COMMAND_PORT_WIDTH, FEEDBACK_PORT_WIDTH, MasterCommand, SlaveFeedback
 from mmteleop.control.predictor import O_ARRIVAL, O_NOW, predictor_sample, predictor_step
 from mmteleop.control.slave._fast import slave_step
 from mmteleop.kinematics._chain import frame_pose
@@ -63,6 +66,8 @@ FW_TWIST, FW_CLUTCH, FW_SESSION, FW_ANCHOR, FW_ENERGY, FW_DAMPED, FW_WIDTH = 0, 
 # layer's effort (6) and slave IN (2)
 (BW_Q, BW_T, BW_MOVING, BW_PA, BW_CMD_AGE, BW_REASON, BW_REASON_VALUE, BW_MAX_AGE, BW_EFFORT,
  BW_ENERGY, BW_WIDTH) = (0, 10, 26, 27, 28, 29, 30, 31, 32, 38, 40)  # fmt: skip
+# the messages carry the passivity layer's part of each row as one block
+assert FW_WIDTH - FW_ANCHOR == COMMAND_PORT_WIDTH and BW_WIDTH - BW_EFFORT == FEEDBACK_PORT_WIDTH
 
 # loop floats
 SF_FWD_AGE, SF_BWD_AGE, SF_PA, SF_MASTER_AGE, SF_DT, SF_SLAVE_PERIOD, N_SF = range(7)
@@ -110,12 +115,12 @@ class _CommandRows:
         row[FW_TWIST : FW_TWIST + 6] = c.twist_ee
         row[FW_CLUTCH] = bool(c.clutch)
         row[FW_SESSION] = c.session
-        row[FW_ANCHOR:] = 0.0  # no passivity layer on a command sent from Python
+        row[FW_ANCHOR:] = c.passivity
 
     @staticmethod
     def decode(r: np.ndarray) -> MasterCommand:
         return MasterCommand(twist_ee=r[FW_TWIST : FW_TWIST + 6].copy(), clutch=bool(r[FW_CLUTCH]),
-                             session=int(r[FW_SESSION]))  # fmt: skip
+                             session=int(r[FW_SESSION]), passivity=r[FW_ANCHOR:].copy())  # fmt: skip
 
 
 class _FeedbackRows:
@@ -131,7 +136,7 @@ class _FeedbackRows:
         row[BW_PA] = f.manipulability
         row[BW_CMD_AGE] = f.command_age
         row[BW_REASON] = WD_OK  # (an object sent from Python comes back as itself)
-        row[BW_EFFORT:] = 0.0
+        row[BW_EFFORT:] = f.passivity
 
     @staticmethod
     def decode(r: np.ndarray) -> SlaveFeedback:
@@ -142,6 +147,7 @@ class _FeedbackRows:
             manipulability=float(r[BW_PA]),
             command_age=float(r[BW_CMD_AGE]),
             status=reason_text(int(r[BW_REASON]), float(r[BW_REASON_VALUE]), float(r[BW_MAX_AGE])),
+            passivity=r[BW_EFFORT:].copy(),
         )
 
 
@@ -163,13 +169,12 @@ def compiled_entry(kernel: Any, *args: object) -> Callable[..., Any]:
 
 
 @njit(cache=True)
-def master_tick(t, p, R, flags, fb_row, M, cmd_row, T, q, PX):  # type: ignore[no-untyped-def]
+def master_tick(t, p, R, flags, fb_row, has_fb, t_fb, M, cmd_row, T, q, PX, PR, FK):  # type: ignore[no-untyped-def]
     """The master step on the pen ``p``, ``R`` and the feedback row; returns its code.
 
     ``flags`` are the master kernel's ``F_*`` (the feedback is read only with
-    ``F_HAS_FEEDBACK``, into the work arrays ``T`` (4, 4) and ``q`` (10,)). The command
-    goes into ``cmd_row``; the force and the other outputs stay in ``M.res``. ``PX`` is
-    the master side of the passivity layer (:func:`~mmteleop.control.passivity.master_port`).
+    ``F_HAS_FEEDBACK``, into the work arrays ``T`` (4, 4) and ``q`` (10,)). Then
+    :func:`master_outputs` with the other arguments.
     """
     if flags & MK.F_HAS_FEEDBACK:
         for r in range(4):
@@ -178,14 +183,42 @@ def master_tick(t, p, R, flags, fb_row, M, cmd_row, T, q, PX):  # type: ignore[n
         for i in range(10):
             q[i] = fb_row[BW_Q + i]
     code = MK.master_step(t, p, R, flags, T, q, M.P, M.S, M.I, M.res)
-    PV.master_port(PX, code == MK.OK, T, M.res, fb_row[BW_EFFORT:BW_ENERGY], fb_row[BW_ENERGY:],
+    master_outputs(t, code == MK.OK, T, M, fb_row, has_fb, t_fb, cmd_row, PX, PR, FK)
+    return code
+
+
+@njit(cache=True)
+def master_outputs(t, ok, T, M, fb_row, has_fb, t_fb, cmd_row, PX, PR, FK):  # type: ignore[no-untyped-def]
+    """After the master's step at ``t`` [s]: the master port, the command row, the predictor.
+
+    The passivity layer's master port damps the step's twist and writes the anchor and
+    the master's ``IN``; the command row takes the twist; the predictor steps on it.
+
+    Args:
+        t: Time [s] of the step.
+        ok: The step commanded (its code was ``OK``; ``T`` holds the delivered pose).
+        T: The delivered ``T_world_ee`` (4, 4) the step used.
+        M: The master's state (its outputs ``M.res``: the port damps the twist there).
+        fb_row: The feedback in use, as a row (``BW_*``).
+        has_fb: Whether there is any feedback (the predictor re-anchors on it).
+        t_fb: Its send time [s] on this side's clock.
+        cmd_row: Out: the command row (``FW_*``).
+        PX: The master side of the passivity layer
+            (:func:`~mmteleop.control.passivity.master_port`).
+        PR: The predictor's state (:func:`~mmteleop.control.predictor.predictor_step`;
+            off: nothing done).
+        FK: The ee pose kernel's arguments after ``q`` (for the predictor).
+    """
+    PV.master_port(PX, ok, T, M.res, fb_row[BW_EFFORT:BW_ENERGY], fb_row[BW_ENERGY:],
                    cmd_row[FW_ANCHOR:FW_ENERGY], cmd_row[FW_ENERGY:FW_DAMPED],
                    cmd_row[FW_DAMPED:])  # fmt: skip
     for i in range(6):
         cmd_row[FW_TWIST + i] = M.res[MK.O_TWIST + i]
-    cmd_row[FW_CLUTCH] = 1.0 if code == MK.OK else 0.0
+    cmd_row[FW_CLUTCH] = 1.0 if ok else 0.0
     cmd_row[FW_SESSION] = M.P[MK.P_SESSION]
-    return code
+    if PR.i[0] != 0:  # the predictor is on
+        predictor_step(t, cmd_row[FW_TWIST : FW_TWIST + 6], ok, has_fb, fb_row[BW_Q : BW_Q + 10],
+                       fb_row[BW_T : BW_T + 16], t_fb, fb_row[BW_CMD_AGE], PR, FK)  # fmt: skip
 
 
 @njit(cache=True)
@@ -320,15 +353,12 @@ def run_ticks(k0, k1, PEN, M, SL, WD, FK, PL, FW, BW, LOG, L, PR, PAS):  # type:
             if flags & MK.F_CLUTCH and seq >= 0:
                 flags |= MK.F_HAS_FEEDBACK
                 age = t - b_lf[F_CUR_TSEND]
-            si[SI_MASTER_CODE] = master_tick(t, pen_p, pen_R, flags, b_cur, M, fw_row, T_fb, q_fb, PAS[0])
+            si[SI_MASTER_CODE] = master_tick(t, pen_p, pen_R, flags, b_cur, seq >= 0, b_lf[F_CUR_TSEND], M,
+                                             fw_row, T_fb, q_fb, PAS[0], PR, FK)  # fmt: skip
             sf[SF_MASTER_AGE] = age
             if line_send(t, fw_row, f_lf, f_li, f_times, f_seqs, f_rows, f_used, f_ha, f_hs, f_hc, f_uni) < 0:
                 si[SI_FAIL_TICK] = k
                 return LINE_FULL
-            if PR.i[0] != 0:  # the predictor is on
-                predictor_step(t, fw_row[FW_TWIST : FW_TWIST + 6], fw_row[FW_CLUTCH] != 0.0, seq >= 0,
-                               b_cur[BW_Q : BW_Q + 10], b_cur[BW_T : BW_T + 16], b_lf[F_CUR_TSEND],
-                               b_cur[BW_CMD_AGE], PR, FK)  # fmt: skip
             si[SI_HAS_MASTER] = 1
             si[SI_HAS_PEN] = 1
             sf[SF_BWD_AGE] = (t - b_lf[F_CUR_TSEND]) if seq >= 0 else np.nan
