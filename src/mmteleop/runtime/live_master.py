@@ -13,6 +13,12 @@ clock time ``t``:
 4. the force is written: every tick, so that a device whose servo runs at the same rate
    (the Phantom Omni's 1 kHz) gets a fresh force every servo cycle.
 
+Between 3's step and its send, with ``link.passivity`` on or ``master.predict_period >
+0``: :func:`mmteleop.runtime.tick.master_outputs`, the compiled part of the headless
+master tick after its step: the passivity layer's master port (the anchor, the master's
+``IN``, the damper on the command; docs/delay.md), the command row the command is sent
+from, and the predictor (:attr:`MasterProcess.prediction`, drawn by the page's ghost).
+
 Devices (:func:`open_device`): ``"scripted"`` plays the run configuration's
 ``[device]`` input (the thesis' predefined inputs; a simulated operator), ``"omni"`` the
 Phantom Omni through OpenHaptics (its master period must be the servo's 1 ms). Whatever
@@ -39,16 +45,28 @@ from typing import Any
 
 import numpy as np
 
+from mmteleop._frozen import maker
 from mmteleop.channel.message import Delivery
 from mmteleop.channel.zenoh import MasterLink, ZenohLinkConfig
-from mmteleop.control.master import MasterController, MasterOutput
+from mmteleop.control import passivity as PV
+from mmteleop.control.master import STATUS_OK, MasterController, MasterOutput
 from mmteleop.control.messages import MasterCommand, SlaveFeedback
+from mmteleop.control.predictor import prediction
 from mmteleop.devices import Device
 from mmteleop.errors import ConfigError
 from mmteleop.runtime.clock import WallClock
 from mmteleop.runtime.config import RunConfig
 from mmteleop.runtime.events import Console
 from mmteleop.runtime.realtime import FixedRateLoop, StopFlag, received_stats, write_stats
+from mmteleop.runtime.tick import (
+    BW_T,
+    BW_WIDTH,
+    FEEDBACK_ROWS,
+    FW_ANCHOR,
+    FW_WIDTH,
+    compiled_entry,
+    master_outputs,
+)
 
 #: The devices :func:`open_device` opens (the command line adds ``"web"``, the page).
 DEVICE_KINDS: tuple[str, ...] = ("omni", "scripted")
@@ -166,6 +184,52 @@ class MasterProcess:
         self.hold_ticks = 0
         self.feedback_ticks = 0
         self.last_status = ""
+        #: The passivity layer's master side (docs/delay.md; ``link.passivity``).
+        self.passivity = PV.new_state(config.link.passivity, self.period)
+        self._outputs: Any = None  # master_outputs, resolved for its arguments (None: not run)
+        if config.link.passivity != "off" or config.master.predict_period > 0:
+            self._init_outputs(config)
+
+    def _init_outputs(self, config: RunConfig) -> None:
+        """The arrays of :func:`~mmteleop.runtime.tick.master_outputs` and its compiled entry."""
+        from mmteleop.kinematics import MobileManipulator
+        from mmteleop.model import load_robot
+        from mmteleop.runtime.session import make_predictor
+
+        robot = MobileManipulator(load_robot(config.robot_model or None))
+        #: The predictive display's shadow of the slave (period 0: off).
+        self.predictor = make_predictor(config, robot)
+        self._fb_row, self._cmd_row = np.zeros(BW_WIDTH), np.zeros(FW_WIDTH)
+        self._T = self._fb_row[BW_T : BW_T + 16].reshape(4, 4)  # a view: the row's pose
+        self._T[:] = np.eye(4)
+        self._pose = robot.pose_args(config.slave.ee_frame)
+        self._outputs = compiled_entry(master_outputs, *self._outputs_args(0.0, False, False, 0.0))
+
+    def _outputs_args(self, t: float, ok: bool, has_fb: bool, t_fb: float) -> tuple:  # type: ignore[type-arg]
+        return (t, ok, self._T, self.master.state, self._fb_row, has_fb, t_fb, self._cmd_row,
+                self.passivity, self.predictor, self._pose)  # fmt: skip
+
+    @property
+    def prediction(self) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """The predictor's last sample: ``(q now (10,), ee now (3,), ee at arrival (3,))``.
+
+        World frame [m]; ``None`` while it is off or has not started.
+        """
+        return None if self._outputs is None else prediction(self.predictor)
+
+    def _after_step(self, t: float, out: MasterOutput, fb: Delivery[SlaveFeedback] | None) -> MasterOutput:
+        """:func:`~mmteleop.runtime.tick.master_outputs` after the step; the output as sent."""
+        t_fb = math.nan
+        if fb is not None:
+            FEEDBACK_ROWS.encode(fb.message.payload, self._fb_row)
+            t_fb = t - fb.age
+        ok = out.status == STATUS_OK
+        self._outputs(*self._outputs_args(t, ok, fb is not None, t_fb))
+        if self.passivity[PV.X_MODE] == PV.OFF:  # the command is the step's own
+            return out
+        row, c = self._cmd_row, out.command
+        command = _command(row[0:6].copy(), c.clutch, c.session, row[FW_ANCHOR:].copy())
+        return _output(**(vars(out) | {"command": command}))
 
     def tick(self, k: int, t: float) -> None:
         """One master period at clock time ``t`` [s] (deadline ``k``)."""
@@ -173,6 +237,8 @@ class MasterProcess:
         pen = self.device.read(t_dev)
         fb = self.link.receive(t)
         out = self.master.step(t, pen, fb)
+        if self._outputs is not None:
+            out = self._after_step(t, out, fb)
         self.link.send(t, out.command)
         self.device.write_force(t_dev, out.force)
         self.force_writes += 1
@@ -247,10 +313,14 @@ class MasterProcess:
             "hold_ticks": self.hold_ticks,
             "feedback_ticks": self.feedback_ticks,
             "slave_notices": {"count": n_notices, "last": notices},  # what the slave told us
+            "passivity": PV.ledger(self.passivity),
             "events": dict(self.events.counts),
             "stop": {"reason": self.stop.signal or "duration"},
             "clock_epoch_monotonic": time.monotonic() - self.clock.now(),
         }
+
+
+_command, _output = maker(MasterCommand), maker(MasterOutput)
 
 
 def run_master(

@@ -17,7 +17,9 @@ One :class:`SlaveProcess` holds the simulated robot (``make_plant(config.plant)`
    command age, status) goes back to the master.
 
 Steps 2-4 are :func:`mmteleop.runtime.tick.slave_tick`, the slave tick of the headless
-session too; then
+session too, with the passivity layer of ``link.passivity`` (docs/delay.md: the command
+carries the anchor, the master's ``IN`` and its damped fractions, the feedback the
+effort and the slave's ``IN``); then
 
 5.
  the plant advances by the wall time since the previous tick (one slave period, or
@@ -45,7 +47,7 @@ from typing import Any
 import numpy as np
 
 from mmteleop.channel.zenoh import SlaveLink, TransportError, ZenohLinkConfig
-from mmteleop.control.passivity import new_state
+from mmteleop.control import passivity as PV
 from mmteleop.control.slave import SlaveController
 from mmteleop.errors import MMTeleopError
 from mmteleop.kinematics import MobileManipulator
@@ -54,7 +56,7 @@ from mmteleop.runtime.clock import WallClock
 from mmteleop.runtime.config import RunConfig
 from mmteleop.runtime.events import Console
 from mmteleop.runtime.realtime import FixedRateLoop, StopFlag, received_stats, write_stats
-from mmteleop.runtime.tick import BW_WIDTH, FEEDBACK_ROWS, FW_WIDTH, compiled_entry, slave_tick
+from mmteleop.runtime.tick import BW_WIDTH, FEEDBACK_ROWS, FW_ANCHOR, FW_WIDTH, compiled_entry, slave_tick
 from mmteleop.runtime.watchdog import Watchdog
 from mmteleop.sim import make_plant
 
@@ -74,14 +76,23 @@ LOG_COLUMNS: dict[str, int] = {
     "ee_pos": 3,  # end-effector position, world [m] (config.slave.ee_frame)
     "q": 10,  # measured configuration
 }
+#: Columns added with the passivity layer on (``link.passivity``), per channel (linear,
+#: angular): this slave's ledgers (control/passivity.py), after the tick.
+PASSIVITY_COLUMNS: dict[str, int] = {
+    "tdpa_in": 2,  # the slave's IN [J]: energy into the link at its port
+    "tdpa_out": 2,  # the slave's OUT [J]: energy out of the link at its port
+    "tdpa_recv": 2,  # RECV [J]: the newest master IN received (the slave's budget is RECV - OUT)
+    "tdpa_damper_power": 1,  # power [W] the slave's damper dissipated in the tick
+}
 _CHUNK = 60_000  # log rows per allocation (60 s at 1 kHz)
 
 
 class _Log:
-    """Rows of :data:`LOG_COLUMNS` in chunks of preallocated memory (no copying at 1 kHz)."""
+    """Rows of ``columns`` (name -> width) in chunks of preallocated memory (no copying at 1 kHz)."""
 
-    def __init__(self) -> None:
-        self.width = sum(LOG_COLUMNS.values())
+    def __init__(self, columns: dict[str, int]) -> None:
+        self.columns = columns
+        self.width = sum(columns.values())
         self._chunks: list[np.ndarray] = []
         self._i = _CHUNK
 
@@ -99,7 +110,7 @@ class _Log:
         else:
             data = np.concatenate([*self._chunks[:-1], self._chunks[-1][: self._i]])
         out, c = {}, 0
-        for name, w in LOG_COLUMNS.items():
+        for name, w in self.columns.items():
             out[name] = data[:, c] if w == 1 else data[:, c : c + w]
             c += w
         return out
@@ -112,7 +123,8 @@ class SlaveOptions:
     Attributes:
         duration: Stop after this long [s] of wall time; ``None``: until Ctrl-C/SIGTERM.
         stats_path: Write the final statistics (JSON) here; empty for none.
-        log_path: Write the time series (``.npz``, :data:`LOG_COLUMNS`) here, and the
+        log_path: Write the time series (``.npz``, :data:`LOG_COLUMNS`, and
+            :data:`PASSIVITY_COLUMNS` with the passivity layer on) here, and the
             console's events beside it (``<stem>.events.mcap``, :mod:`.events`); empty for none.
         ready_path: Create this file once the link is open and the loop about to start
             (for a parent process that waits); empty for none.
@@ -164,7 +176,10 @@ class SlaveProcess:
         self.link = SlaveLink(link, clock=self.clock.now, events=self.events)
         self.loop = FixedRateLoop(self.period, self.clock)
         self.stop = StopFlag()
-        self.log = _Log() if self.options.log_path else None
+        self._passivity = PV.new_state(config.link.passivity, self.period)
+        self._passivity_on = config.link.passivity != "off"
+        columns = LOG_COLUMNS | (PASSIVITY_COLUMNS if self._passivity_on else {})
+        self.log = _Log(columns) if self.options.log_path else None
         self._k_prev = -1
         self._grants = 0
         self._stopping = False
@@ -175,11 +190,10 @@ class SlaveProcess:
         self._u, self._applied, self._cmd, self._row = (
             np.zeros(9),
             np.zeros(6),
-            np.zeros(FW_WIDTH),  # the command row: the twist first; no passivity layer live yet
+            np.zeros(FW_WIDTH),  # the newest command's row
             np.zeros(BW_WIDTH),
         )
-        self._twist = self._cmd[:6]
-        self._passivity = new_state("off", self.period)
+        self._twist, self._port = self._cmd[:6], self._cmd[FW_ANCHOR:]
         self._pose = self.robot.pose_args(self._ee)
         # resolved once (and loaded from numba's cache) before the clock runs
         self._slave_tick = compiled_entry(
@@ -198,6 +212,10 @@ class SlaveProcess:
         if grants != self._grants:  # a new master: its commands only, from now on
             self._grants = grants
             self.watchdog.reset()
+            # and the passivity layer's books of its session only (its IN starts from 0)
+            self._port[:] = 0.0
+            X = self._passivity
+            X[PV.X_IN :] = 0.0
         d = self.link.receive(t)
         if d is None:
             seq, age, clutch = -1, math.nan, False
@@ -205,6 +223,7 @@ class SlaveProcess:
             cmd = d.message.payload
             seq, age, clutch = d.message.seq, d.age, bool(cmd.clutch)
             self._twist[:] = cmd.twist_ee
+            self._port[:] = cmd.passivity
         code, ok, _, _, T = self._slave_tick(
             *self._tick_args(t, seq, math.inf if d is None else age, clutch, q)
         )
@@ -237,6 +256,10 @@ class SlaveProcess:
             r[15:24] = state.u
             r[24:27] = T[:3, 3]
             r[27:37] = q
+            if self._passivity_on:  # PASSIVITY_COLUMNS
+                X = self._passivity
+                r[37:43] = X[PV.X_IN : PV.X_RECV + 2]
+                r[43] = X[PV.X_PDISS]
 
     def run(self) -> dict[str, Any]:
         """Listen, run until stopped, bring the robot to rest; returns the statistics.
@@ -298,6 +321,7 @@ class SlaveProcess:
             "applied_ticks": self.applied_ticks,
             "hold_ticks": self.hold_ticks,
             "watchdog": {"last_hold_reason": self.last_hold_reason},
+            "passivity": PV.ledger(self._passivity),
             "stop": {
                 "reason": self.stop.signal or "duration",
                 "rest_time": rest_time,

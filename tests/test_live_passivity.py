@@ -1,0 +1,109 @@
+"""The passivity layer and the predictor on the live link (docs/delay.md, docs/live.md).
+
+Two real processes on loopback, with the delay injected on the feedback path, the
+layer on (``link.passivity = "tdpa"``) and the fast gains: the slave's log and both
+processes' statistics must keep the layer's books as the headless loop does
+(tests/test_passivity.py): what each side received of the other's ``IN`` is at most what
+the other sent, each side's outflow stays within what it received, and the link's own
+energy never goes below zero. The wire's round trip of the layer's fields and the tag
+over them are in the second half.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from helpers import wait_file
+from test_live import Procs, finish, free_port, stop_slave
+
+from mmteleop.channel import codec
+from mmteleop.channel.auth import TAG_SIZE, session_macs
+from mmteleop.channel.message import Message
+from mmteleop.control.messages import MasterCommand, SlaveFeedback
+
+pytest.importorskip("zenoh")
+
+#: Rounding of the cumulative sums [J] (the layer's own guarantee is exact).
+TOL = 1e-9
+#: The run: the thesis' fixed-base input with the fast gains k3 = 2, k4 = 3 and 0.5 s of
+#: delay on the feedback path (k3 T = 1: stable, but the master commands on a stale pull).
+RUN = ["--set", "master.k3=2", "--set", "master.k4=3", "--set", "link.channel.delay=0.5",
+       "--set", "link.passivity=tdpa"]  # fmt: skip
+
+
+@pytest.fixture
+def procs(tmp_path: Path):  # type: ignore[no-untyped-def]
+    import os
+
+    ps = Procs(tmp_path, f"tcp/127.0.0.1:{free_port()}", f"tdpa{os.getpid()}")
+    try:
+        yield ps
+    finally:
+        ps.kill_all()
+
+
+def test_a_live_run_with_the_layer_keeps_the_books(procs: Procs) -> None:
+    tmp = procs.tmp
+    slave = procs.start(
+        "slave", *RUN, "--log", str(tmp / "s.npz"), "--stats", str(tmp / "s.json"),
+        "--ready-file", str(tmp / "s.rdy"),
+    )  # fmt: skip
+    wait_file(tmp / "s.rdy", slave)
+    master = procs.start("master", *RUN, "--device", "scripted", "--duration", "6", "--stats", str(tmp / "m.json"))
+    rc, err = finish(master, 120)
+    assert rc == 0, err
+    stop_slave(slave)
+    s, m = (json.loads((tmp / f"{n}.json").read_text()) for n in ("s", "m"))
+    ps, pm = s["passivity"], m["passivity"]
+    assert ps["mode"] == pm["mode"] == "tdpa"
+
+    log = dict(np.load(tmp / "s.npz"))
+    IN, OUT, RECV = log["tdpa_in"], log["tdpa_out"], log["tdpa_recv"]
+    assert IN.shape == OUT.shape == RECV.shape == (len(log["t"]), 2)
+    # Non-trivial: the slave's spring released energy into the link (its IN), the master
+    # received it and its damper took it out (its OUT), on the linear channel at least.
+    assert IN[-1, 0] > 1e-3 and pm["recv"][0] > 1e-3 and pm["out"][0] > 1e-3, (ps, pm)
+    # Cumulative and never decreasing: IN and OUT are sums, RECV the max of what arrived.
+    for E in (IN, OUT, RECV):
+        assert np.all(np.diff(E, axis=0) >= -TOL)
+    # The slave's controller: what left the link at its port never exceeds what arrived.
+    assert np.all(OUT <= RECV + TOL)
+    # What each side received of the other's IN is at most what the other sent ...
+    np.testing.assert_array_less(np.array(ps["recv"]), np.array(pm["in"]) + TOL)
+    np.testing.assert_array_less(np.array(pm["recv"]), np.array(ps["in"]) + TOL)
+    np.testing.assert_array_less(np.array(pm["out"]), np.array(pm["recv"]) + TOL)
+    # ... so the link's own energy, all that entered it less all that left, is >= 0.
+    link = np.array(pm["in"]) + np.array(ps["in"]) - np.array(pm["out"]) - np.array(ps["out"])
+    assert np.all(link >= -TOL), link
+    # The master's damper acted (the delay lets it command on a pull that has changed).
+    assert pm["dissipated"] > 0.0, pm
+    # Every command reached the slave and was used: nothing was dropped for its new bytes.
+    assert s["commands"]["accepted"] == m["commands"]["sent"]
+    assert sum(s["commands"]["dropped"].values()) == 0 and sum(m["feedback"]["dropped"].values()) == 0
+
+
+# ----------------------------------------------------------------- the wire
+
+
+def test_the_layer_fields_round_trip_and_the_tag_covers_them() -> None:
+    rng = np.random.default_rng(15)
+    cmd = MasterCommand(rng.normal(size=6), True, 7, rng.normal(size=16))
+    fb = SlaveFeedback(rng.normal(size=10), rng.normal(size=(4, 4)), False, 0.02, 0.5, passivity=rng.normal(size=8))
+    to_slave, to_master = session_macs(b"s" * 32, 7, 11, 13)
+    for payload, mac, start in ((cmd, to_slave, 75), (fb, to_master, 243)):
+        data = codec.encode(Message(3, 1.5, payload))
+        back = codec.decode(data, type(payload)).payload
+        np.testing.assert_array_equal(back.passivity, payload.passivity)  # bit for bit
+        sealed = mac.seal(data)
+        assert mac.open(sealed) == data
+        # one flipped bit in each byte of the passivity block: the tag refuses it
+        block = range(start, start + 8 * len(payload.passivity))
+        assert block.stop == len(data) - (6 if payload is fb else 0)  # the block is where documented
+        for i in block:
+            bad = bytearray(sealed)
+            bad[i] ^= 1 << (i % 8)
+            assert mac.open(bytes(bad)) is None, i
+        assert len(sealed) == len(data) + TAG_SIZE
