@@ -285,7 +285,7 @@ def hook(n: int = 3300) -> None:
     mm = MobileManipulator.default()
     fb = SlaveFeedback(q=mm.q_home, T_world_ee=mm.fk(mm.q_home, "ee"), base_moving=False, manipulability=0.02)
     delivery = Delivery(Message(seq=0, t_send=0.0, payload=fb), age=0.0)
-    proc = type("Proc", (), {"period": 0.001, "master": MasterController(cfg.master)})()
+    proc = type("Proc", (), {"period": 0.001, "master": MasterController(cfg.master), "prediction": None})()
     try:
         from mmteleop.web.process import PageProcess
 

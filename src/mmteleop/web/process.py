@@ -5,7 +5,7 @@ own interpreter and GIL, at a lower CPU priority) that serves the
 :class:`~mmteleop.web.page.WebPage`, and waits until it serves before the loop starts
 (imports, viser's start and the first drawing stay out of the loop's first ticks). It
 is both the master's :class:`~mmteleop.devices.Device` and its
-:data:`~mmteleop.runtime.live_master.MasterHook`; the two processes share three
+:data:`~mmteleop.runtime.live_master.MasterHook`; the two processes share four
 lock-free blocks (:class:`~mmteleop.web.shared.SeqBlock`):
 
 - ``pen`` (page -> loop, on every drag and clutch message): the handle's interpolation
@@ -13,7 +13,10 @@ lock-free blocks (:class:`~mmteleop.web.shared.SeqBlock`):
   clock (``time.monotonic`` is one clock for both processes);
 - ``control`` (page -> loop, when changed, polled at :data:`VIEW_HZ`): frame, k3, k4 and
   the count of Resets, which :meth:`PageProcess.on_tick` hands to the running controller;
-- ``view`` (loop -> page, every 33rd tick at 1 kHz): the :func:`view_array` the page draws.
+- ``view`` (loop -> page, every 33rd tick at 1 kHz): the :func:`view_array` the page draws;
+- ``prediction`` (loop -> page, with ``view``): the master's predictor
+  (:attr:`~mmteleop.runtime.live_master.MasterProcess.prediction`: q now, ee now, ee at
+  arrival; NaN while it is off), drawn as the ghost (:mod:`mmteleop.web.ghost`).
 
 The page process ends with the master, or by itself when its parent is gone.
 """
@@ -50,17 +53,29 @@ PAGE_NICE = 10
 START_TIMEOUT = 120.0
 #: Length of the control block: frame index, delay, k3, k4, Resets, port.
 CONTROL_SIZE = 6
-SIZES = (PEN_SIZE, CONTROL_SIZE, VIEW_SIZE)
+#: Length of the prediction block: q now (10), ee now (3), ee at arrival (3), world [m].
+PREDICTION_SIZE = 16
+SIZES = (PEN_SIZE, CONTROL_SIZE, VIEW_SIZE, PREDICTION_SIZE)
 
 
-def _blocks(buf: memoryview | None) -> tuple[SeqBlock, SeqBlock, SeqBlock]:
-    """The pen, control and view blocks laid out in ``buf`` (a ``SharedMemory.buf``)."""
+def _blocks(buf: memoryview | None) -> tuple[SeqBlock, SeqBlock, SeqBlock, SeqBlock]:
+    """The pen, control, view and prediction blocks laid out in ``buf`` (a ``SharedMemory.buf``)."""
     assert buf is not None  # an open SharedMemory's
     out, offset = [], 0
     for n in SIZES:
         out.append(SeqBlock(buf, offset, n))
         offset += SeqBlock.nbytes(n)
-    return out[0], out[1], out[2]
+    return out[0], out[1], out[2], out[3]
+
+
+def prediction_array(prediction: tuple[np.ndarray, np.ndarray, np.ndarray] | None) -> np.ndarray:
+    """A prediction ``(q now, ee now, ee at arrival)`` as the block's (PREDICTION_SIZE,) (NaN: none)."""
+    return np.full(PREDICTION_SIZE, np.nan) if prediction is None else np.concatenate(prediction)
+
+
+def prediction_of(a: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The prediction of a block's values (NaN: the ghost hides)."""
+    return a[0:10], a[10:13], a[13:16]
 
 
 def _control(s: LiveSettings, resets: int, port: int) -> np.ndarray:
@@ -90,7 +105,7 @@ class PageProcess:
         self._shm: SharedMemory | None = SharedMemory(
             create=True, size=sum(SeqBlock.nbytes(n) for n in SIZES)
         )
-        self.pen, self.control, self.view = _blocks(self._shm.buf)  # type: ignore[union-attr]
+        self.pen, self.control, self.view, self.prediction = _blocks(self._shm.buf)  # type: ignore[union-attr]
         m = config.master
         self._settings = LiveSettings(frame=m.frame, delay=config.link.channel.delay, k3=m.k3, k4=m.k4)
         self._resets = 0
@@ -136,7 +151,7 @@ class PageProcess:
         if self._proc.is_alive():
             self._proc.terminate()
             self._proc.join(timeout=5.0)
-        for b in (self.pen, self.control, self.view):
+        for b in (self.pen, self.control, self.view, self.prediction):
             b.close()
         self._shm.close()
         self._shm.unlink()
@@ -176,6 +191,7 @@ class PageProcess:
             self._every = max(1, round(1.0 / (VIEW_HZ * process.period)))
         if k % self._every == 0:
             self.view.write(view_array(feedback, output))
+            self.prediction.write(prediction_array(process.prediction))
 
 
 def serve(config: RunConfig, port: int, host: str, shm_name: str, ready: Any, stop: Any, parent: int) -> None:
@@ -188,7 +204,7 @@ def serve(config: RunConfig, port: int, host: str, shm_name: str, ready: Any, st
     except OSError:
         pass  # not allowed here: the page runs at the loop's priority
     shm = SharedMemory(name=shm_name)
-    pen, control, view = _blocks(shm.buf)
+    pen, control, view, prediction = _blocks(shm.buf)
     page = WebPage(config, port=port, host=host, live=True)
     dev = page.device
     dev.on_change = lambda: pen.write(dev.pen_snapshot())
@@ -208,9 +224,10 @@ def serve(config: RunConfig, port: int, host: str, shm_name: str, ready: Any, st
                 last = c
             v = view.read_new()
             if v is not None:
+                page.view.ghost.draw(prediction_of(prediction.read()))
                 page.view.draw(v)
     finally:
         dev.close()
-        for b in (pen, control, view):
+        for b in (pen, control, view, prediction):
             b.close()
         shm.close()
