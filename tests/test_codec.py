@@ -133,7 +133,9 @@ def test_feedback_layout_matches_documented_offsets() -> None:
 
 def test_command_layout_matches_documented_offsets() -> None:
     port = np.arange(16.0) - 7.5
-    cmd = MasterCommand(twist_ee=np.array([1, 2, 3, 4, 5, 6.0]), clutch=True, session=2**63 + 5, passivity=port)
+    cmd = MasterCommand(
+        twist_ee=np.array([1, 2, 3, 4, 5, 6.0]), clutch=True, session=2**63 + 5, passivity=port
+    )
     data = encode(Message(7, -1.5, cmd))
     assert len(data) == 203
     assert struct.unpack("<BBQd6dBQ16d", data) == (1, VERSION, 7, -1.5, 1, 2, 3, 4, 5, 6, 1, 2**63 + 5, *port)

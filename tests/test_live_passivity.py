@@ -52,7 +52,9 @@ def test_a_live_run_with_the_layer_keeps_the_books(procs: Procs) -> None:
         "--ready-file", str(tmp / "s.rdy"),
     )  # fmt: skip
     wait_file(tmp / "s.rdy", slave)
-    master = procs.start("master", *RUN, "--device", "scripted", "--duration", "6", "--stats", str(tmp / "m.json"))
+    master = procs.start(
+        "master", *RUN, "--device", "scripted", "--duration", "6", "--stats", str(tmp / "m.json")
+    )
     rc, err = finish(master, 120)
     assert rc == 0, err
     stop_slave(slave)
@@ -91,7 +93,9 @@ def test_a_live_run_with_the_layer_keeps_the_books(procs: Procs) -> None:
 def test_the_layer_fields_round_trip_and_the_tag_covers_them() -> None:
     rng = np.random.default_rng(15)
     cmd = MasterCommand(rng.normal(size=6), True, 7, rng.normal(size=16))
-    fb = SlaveFeedback(rng.normal(size=10), rng.normal(size=(4, 4)), False, 0.02, 0.5, passivity=rng.normal(size=8))
+    fb = SlaveFeedback(
+        rng.normal(size=10), rng.normal(size=(4, 4)), False, 0.02, 0.5, passivity=rng.normal(size=8)
+    )
     to_slave, to_master = session_macs(b"s" * 32, 7, 11, 13)
     for payload, mac, start in ((cmd, to_slave, 75), (fb, to_master, 243)):
         data = codec.encode(Message(3, 1.5, payload))
@@ -107,3 +111,48 @@ def test_the_layer_fields_round_trip_and_the_tag_covers_them() -> None:
             bad[i] ^= 1 << (i % 8)
             assert mac.open(bytes(bad)) is None, i
         assert len(sealed) == len(data) + TAG_SIZE
+
+
+def test_a_master_of_wire_version_1_is_refused_in_words_it_can_read() -> None:
+    # A master of the release before the passivity blocks: its hello is version 1 (the
+    # hello's layout is unchanged). The slave refuses it, in a version-1 reply that such
+    # a master takes as the answer to its hello, and says why on its console.
+    import os
+    import time
+
+    import zenoh
+
+    from mmteleop.channel.auth import LOOPBACK_SECRET, Mac, reply_mac
+    from mmteleop.channel.receiver_guard import Hello, HelloReply
+    from mmteleop.channel.zenoh import SlaveLink, ZenohLinkConfig
+    from mmteleop.channel.zenoh.config import zenoh_config
+
+    events: list[tuple[str, str]] = []
+    cfg = ZenohLinkConfig(robot=f"ver{os.getpid()}", endpoint=f"tcp/127.0.0.1:{free_port()}")
+    session, nonce, prefix = 0x1234, 99, f"mmteleop/{cfg.robot}"
+    replies: list[bytes] = []
+    with SlaveLink(cfg, events=lambda kind, text: events.append((kind, text))) as slave:
+        zs = zenoh.open(zenoh_config(connect=(cfg.endpoint,)))
+        try:
+            zs.declare_subscriber(
+                f"{prefix}/control/reply/{session:016x}", lambda s: replies.append(s.payload.to_bytes())
+            )
+            hello = codec.encode(Message(1, 0.0, Hello(session, "old", nonce)))
+            v1 = hello[:1] + b"\x01" + hello[2:]
+            deadline = time.monotonic() + 20.0
+            while not replies and time.monotonic() < deadline:
+                zs.put(f"{prefix}/control/hello", Mac(LOOPBACK_SECRET).seal(v1))
+                time.sleep(0.05)
+        finally:
+            zs.close()
+        assert slave.lock.grants == 0 and slave.stats.dropped["schema"] >= 1
+    assert replies, "no reply to a version-1 hello"
+    body = reply_mac(LOOPBACK_SECRET, session, nonce).open(replies[0])
+    assert body is not None and body[:2] == bytes([6, 1])  # a reply, in the master's version
+    r: HelloReply = codec.decode(body[:1] + bytes([codec.VERSION]) + body[2:], HelloReply).payload
+    assert (r.session, r.accepted, r.nonce) == (session, False, 0)  # 0: its hello's challenge
+    assert r.reason == (
+        f"master 'old' speaks wire version 1 and this slave {codec.VERSION}: run the same mmteleop "
+        "version on both machines"
+    )
+    assert ("refused", r.reason) in events

@@ -200,7 +200,9 @@ def test_uncommon_inputs_give_what_python_gives(case: str) -> None:
               "command passivity float32": np.ones(16, np.float32)}[case]  # fmt: skip
         args = (seq, t, MasterCommand(tw, True, 3, pv))  # type: ignore[arg-type]
     elif case.startswith("feedback passivity"):
-        pv = {"feedback passivity strided": np.arange(16.0)[::2], "feedback passivity shape": np.zeros(16)}[case]
+        pv = {"feedback passivity strided": np.arange(16.0)[::2], "feedback passivity shape": np.zeros(16)}[
+            case
+        ]
         args = (seq, t, SlaveFeedback(q, T, True, 0.3, 0.001, passivity=pv))
     elif case.startswith("clutch"):
         args = (seq, t, MasterCommand(tw, {"clutch numpy": np.bool_(True), "clutch int": 1}[case], 3))  # type: ignore[arg-type]

@@ -8,6 +8,11 @@ challenge is spent. Both ends derive the session's keys from the secret, the ses
 and the two nonces (:func:`~mmteleop.channel.auth.session_macs`). Replies are tagged
 under a key bound to the connect's nonce; hellos without a valid tag get no answer
 at all, so a stranger learns nothing (they are counted, ``auth``).
+
+A hello with a valid tag in another wire version (:data:`~mmteleop.channel.codec.VERSION`,
+a master of another mmteleop release) is refused with a reply that master can read, in
+its own version (the hello and the reply have kept their layout since version 1): it
+says both versions, and so does the slave's console.
 """
 
 from __future__ import annotations
@@ -20,14 +25,19 @@ from collections.abc import Callable
 from typing import Any
 
 from mmteleop.channel.auth import Mac, reply_mac, session_macs
-from mmteleop.channel.codec import DecodeError, decode, encode
+from mmteleop.channel.codec import VERSION, DecodeError, decode, encode
 from mmteleop.channel.message import Message
 from mmteleop.channel.receiver_guard import Bye, DropReason, Hello, HelloReply, MasterLock
 from mmteleop.channel.zenoh.config import Clock, Events, MasterRefusedError, TransportError
 
 MSG_NO_SLAVE = (
     "no slave answered the hello on '{key}' within {timeout:g} s; is the slave of robot "
-    "'{robot}' running and listening on {endpoint}, with the same secret?"
+    "'{robot}' running and listening on {endpoint}, with the same secret and wire version "
+    f"({VERSION})?"
+)
+MSG_VERSION = (
+    "master '{name}' speaks wire version {theirs} and this slave {ours}: run the same "
+    "mmteleop version on both machines"
 )
 MAX_CHALLENGES = 16  # outstanding challenges the slave keeps (the oldest goes)
 Drop = Callable[[DropReason], None]  # counts a control message dropped, by reason
@@ -170,9 +180,24 @@ class Porter:
         if h is not None and self.lock.holder == h.session:
             self._reply(h, HelloReply(h.session, True, h.challenge, text))
 
-    def _reply(self, h: Hello, reply: HelloReply) -> None:
-        out = reply_mac(self._secret, h.session, h.nonce).seal(encode(Message(0, self._clock(), reply)))
+    def _reply(self, h: Hello, reply: HelloReply, version: int = VERSION) -> None:
+        data = encode(Message(0, self._clock(), reply))
+        if version != VERSION:  # the same layout, the peer's version byte (see the module docstring)
+            data = data[:1] + bytes([version]) + data[2:]
+        out = reply_mac(self._secret, h.session, h.nonce).seal(data)
         self._zs.put(f"{self._prefix}/control/reply/{h.session:016x}", out)
+
+    def _refuse_version(self, body: bytes) -> None:
+        """Refuse a hello of another wire version (its tag checked) in words its master reads."""
+        theirs = body[1]
+        try:  # the hello's layout has not changed since version 1
+            h: Hello = decode(body[:1] + bytes([VERSION]) + body[2:], Hello).payload
+        except DecodeError:
+            return
+        reason = MSG_VERSION.format(name=h.name, theirs=theirs, ours=VERSION)
+        self._events("refused", reason)
+        # nonce = its challenge: what a master takes as the answer to this hello
+        self._reply(h, HelloReply(h.session, False, h.challenge, reason), theirs)
 
     def _on_control(self, sample: Any) -> None:
         data = sample.payload.to_bytes()
@@ -187,10 +212,17 @@ class Porter:
                 except DecodeError:
                     self._drop(DropReason.SCHEMA)
             return
-        msg = _open(self._mac, sample, Hello, self._drop)
-        if msg is None:
+        body = self._mac.open(data)
+        if body is None:
+            self._drop(DropReason.AUTH)
             return
-        h: Hello = msg.payload
+        try:
+            h: Hello = decode(body, Hello).payload
+        except DecodeError as e:
+            self._drop(DropReason.SCHEMA)
+            if e.field == "header.version" and body[0] == 5:  # a hello of another version
+                self._refuse_version(body)
+            return
         with self._mutex:
             reply = self._answer(h)
         if reply is not None:
