@@ -87,6 +87,49 @@ def test_a_live_run_with_the_layer_keeps_the_books(procs: Procs) -> None:
     assert sum(s["commands"]["dropped"].values()) == 0 and sum(m["feedback"]["dropped"].values()) == 0
 
 
+def test_the_live_predictor_sees_the_robot_now_not_a_round_trip_ago(procs: Procs) -> None:
+    # The master in this process (its prediction read every tick), the slave in its own;
+    # 0.5 s of delay on the feedback path. Judged on the slave's log: the true ee at the
+    # same instant (the two clocks placed by their monotonic epochs).
+    from mmteleop.runtime.config import run_config_from_dict
+    from mmteleop.runtime.live_master import MasterOptions, MasterProcess, open_device
+    from mmteleop.runtime.realtime import live_link_config
+
+    tmp = procs.tmp
+    sets = ["link.channel.delay=0.5", "master.predict_period=0.01"]
+    slave = procs.start(
+        "slave", *(a for s in sets for a in ("--set", s)), "--log", str(tmp / "s.npz"),
+        "--stats", str(tmp / "s.json"), "--ready-file", str(tmp / "s.rdy"),
+    )  # fmt: skip
+    wait_file(tmp / "s.rdy", slave)
+    config = run_config_from_dict({}, sets)
+    seen: list[tuple[float, np.ndarray, np.ndarray]] = []
+
+    def watch(k, t, fb, out, proc):  # type: ignore[no-untyped-def]
+        p = proc.prediction
+        if k % 10 == 0 and p is not None and fb is not None:
+            seen.append((t, p[1], fb.message.payload.T_world_ee[:3, 3].copy()))
+
+    link = live_link_config(config, "master", procs.endpoint, procs.robot)
+    proc = MasterProcess(config, link, open_device("scripted", config), MasterOptions(duration=6.0), (watch,))
+    m = proc.run()
+    stop_slave(slave)
+    s = json.loads((tmp / "s.json").read_text())
+    log = dict(np.load(tmp / "s.npz"))
+    t_m = np.array([x[0] for x in seen])
+    pred, delayed = np.array([x[1] for x in seen]), np.array([x[2] for x in seen])
+    t_s = t_m + (m["clock_epoch_monotonic"] - s["clock_epoch_monotonic"])  # on the slave's clock
+    inside = (t_s > log["t"][0]) & (t_s < log["t"][-1])
+    true = np.stack([np.interp(t_s, log["t"], log["ee_pos"][:, j]) for j in range(3)], axis=1)
+    e_pred = np.linalg.norm(pred - true, axis=1)[inside]
+    e_view = np.linalg.norm(delayed - true, axis=1)[inside]
+    moving = e_view > 0.01  # while the delayed view is off by more than 1 cm
+    assert inside.sum() > 300 and moving.sum() > 50, (inside.sum(), moving.sum())
+    # the prediction is a fraction of the delayed view's distance from the truth
+    assert np.sqrt(np.mean(e_pred[moving] ** 2)) < 0.25 * np.sqrt(np.mean(e_view[moving] ** 2))
+    assert m["passivity"]["mode"] == "off"
+
+
 # ----------------------------------------------------------------- the wire
 
 

@@ -51,7 +51,7 @@ from mmteleop.channel.zenoh import MasterLink, ZenohLinkConfig
 from mmteleop.control import passivity as PV
 from mmteleop.control.master import STATUS_OK, MasterController, MasterOutput
 from mmteleop.control.messages import MasterCommand, SlaveFeedback
-from mmteleop.control.predictor import prediction
+from mmteleop.control.predictor import prediction, predictor_sample
 from mmteleop.devices import Device
 from mmteleop.errors import ConfigError
 from mmteleop.runtime.clock import WallClock
@@ -204,6 +204,8 @@ class MasterProcess:
         self._T[:] = np.eye(4)
         self._pose = robot.pose_args(config.slave.ee_frame)
         self._outputs = compiled_entry(master_outputs, *self._outputs_args(0.0, False, False, 0.0))
+        self._sample = compiled_entry(predictor_sample, 0.0, self.predictor)
+        self._t_last = 0.0  # clock time [s] of the last tick
 
     def _outputs_args(self, t: float, ok: bool, has_fb: bool, t_fb: float) -> tuple:  # type: ignore[type-arg]
         return (t, ok, self._T, self.master.state, self._fb_row, has_fb, t_fb, self._cmd_row,
@@ -211,11 +213,15 @@ class MasterProcess:
 
     @property
     def prediction(self) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
-        """The predictor's last sample: ``(q now (10,), ee now (3,), ee at arrival (3,))``.
+        """The predictor at the last tick: ``(q now (10,), ee now (3,), ee at arrival (3,))``.
 
-        World frame [m]; ``None`` while it is off or has not started.
+        World frame [m]; ``None`` while it is off or has not started. Sampled when read
+        (the page reads it at its own rate), as the headless log samples it.
         """
-        return None if self._outputs is None else prediction(self.predictor)
+        if self._outputs is None:
+            return None
+        self._sample(self._t_last, self.predictor)
+        return prediction(self.predictor)
 
     def _after_step(self, t: float, out: MasterOutput, fb: Delivery[SlaveFeedback] | None) -> MasterOutput:
         """:func:`~mmteleop.runtime.tick.master_outputs` after the step; the output as sent."""
@@ -224,6 +230,7 @@ class MasterProcess:
             FEEDBACK_ROWS.encode(fb.message.payload, self._fb_row)
             t_fb = t - fb.age
         ok = out.status == STATUS_OK
+        self._t_last = t
         self._outputs(*self._outputs_args(t, ok, fb is not None, t_fb))
         if self.passivity[PV.X_MODE] == PV.OFF:  # the command is the step's own
             return out
