@@ -199,3 +199,15 @@ def test_a_master_of_wire_version_1_is_refused_in_words_it_can_read() -> None:
         "version on both machines"
     )
     assert ("refused", r.reason) in events
+
+
+def test_the_page_block_carries_the_prediction_and_nan_hides_the_ghost() -> None:
+    from mmteleop.web.process import PREDICTION_SIZE, prediction_array, prediction_of
+
+    p = (np.arange(10.0), np.array([1.0, 2.0, 3.0]), np.array([4.0, 5.0, 6.0]))
+    a = prediction_array(p)
+    assert a.shape == (PREDICTION_SIZE,)
+    for x, y in zip(prediction_of(a), p, strict=True):
+        np.testing.assert_array_equal(x, y)
+    # no prediction (off, or not started): NaN, which Ghost.draw hides
+    assert all(np.isnan(x).all() for x in prediction_of(prediction_array(None)))
