@@ -4,9 +4,9 @@ Two processes on loopback. The parent sends, an echo process answers, the parent
 the round trip and reports half of it (clocks need not agree for that). Three modes,
 interleaved in blocks so that drift of the machine's load hits all alike:
 
-- ``raw``: ``put`` of bytes of the size of an encoded MasterCommand (75 B); the echo's
+- ``raw``: ``put`` of bytes of the size of an encoded MasterCommand (203 B); the echo's
   subscriber (FIFO handler, ``recv()`` in its main thread) answers with bytes of the size
-  of an encoded SlaveFeedback (249 B), received the same way. Same publisher settings
+  of an encoded SlaveFeedback (313 B), received the same way. Same publisher settings
   (express, REAL_TIME priority, BLOCK congestion control) as the transport.
 - ``floor``: as raw, with real encoded messages, and each receiver does the least any
   Python receiver of them must: take the bytes, unpack the header, copy the arrays into
