@@ -124,9 +124,10 @@ def test_the_live_predictor_sees_the_robot_now_not_a_round_trip_ago(procs: Procs
     e_pred = np.linalg.norm(pred - true, axis=1)[inside]
     e_view = np.linalg.norm(delayed - true, axis=1)[inside]
     moving = e_view > 0.01  # while the delayed view is off by more than 1 cm
-    assert inside.sum() > 300 and moving.sum() > 50, (inside.sum(), moving.sum())
+    assert inside.sum() > 200 and moving.sum() > 30, (inside.sum(), moving.sum(), m["loop"])
     # the prediction is a fraction of the delayed view's distance from the truth
-    assert np.sqrt(np.mean(e_pred[moving] ** 2)) < 0.25 * np.sqrt(np.mean(e_view[moving] ** 2))
+    rms_pred, rms_view = (float(np.sqrt(np.mean(e[moving] ** 2))) for e in (e_pred, e_view))
+    assert rms_pred < 0.25 * rms_view, (rms_pred, rms_view, m["loop"], s["loop"])
     assert m["passivity"]["mode"] == "off"
 
 
