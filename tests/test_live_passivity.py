@@ -12,19 +12,25 @@ over them are in the second half.
 from __future__ import annotations
 
 import json
+import os
+import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 from helpers import wait_file
-from test_live import Procs, finish, free_port, stop_slave
+from test_live import Procs, finish, free_port, stop_slave  # (it skips without zenoh)
 
 from mmteleop.channel import codec
-from mmteleop.channel.auth import TAG_SIZE, session_macs
+from mmteleop.channel.auth import LOOPBACK_SECRET, TAG_SIZE, Mac, reply_mac, session_macs
 from mmteleop.channel.message import Message
+from mmteleop.channel.receiver_guard import Hello, HelloReply
+from mmteleop.channel.zenoh import SlaveLink, ZenohLinkConfig
+from mmteleop.channel.zenoh.config import zenoh_config
 from mmteleop.control.messages import MasterCommand, SlaveFeedback
-
-pytest.importorskip("zenoh")
+from mmteleop.runtime.config import run_config_from_dict
+from mmteleop.runtime.live_master import MasterOptions, MasterProcess, open_device
+from mmteleop.runtime.realtime import live_link_config
 
 #: Rounding of the cumulative sums [J] (the layer's own guarantee is exact).
 TOL = 1e-9
@@ -36,8 +42,6 @@ RUN = ["--set", "master.k3=2", "--set", "master.k4=3", "--set", "link.channel.de
 
 @pytest.fixture
 def procs(tmp_path: Path):  # type: ignore[no-untyped-def]
-    import os
-
     ps = Procs(tmp_path, f"tcp/127.0.0.1:{free_port()}", f"tdpa{os.getpid()}")
     try:
         yield ps
@@ -91,10 +95,6 @@ def test_the_live_predictor_sees_the_robot_now_not_a_round_trip_ago(procs: Procs
     # The master in this process (its prediction read every tick), the slave in its own;
     # 0.5 s of delay on the feedback path. Judged on the slave's log: the true ee at the
     # same instant (the two clocks placed by their monotonic epochs).
-    from mmteleop.runtime.config import run_config_from_dict
-    from mmteleop.runtime.live_master import MasterOptions, MasterProcess, open_device
-    from mmteleop.runtime.realtime import live_link_config
-
     tmp = procs.tmp
     sets = ["link.channel.delay=0.5", "master.predict_period=0.01"]
     slave = procs.start(
@@ -161,16 +161,7 @@ def test_a_master_of_wire_version_1_is_refused_in_words_it_can_read() -> None:
     # A master of the release before the passivity blocks: its hello is version 1 (the
     # hello's layout is unchanged). The slave refuses it, in a version-1 reply that such
     # a master takes as the answer to its hello, and says why on its console.
-    import os
-    import time
-
-    import zenoh
-
-    from mmteleop.channel.auth import LOOPBACK_SECRET, Mac, reply_mac
-    from mmteleop.channel.receiver_guard import Hello, HelloReply
-    from mmteleop.channel.zenoh import SlaveLink, ZenohLinkConfig
-    from mmteleop.channel.zenoh.config import zenoh_config
-
+    zenoh = pytest.importorskip("zenoh")
     events: list[tuple[str, str]] = []
     cfg = ZenohLinkConfig(robot=f"ver{os.getpid()}", endpoint=f"tcp/127.0.0.1:{free_port()}")
     session, nonce, prefix = 0x1234, 99, f"mmteleop/{cfg.robot}"
