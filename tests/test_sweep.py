@@ -27,7 +27,14 @@ from mmteleop.experiments.sweep import (
     points,
     run_sweep,
 )
-from mmteleop.experiments.sweep_plot import critical_gains, integrator_rows, map_figure, write_map
+from mmteleop.experiments.sweep_plot import (
+    comparison_figure,
+    critical_gains,
+    integrator_rows,
+    map_figure,
+    write_comparison,
+    write_map,
+)
 from mmteleop.experiments.sweep_table import JOURNAL, SweepTable, read_journal
 
 SRC = Path(__file__).resolve().parents[1] / "src"
@@ -323,3 +330,37 @@ def test_the_delayed_integrator_run_on_a_grid_has_its_boundary_within_10_percent
     # the map of these rows draws the same boundary as the integrator's own line
     k, d = map_figure(rows, "master.k3", D, "stability.rate").axes[0].lines[2].get_data()
     assert np.allclose(np.asarray(k) * np.asarray(d), math.pi / 2, rtol=0.10)
+
+
+def test_the_comparison_draws_each_sweep_with_its_own_boundary_on_one_lag_scale(tmp_path):
+    x, y = "master.k3", "link.channel.delay"
+    without, layer = _synthetic_rows(1.2)[:-2], _synthetic_rows(2.4)[:-2]
+    for r in layer:  # the layer's lag: its own range, for the shared colour scale
+        r["lag.combined"] = 0.5 * r["lag.combined"] + 7.0
+    fig = comparison_figure([("off", without), ("tdpa", layer)], x, y)
+    top, bottom = fig.axes[0:2], fig.axes[2:4]
+    assert [ax.get_title() for ax in fig.axes[:4]] == [
+        "off: stability verdict", "tdpa: stability verdict", "off: lag.combined", "tdpa: lag.combined"
+    ]  # fmt: skip
+    for ax, boundary in zip(top, (1.2, 2.4), strict=True):  # each map its own measured gains
+        km, dm = ax.lines[1].get_data()
+        assert len(km) == 3 and np.allclose(np.asarray(km) * 2 * np.asarray(dm), boundary)
+    lags = [r["lag.combined"] for r in without + layer]
+    for ax in bottom:
+        assert ax.collections[0].get_clim() == (min(lags), max(lags))
+    # the verdict cells: each run's own label, from each table
+    unstable = [np.asarray(ax.collections[0].get_array()).ravel() == 3 for ax in top]
+    assert [int(u.sum()) for u in unstable] == [
+        sum(r["stability.label"] == "unstable" for r in rows) for rows in (without, layer)
+    ]
+    for name, rows in (("a", without), ("b", layer)):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "sweep.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    png = write_comparison(
+        tmp_path / "img" / "cmp.png", [("off", tmp_path / "a"), ("tdpa", tmp_path / "b")], x, y
+    )
+    assert png.read_bytes()[:4] == b"\x89PNG"
+    with pytest.raises(ConfigError, match="two sweeps"):
+        comparison_figure([("off", without)], x, y)
+    with pytest.raises(ConfigError, match="no sweep rows"):
+        write_comparison(tmp_path / "x.png", [("off", tmp_path / "a"), ("none", tmp_path / "c")], x, y)

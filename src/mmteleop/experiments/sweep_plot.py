@@ -152,33 +152,78 @@ def _cells(ax: Axes, x: np.ndarray, y: np.ndarray, v: np.ndarray, **style: Any) 
     return ax.scatter(x, y, c=v, marker="s", s=40, **style)
 
 
+def _check_columns(rows: Sequence[dict[str, Any]], *keys: str) -> None:
+    for k in keys:
+        if not any(k in r for r in rows):
+            raise ConfigError("--plot", f"{k!r} is not a column of the sweep's table")
+
+
+def _verdict_panel(ax: Axes, rows: Sequence[dict[str, Any]], x: str, y: str) -> None:
+    """The verdict of every run over ``x``, ``y`` on ``ax``, with the boundaries over k3 and its legend."""
+    codes = np.array([VERDICTS.index(r.get("stability.label", "undetermined")) for r in rows], dtype=float)
+    norm = BoundaryNorm(np.arange(-0.5, 5), 5)
+    _cells(ax, _numbers(rows, x), _numbers(rows, y), codes, cmap=ListedColormap(COLORS), norm=norm)
+    handles = [Patch(color=c, label=v) for v, c in zip(VERDICTS, COLORS, strict=True)]
+    if K3 in (x, y):
+        _boundary(ax, rows, y if x == K3 else x, k3_on_x=x == K3)
+        handles = ax.get_legend_handles_labels()[0] + handles
+    ax.legend(handles=handles, fontsize=7)
+
+
 def map_figure(rows: Sequence[dict[str, Any]], x: str, y: str, metric: str = "lag.combined") -> Figure:
     """Verdict (left) and ``metric`` (right) of every run over the swept keys ``x``, ``y``.
 
     Raises:
         ConfigError: A key that is not a column of the table, or not numeric.
     """
-    for k in (x, y, metric):
-        if not any(k in r for r in rows):
-            raise ConfigError("--plot", f"{k!r} is not a column of the sweep's table")
+    _check_columns(rows, x, y, metric)
     fig = Figure(figsize=(12.0, 5.0), layout="constrained")
     FigureCanvasAgg(fig)
     ax_v, ax_m = fig.subplots(1, 2, sharex=True, sharey=True)
-    xs, ys = _numbers(rows, x), _numbers(rows, y)
-    codes = np.array([VERDICTS.index(r.get("stability.label", "undetermined")) for r in rows], dtype=float)
-    _cells(ax_v, xs, ys, codes, cmap=ListedColormap(COLORS), norm=BoundaryNorm(np.arange(-0.5, 5), 5))
-    fig.colorbar(_cells(ax_m, xs, ys, _numbers(rows, metric), cmap="viridis"), ax=ax_m, label=metric)
-    handles = [Patch(color=c, label=v) for v, c in zip(VERDICTS, COLORS, strict=True)]
-    if K3 in (x, y):
-        other = y if x == K3 else x
-        _boundary(ax_v, rows, other, k3_on_x=x == K3)
-        handles = ax_v.get_legend_handles_labels()[0] + handles
-    ax_v.legend(handles=handles, fontsize=7)
+    _verdict_panel(ax_v, rows, x, y)
+    cells = _cells(ax_m, _numbers(rows, x), _numbers(rows, y), _numbers(rows, metric), cmap="viridis")
+    fig.colorbar(cells, ax=ax_m, label=metric)
     ax_v.set_title("stability verdict")
     ax_m.set_title(metric)
     for ax in (ax_v, ax_m):
         ax.set_xlabel(x)
     ax_v.set_ylabel(y)
+    return fig
+
+
+def comparison_figure(
+    tables: Sequence[tuple[str, Sequence[dict[str, Any]]]], x: str, y: str, metric: str = "lag.combined"
+) -> Figure:
+    """Sweeps over the same keys side by side: verdicts (top row), ``metric`` (bottom row).
+
+    ``tables`` holds ``(title, rows)`` per sweep (e.g. without and with the passivity
+    layer); the metric panels share one colour scale, so a cell's colour reads the same
+    in each.
+
+    Raises:
+        ConfigError: Fewer than two tables, or a key that is not a numeric column of one.
+    """
+    if len(tables) < 2:
+        raise ConfigError("tables", f"a comparison needs two sweeps or more, got {len(tables)}")
+    for _, rows in tables:
+        _check_columns(rows, x, y, metric)
+    values = [_numbers(rows, metric) for _, rows in tables]
+    finite = np.concatenate([v[np.isfinite(v)] for v in values])
+    lo, hi = (float(finite.min()), float(finite.max())) if finite.size else (0.0, 1.0)
+    n = len(tables)
+    fig = Figure(figsize=(6.0 * n, 10.0), layout="constrained")
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(2, n, sharex=True, sharey=True, squeeze=False)
+    cells = None
+    for j, ((title, rows), v) in enumerate(zip(tables, values, strict=True)):
+        _verdict_panel(axes[0, j], rows, x, y)
+        cells = _cells(axes[1, j], _numbers(rows, x), _numbers(rows, y), v, cmap="viridis", vmin=lo, vmax=hi)
+        axes[0, j].set_title(f"{title}: stability verdict")
+        axes[1, j].set_title(f"{title}: {metric}")
+        axes[1, j].set_xlabel(x)
+    fig.colorbar(cells, ax=list(axes[1]), label=metric)
+    for ax in axes[:, 0]:
+        ax.set_ylabel(y)
     return fig
 
 
@@ -227,3 +272,26 @@ def write_map(
             w.writerows(crit)
         files += [out / CRITICAL_CSV, out / CRITICAL_JSON]
     return files
+
+
+def write_comparison(
+    path: Path, tables: Sequence[tuple[str, Path]], x: str, y: str, metric: str = "lag.combined"
+) -> Path:
+    """Draw :func:`comparison_figure` of the sweep folders ``tables`` (``(title, folder)``) to ``path``.
+
+    Each folder's rows are read from its journal (``sweep.jsonl``), as ``mmteleop sweep``
+    wrote them.
+
+    Raises:
+        ConfigError: A folder without a sweep's rows (and as :func:`comparison_figure`).
+    """
+    from mmteleop.experiments.sweep_table import read_journal
+    from mmteleop.viz.figures import save
+
+    loaded = []
+    for title, folder in tables:
+        rows = read_journal(Path(folder))
+        if not rows:
+            raise ConfigError("tables", f"{str(folder)!r} holds no sweep rows (no sweep.jsonl)")
+        loaded.append((title, rows))
+    return save(comparison_figure(loaded, x, y, metric), Path(path))
