@@ -1,23 +1,35 @@
 """Fault campaigns: the invariant checkers on planted violations, a CI-size campaign, and
-the replay of a failing session's saved configuration (docs/campaign.md)."""
+the replay of a failing session's saved configuration (docs/campaign.md); the energy
+invariants on a closed loop whose passivity layer credits what it receives twice."""
 
 from __future__ import annotations
 
 import json
-from dataclasses import asdict
+from dataclasses import asdict, replace
 
 import numpy as np
 import pytest
 
 from mmteleop.cli import main
+from mmteleop.control import passivity as PV
 from mmteleop.devices import ScriptedDevice
 from mmteleop.devices.random_input import MIN_FLIP, draw_script, random_device
 from mmteleop.errors import ConfigError
-from mmteleop.experiments.campaign import draw_config, run_campaign
-from mmteleop.experiments.invariants import CHECKS, Limits, check_folder, check_run
+from mmteleop.experiments.campaign import FAST_K3, draw_config, run_campaign
+from mmteleop.experiments.cases import case_tables
+from mmteleop.experiments.invariants import (
+    CHECKS,
+    E_REL_TOL,
+    Limits,
+    check_energy_ledger,
+    check_folder,
+    check_link_energy,
+    check_run,
+)
 from mmteleop.model import load_robot
+from mmteleop.runtime import tick as TK
 from mmteleop.runtime.config import run_config_from_dict
-from mmteleop.runtime.session import make_device
+from mmteleop.runtime.session import Session, make_device
 
 DT, SP, TIMEOUT, DELAY = 0.001, 0.002, 0.1, 0.05
 SILENCE = (1.0, 1.4)  # [s]: no command arrives
@@ -168,6 +180,132 @@ def test_limits_need_a_per_tick_log_and_known_fields():
         Limits.of(run_config_from_dict({}), max_forse=1.0)
 
 
+# The passivity layer's ledgers [J] of a clean synthetic run, closed forms: each side's IN
+# grows linearly, each RECV is the other side's IN one LAG old, each OUT sits on its
+# RECV (the damper's clamp binding throughout, the tightest a correct layer gets).
+LAG = 0.05  # [s]
+RATE = {"master IN": (0.01, 0.004), "slave IN": (0.02, 0.003)}  # [W], (linear, angular)
+LIM_TDPA = replace(LIM, passivity="tdpa")
+
+
+def _ledgers(n: int = 2000) -> dict[str, np.ndarray]:
+    t = np.arange(n) * DT
+    IN_m, IN_s = (np.outer(t, RATE[k]) for k in ("master IN", "slave IN"))
+    RECV_m, RECV_s = (np.outer(np.maximum(t - LAG, 0.0), RATE[k]) for k in ("slave IN", "master IN"))
+    return {
+        "t": t,
+        "tdpa_energy": np.concatenate([IN_m, RECV_m, IN_s, RECV_s], axis=1),
+        "tdpa_recv": np.concatenate([RECV_m, RECV_s], axis=1),
+    }
+
+
+def _energy_checks(d, lim):  # type: ignore[no-untyped-def]
+    return [v for v in (check_link_energy(d, lim), check_energy_ledger(d, lim)) if v is not None]
+
+
+def test_the_clean_ledgers_keep_the_energy_invariants_in_every_mode():
+    d = _ledgers()
+    assert _energy_checks(d, LIM_TDPA) == []
+    assert _energy_checks({"t": d["t"]}, LIM) == []  # the layer off: nothing to check
+    # observe: the ledgers only watch, so an OUT past its RECV (the energy the link
+    # would create) is what the mode shows, not a fault
+    d["tdpa_energy"][:, 2:4] *= 3.0
+    assert _energy_checks(d, replace(LIM, passivity="observe")) == []
+    assert [v.invariant for v in _energy_checks(d, LIM_TDPA)] == ["link_energy", "energy_ledger"]
+    (missing,) = _energy_checks({"t": d["t"]}, LIM_TDPA)
+    assert (missing.invariant, missing.entry) == ("energy_ledger", "tdpa columns missing")
+
+
+def _shift(column, row, col, by):  # type: ignore[no-untyped-def]
+    """From ``row`` on, add ``by`` (a number, or a function of the clean column) to an entry."""
+
+    def plant(d):  # type: ignore[no-untyped-def]
+        x = d[column][row:, col]
+        x += by(x) if callable(by) else by
+
+    return plant
+
+
+def _recv_twice(d):  # type: ignore[no-untyped-def]
+    # master RECV from row 500 on: what arrived credited twice, and the clamped OUT with it
+    for column, col in (("tdpa_recv", 0), ("tdpa_energy", 2)):
+        d[column][500:, col] *= 2.0
+
+
+def _dip(d):  # type: ignore[no-untyped-def]
+    d["tdpa_recv"][800, 3] = np.nextafter(d["tdpa_recv"][799, 3], -np.inf)  # one ulp below the last
+
+
+_CLEAN_E = _ledgers()
+_TOL_AT_1200 = E_REL_TOL * _CLEAN_E["tdpa_recv"][1200, 0]
+# id: (plant, [(invariant, row, rows, entry)] expected)
+PLANTED_ENERGY = {
+    "recv_credited_twice": (_recv_twice, [
+        ("link_energy", 500, 1500, "slave IN - master OUT lin [J]"),
+        ("energy_ledger", 500, 1500, "master RECV lin [J], above slave IN"),
+    ]),
+    "out_above_recv": (_shift("tdpa_energy", 1200, 2, lambda x: 3.0 * E_REL_TOL * x), [
+        ("energy_ledger", 1200, 800, "master OUT lin [J], above master RECV"),
+    ]),
+    "out_above_recv_within_tol": (_shift("tdpa_energy", 1200, 2, 0.5 * _TOL_AT_1200), []),
+    "recv_dips_by_an_ulp": (_dip, [("energy_ledger", 800, 1, "slave RECV ang [J], decreased")]),
+    "slave_out_above_master_in": (_shift("tdpa_energy", 1500, 6, lambda x: 2.0 * x), [
+        ("link_energy", 1500, 500, "master IN - slave OUT lin [J]"),
+        ("energy_ledger", 1500, 500, "slave OUT lin [J], above slave RECV"),
+    ]),
+}  # fmt: skip
+
+
+@pytest.mark.parametrize("case", PLANTED_ENERGY)
+def test_each_energy_rule_catches_its_planted_ledger_fault(case):
+    plant, expected = PLANTED_ENERGY[case]
+    d = {k: v.copy() for k, v in _CLEAN_E.items()}
+    plant(d)
+    found = _energy_checks(d, LIM_TDPA)
+    assert [(v.invariant, v.row, v.rows, v.entry) for v in found] == expected
+
+
+def _case2_fast(duration: float) -> object:
+    """Case 2 with the fast gains k3 = 2, k4 = 3 and the layer, logged every tick."""
+    over = ["master.k3=2", "master.k4=3", "link.passivity=tdpa", "plant.kind=kinematic",
+            f"duration={duration}", "rates.log_period=0.001"]  # fmt: skip
+    return run_config_from_dict(case_tables("case2"), over)
+
+
+def _run_crediting_twice(config, bug: bool) -> dict[str, np.ndarray]:  # type: ignore[no-untyped-def]
+    """Step a session tick by tick; with ``bug``, the master's layer sums what it receives.
+
+    After each master tick the feedback in use is credited once more to the master's
+    RECV, as a layer would that adds every message it looks up (a duplicate, or a late
+    message used again, counted each time) instead of keeping the max.
+    """
+    s = Session(config)
+    km = config.rates.ticks(config.rates.master_period)
+    X_m = s.passivity[0]
+    while s.tick < s.n_ticks:
+        s.step()
+        if bug and (s.tick - 1) % km == 0:
+            in_use = s.backward.state[-1]  # the line's current row
+            X_m[PV.X_RECV : PV.X_RECV + 2] += in_use[TK.BW_ENERGY : TK.BW_ENERGY + 2]
+    return s.recorder.arrays()
+
+
+def test_a_layer_that_credits_what_it_receives_twice_breaks_the_energy_invariants():
+    config = _case2_fast(6.0)
+    lim = Limits.of(config)
+    right = _run_crediting_twice(config, bug=False)
+    assert check_run(right, lim) == []
+    assert right["tdpa_power"][:, 0].sum() > 0  # the master's damper had work to do
+    wrong = _run_crediting_twice(config, bug=True)
+    found = {v.invariant: v for v in check_run(wrong, lim)}
+    assert set(found) == {"link_energy", "energy_ledger"}, found
+    assert found["energy_ledger"].entry.startswith("master RECV")
+    assert found["link_energy"].entry.startswith("slave IN - master OUT")
+    # the link's own energy of docs/delay.md goes below zero: the energy the bug created
+    E = wrong["tdpa_energy"]
+    assert (E[:, 0:2] + E[:, 4:6] - E[:, 2:4] - E[:, 6:8]).min() < -1e-3
+
+
 def test_the_random_operator_is_seeded_and_does_what_it_says():
     s = draw_script(3, 20.0)
     again = draw_script(3, 20.0)
@@ -223,6 +361,10 @@ def test_draws_cover_the_faults_the_campaign_claims():
     assert max(x.loss for x in ch) > 0.9 and max(x.duplicate for x in ch) > 0.4
     assert max(x.jitter for x in ch) > 0.4
     assert all(c.rates.log_period == c.rates.physics_dt for c in configs)
+    layer = [c.link.passivity for c in configs]
+    assert all(45 < layer.count(m) < 90 for m in ("off", "observe", "tdpa"))  # a third each
+    fast = [c for c in configs if c.link.passivity == "tdpa" and c.master.k3 >= FAST_K3[0]]
+    assert len(fast) > 20 and all(c.master.k4 == 1.5 * c.master.k3 for c in fast)
     assert draw_config(11, 7) == configs[7]
 
 
@@ -253,6 +395,7 @@ def test_the_ci_campaign_exercised_the_faults(ci_campaign):
     assert ex["watchdog"] > 0.05 and ex["master_hold"] > 0.02 and ex["pen_not_finite"] > 0.005
     assert ex["base_moving"] > 0.02 and 0.3 < ex["clutch"] < 0.95
     assert sum(r.exercised["watchdog"] > 0.3 for r in results) > 10  # long silences too
+    assert sum(r.exercised["damping"] > 0.05 for r in results) > 10  # the layer's dampers worked
 
 
 def test_a_failing_session_is_saved_and_mmteleop_run_replays_it_exactly(tmp_path, capsys):

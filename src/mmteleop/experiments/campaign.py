@@ -3,10 +3,11 @@
 Session ``i`` of campaign seed ``S`` draws its whole run configuration from the
 generator seeded with ``(S, i)`` (:func:`draw_config`): a random operator
 (devices/random_input.py), the link's delay, jitter, loss, duplication and policy, the
-slave's method and base, the plant, the periods, the watchdog. It runs headless, logged
-at every physics step, and :mod:`mmteleop.experiments.invariants` judges every row. A
-failing session is written as its run configuration, which ``mmteleop run`` replays
-exactly; the campaign writes a table of every session and a summary.
+slave's method and base, the plant, the periods, the watchdog, the passivity layer. It
+runs headless, logged at every physics step, and :mod:`mmteleop.experiments.invariants`
+judges every row. A failing session is written as its run configuration, which
+``mmteleop run`` replays exactly; the campaign writes a table of every session and a
+summary.
 """
 
 from __future__ import annotations
@@ -33,6 +34,12 @@ SLAVE_PERIODS = (0.001, 0.002, 0.005, 0.01)
 #: slave hears only now and then, so the watchdog's silence rule trips (a longer
 #: silence than the timeout is then likely within a session).
 SILENT_SHARE = 0.15
+#: The passivity layer's modes (``link.passivity``), drawn alike.
+PASSIVITY = ("off", "observe", "tdpa")
+#: Share of the sessions with the layer that take fast gains k3 ~ U(FAST_K3) whatever
+#: the delay (the thesis' fast k3 = 2 and beyond): past the delayed loop's boundary, so
+#: the dampers have work to do.
+FAST_SHARE, FAST_K3 = 0.5, (1.5, 4.0)
 
 
 def draw_config(seed: int, index: int, duration: float = 3.0) -> RunConfig:
@@ -60,6 +67,11 @@ def draw_config(seed: int, index: int, duration: float = 3.0) -> RunConfig:
     rt_max = (2.0 if mode == "both" else 1.0) * (delay + jitter)
     round_trip = 2.0 * delay if mode == "both" else delay
     k3 = u(0.5, 5.0) / (1.0 + round_trip)  # up to 2.5x the thesis 2 /s: the limits bind
+    # the layer from a stream of its own: every other part is drawn as before it existed
+    layer = np.random.default_rng([int(seed), int(index), 1])
+    passivity = str(layer.choice(PASSIVITY))
+    if passivity != "off" and layer.random() < FAST_SHARE:
+        k3 = layer.uniform(*FAST_K3)
     sp = float(rng.choice(SLAVE_PERIODS))
     model = load_robot()
     q0: list[float] = []
@@ -82,7 +94,7 @@ def draw_config(seed: int, index: int, duration: float = 3.0) -> RunConfig:
             "allow_base_motion": bool(rng.random() < 0.5),
         },
         "plant": {"kind": "mujoco" if rng.random() < 0.75 else "kinematic"},
-        "link": {"mode": mode, "channel": channel},
+        "link": {"mode": mode, "channel": channel, "passivity": passivity},
         "device": {"input": "random", "seed": int(rng.integers(2**31))},
         "watchdog": {"timeout": u(max(0.02, 2.0 * sp), 0.3)},
     }
@@ -100,7 +112,8 @@ class SessionResult:
         violations: Each broken invariant's first violation.
         error: What the run raised, if it did ("" if not).
         exercised: Share of rows with the watchdog holding, the master holding, the
-            clutch held, the base moving and the pen not finite: what the session tried.
+            clutch held, the base moving, the pen not finite and the passivity layer's
+            dampers dissipating (0 without them): what the session tried.
         config_toml: The run configuration, kept only for a failing session.
     """
 
@@ -149,6 +162,7 @@ def run_one(
             "clutch": float(np.mean(d["clutch"] == 1.0)),
             "base_moving": float(np.mean(d["base_moving"] == 1.0)),
             "pen_not_finite": float(np.mean(~np.isfinite(d["pen_pos"]).all(axis=1))),
+            "damping": float(np.mean(d["tdpa_power"].sum(axis=1) > 0.0)) if "tdpa_power" in d else 0.0,
         }
     toml = dump_run_config(config) if violations or error else ""
     wall = time.perf_counter() - t0

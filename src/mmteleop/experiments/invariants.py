@@ -4,7 +4,9 @@ Each checker reads the recorded columns of a run logged at every physics step
 (``rates.log_period = rates.physics_dt``) and the limits of its configuration, and
 returns the first violation with the number of rows that break it, or None. They judge
 the run from the outside: the robot description's limits, the master's force limit and
-the watchdog's rule, never the controllers' own bookkeeping.
+the watchdog's rule, never the controllers' own bookkeeping, except for the passivity
+layer's energy ledgers, whose bookkeeping is what the layer guarantees: each side's
+ledgers are judged against the other side's, as recorded at the same tick.
 """
 
 from __future__ import annotations
@@ -31,6 +33,12 @@ REL_TOL = 1e-9
 U_MEAS_TOL = 0.05
 #: Slack [s] of the watchdog rule beyond one slave period: rounding of recorded times.
 T_EPS = 1e-9
+#: Tolerance of the passivity layer's energy inequalities: relative to the larger of the
+#: two ledgers compared, plus an absolute floor [J]. Every ledger is a cumulative sum of
+#: non-negative terms and a received value is a copy of a sent one, so only the damper's
+#: clamp ``OUT + (RECV - OUT)`` rounds, to within an ulp (2.2e-16 relative) of RECV; 1e-9
+#: is ample for that and far below any energy a wrong ledger creates.
+E_REL_TOL, E_ABS_TOL = 1e-9, 1e-12
 
 U_NAMES = ("v", "omega", *(f"qa{i}_dot" for i in range(1, 8)))
 Q_NAMES = ("x", "y", "phi", *(f"qa{i}" for i in range(1, 8)))
@@ -48,6 +56,8 @@ class Limits:
         max_force: The device's peak force [N] (``master.max_force``).
         timeout: Watchdog silence limit [s]; ``max_age``: its stale-command limit [s].
         slave_period, physics_dt: Periods [s] of the run.
+        passivity: The passivity layer's mode (``link.passivity``): ``"off"``,
+            ``"observe"`` (ledgers only) or ``"tdpa"`` (ledgers and dampers).
     """
 
     q_lo: np.ndarray
@@ -61,6 +71,7 @@ class Limits:
     physics_dt: float
     q_tol: float = Q_TOL
     u_meas_tol: float = U_MEAS_TOL
+    passivity: str = "off"
 
     @classmethod
     def of(cls, config: RunConfig, **override: object) -> Limits:
@@ -80,7 +91,7 @@ class Limits:
         m = load_robot(config.robot_model or None)
         limits = cls(m.q_lower, m.q_upper, m.u_limit, m.u_accel_limit, config.master.max_force,
                      config.watchdog.timeout, config.max_command_age(), r.slave_period,
-                     r.physics_dt)  # fmt: skip
+                     r.physics_dt, passivity=config.link.passivity)  # fmt: skip
         known = sorted(cls.__dataclass_fields__)
         unknown = sorted(set(override) - set(known))
         if unknown:
@@ -217,6 +228,91 @@ def check_watchdog(d: Mapping[str, np.ndarray], lim: Limits) -> Violation | None
     return v if v is None else replace(v, row=int(rows[v.row]))
 
 
+#: The passivity layer's ledgers (docs/delay.md), in the order of the recorder's
+#: ``tdpa_energy`` (8) then ``tdpa_recv`` (4): name -> first column of its pair
+#: (linear, angular) in the two side by side.
+LEDGERS = {"master IN": 0, "master OUT": 2, "slave IN": 4, "slave OUT": 6,
+           "master RECV": 8, "slave RECV": 10}  # fmt: skip
+_CH = ("lin", "ang")
+
+
+def _ledgers(d: Mapping[str, np.ndarray], lim: Limits) -> np.ndarray | Violation | None:
+    """The ledgers (n, 12) [J] side by side (:data:`LEDGERS`); None where the layer is off.
+
+    A :class:`Violation` if the layer ran and its columns are missing.
+    """
+    if lim.passivity == "off":
+        return None
+    if "tdpa_energy" not in d or "tdpa_recv" not in d:
+        t0 = float(d["t"][0])
+        return Violation("energy_ledger", len(d["t"]), 0, t0, "tdpa columns missing", np.nan, np.nan)
+    return np.concatenate([d["tdpa_energy"], d["tdpa_recv"]], axis=1)
+
+
+def _at_most(
+    invariant: str, E: np.ndarray, t: np.ndarray, pairs: list[tuple[str, str]], what: str
+) -> Violation | None:
+    """The first row where a ledger ``a`` of ``pairs`` passes ``b`` by more than the tolerance.
+
+    ``pairs`` are ``(a, b)`` names of :data:`LEDGERS`; the tolerance is :data:`E_REL_TOL`
+    of the larger of the two plus :data:`E_ABS_TOL`. ``what`` says what is reported:
+    ``"a"`` (the value against ``b`` + tolerance) or ``"b - a"`` (against -tolerance).
+    """
+    for a, b in pairs:
+        x = E[:, LEDGERS[a] : LEDGERS[a] + 2]
+        y = E[:, LEDGERS[b] : LEDGERS[b] + 2]
+        tol = E_REL_TOL * np.maximum(np.abs(x), np.abs(y)) + E_ABS_TOL
+        bad = ~(x <= y + tol)
+        if what == "a":
+            v = _first(invariant, bad, x, y + tol, t, tuple(f"{a} {c} [J], above {b}" for c in _CH))
+        else:
+            v = _first(invariant, bad, y - x, -tol, t, tuple(f"{b} - {a} {c} [J]" for c in _CH))
+        if v is not None:
+            return v
+    return None
+
+
+def check_link_energy(d: Mapping[str, np.ndarray], lim: Limits) -> Violation | None:
+    """With the dampers on (``tdpa``), the link holds no negative energy in either direction.
+
+    Per channel (linear, angular), at every row: what the master put in less what the
+    slave took out (``IN_m - OUT_s``), and what the slave put in less what the master took
+    out (``IN_s - OUT_m``), each >= -tolerance (:data:`E_REL_TOL`); their sum is the
+    link's observed energy ``IN_m + IN_s - OUT_m - OUT_s`` of docs/delay.md. Both sides'
+    ledgers are recorded at the same tick, after both ends have stepped, so the other
+    side's ``IN`` there is at least what any message that has arrived carried.
+    """
+    E = _ledgers(d, lim)
+    if not isinstance(E, np.ndarray) or lim.passivity != "tdpa":
+        return None  # missing columns: check_energy_ledger reports them
+    pairs = [("slave OUT", "master IN"), ("master OUT", "slave IN")]
+    return _at_most("link_energy", E, d["t"], pairs, "b - a")
+
+
+def check_energy_ledger(d: Mapping[str, np.ndarray], lim: Limits) -> Violation | None:
+    """The layer's ledgers keep its rules (``observe`` and ``tdpa``; docs/delay.md).
+
+    Per channel, at every row: no ``IN``, ``OUT`` or ``RECV`` ever decreases (each is a
+    cumulative sum of non-negative terms or the max of what arrived: exact, no
+    tolerance); each side's ``RECV`` is at most the other side's ``IN`` (nothing is
+    credited that was never sent: a layer that credits a duplicate or a late message
+    twice breaks it); with the dampers on (``tdpa``), each side's ``OUT`` is at most its
+    ``RECV``.
+    """
+    E = _ledgers(d, lim)
+    if not isinstance(E, np.ndarray):
+        return E
+    t = d["t"]
+    prev = np.concatenate([np.zeros((1, E.shape[1])), E[:-1]])
+    names = tuple(f"{n} {c} [J], decreased" for n in LEDGERS for c in _CH)
+    pairs = [("master RECV", "slave IN"), ("slave RECV", "master IN")]
+    if lim.passivity == "tdpa":
+        pairs += [("master OUT", "master RECV"), ("slave OUT", "slave RECV")]
+    return _first("energy_ledger", ~(E >= prev), E, prev, t, names) or _at_most(
+        "energy_ledger", E, t, pairs, "a"
+    )
+
+
 #: Every invariant, by name.
 CHECKS: dict[str, Callable[[Mapping[str, np.ndarray], Limits], Violation | None]] = {
     "joint_limit": check_joint_limits,
@@ -226,6 +322,8 @@ CHECKS: dict[str, Callable[[Mapping[str, np.ndarray], Limits], Violation | None]
     "acceleration_command": check_acceleration_command,
     "force": check_force,
     "watchdog": check_watchdog,
+    "link_energy": check_link_energy,
+    "energy_ledger": check_energy_ledger,
 }
 
 

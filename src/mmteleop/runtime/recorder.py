@@ -44,12 +44,14 @@ COLUMNS: dict[str, int] = {
     "pred_ee_now": 3,  # predicted true ee position now, world [m] (control/predictor.py)
     "pred_ee_arrival": 3,  # predicted ee position when the current command arrives
     # passivity layer (docs/delay.md), per channel (linear, angular) [J]: master IN, OUT,
-    # slave IN, OUT; then the power [W] its dampers dissipate at the master, the slave
+    # slave IN, OUT; then the power [W] its dampers dissipate at the master, the slave;
+    # then what each side has received of the other's IN (RECV [J]): master's, slave's
     "tdpa_energy": 8,
     "tdpa_power": 2,
+    "tdpa_recv": 4,
 }
 #: Columns of a part a run may leave out (all NaN: not in :meth:`Recorder.arrays`).
-OPTIONAL = ("tdpa_energy", "tdpa_power")
+OPTIONAL = ("tdpa_energy", "tdpa_power", "tdpa_recv")
 
 
 #: Column name -> first index in a row of :attr:`Recorder.buffer`.
@@ -112,7 +114,7 @@ LOG_ORDER = (
     "t", "q", "u_cmd", "u_meas", "twist_master", "twist_slave", "force", "desired_change",
     "measured_change", "error", "ee_pos", "ee_quat", "pen_pos", "pen_quat", "clutch",
     "base_moving", "manipulability", "fwd_age", "bwd_age", "watchdog", "master_hold",
-    "active_limits", "tdpa_energy", "tdpa_power",
+    "active_limits", "tdpa_energy", "tdpa_power", "tdpa_recv",
 )  # fmt: skip
 
 
@@ -166,6 +168,7 @@ def log_row(  # type: ignore[no-untyped-def]
         for k, X in enumerate((px_m, px_s)):
             _put(r, off[22] + 4 * k, X[PV.X_IN : PV.X_OUT + 2], 4)
             r[off[23] + k] = X[PV.X_PDISS]
+            _put(r, off[24] + 2 * k, X[PV.X_RECV : PV.X_RECV + 2], 2)
 
 
 #: The offsets array of :func:`log_row`.
