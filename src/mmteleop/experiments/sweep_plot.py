@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from matplotlib.artist import Artist
 from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.colors import BoundaryNorm, ListedColormap
@@ -163,7 +164,7 @@ def _verdict_panel(ax: Axes, rows: Sequence[dict[str, Any]], x: str, y: str) -> 
     codes = np.array([VERDICTS.index(r.get("stability.label", "undetermined")) for r in rows], dtype=float)
     norm = BoundaryNorm(np.arange(-0.5, 5), 5)
     _cells(ax, _numbers(rows, x), _numbers(rows, y), codes, cmap=ListedColormap(COLORS), norm=norm)
-    handles = [Patch(color=c, label=v) for v, c in zip(VERDICTS, COLORS, strict=True)]
+    handles: list[Artist] = [Patch(color=c, label=v) for v, c in zip(VERDICTS, COLORS, strict=True)]
     if K3 in (x, y):
         _boundary(ax, rows, y if x == K3 else x, k3_on_x=x == K3)
         handles = ax.get_legend_handles_labels()[0] + handles
@@ -214,14 +215,15 @@ def comparison_figure(
     fig = Figure(figsize=(6.0 * n, 10.0), layout="constrained")
     FigureCanvasAgg(fig)
     axes = fig.subplots(2, n, sharex=True, sharey=True, squeeze=False)
-    cells = None
+    cells: list[Any] = []
     for j, ((title, rows), v) in enumerate(zip(tables, values, strict=True)):
         _verdict_panel(axes[0, j], rows, x, y)
-        cells = _cells(axes[1, j], _numbers(rows, x), _numbers(rows, y), v, cmap="viridis", vmin=lo, vmax=hi)
+        xs, ys = _numbers(rows, x), _numbers(rows, y)
+        cells.append(_cells(axes[1, j], xs, ys, v, cmap="viridis", vmin=lo, vmax=hi))
         axes[0, j].set_title(f"{title}: stability verdict")
         axes[1, j].set_title(f"{title}: {metric}")
         axes[1, j].set_xlabel(x)
-    fig.colorbar(cells, ax=list(axes[1]), label=metric)
+    fig.colorbar(cells[-1], ax=list(axes[1]), label=metric)
     for ax in axes[:, 0]:
         ax.set_ylabel(y)
     return fig
