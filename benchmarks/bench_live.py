@@ -26,7 +26,8 @@ loopback port (default RunConfig: 1 kHz both sides, 100 ms watchdog):
   machine's other load (run it with an older ``src`` on ``PYTHONPATH`` to compare).
 
 Run: ``./py benchmarks/bench_live.py [--duration 10] [--drive 1.0] [--repeat 3]
-[--page-duration 60] [--browser-nice 0] [--parts rates,kill,page,hook]``
+[--page-duration 60] [--browser-nice 0] [--parts rates,kill,page,hook] [--realtime]
+[--cpus M,S] [--logs DIR]``
 (figures depend on the machine and its load: say which when you quote them).
 """
 
@@ -47,6 +48,8 @@ import numpy as np
 
 WATCHDOG_TIMEOUT = 0.1  # RunConfig's default [s]
 ENV = dict(os.environ, PYTHONPATH=os.pathsep.join(p for p in sys.path if p))
+#: Flags every master / slave process gets (``--realtime``, ``--cpus``; set by main).
+LOOP_ARGS: dict[str, list[str]] = {"master": [], "slave": []}
 
 
 def _free_port() -> int:
@@ -57,6 +60,7 @@ def _free_port() -> int:
 
 def _start(role: str, endpoint: str, robot: str, *args: str) -> subprocess.Popen[str]:
     argv = [sys.executable, "-m", "mmteleop", role, "--endpoint", endpoint, "--robot", robot, *args]
+    argv += LOOP_ARGS[role]
     return subprocess.Popen(argv, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
@@ -68,9 +72,9 @@ def _wait_file(path: Path, proc: subprocess.Popen[str], timeout: float = 60.0) -
         time.sleep(0.02)
 
 
-def _stop(proc: subprocess.Popen[str]) -> None:
+def _stop(proc: subprocess.Popen[str]) -> str:
     proc.send_signal(signal.SIGINT)
-    proc.communicate(timeout=30)
+    return proc.communicate(timeout=30)[1]
 
 
 def rates(duration: float) -> None:
@@ -216,11 +220,12 @@ def _drag_page(url: str, anchor: np.ndarray, duration: float) -> int:
     return drags
 
 
-def page(duration: float, browser_nice: int) -> None:
+def page(duration: float, browser_nice: int, logs: str = "") -> None:
     """Master with the web page + slave; Chromium drags the handle for ``duration`` s.
 
     The browser (and its driver) may run ``browser_nice`` lower in priority than the
-    loops (0: as in the issue, the page open on the loops' machine).
+    loops (0: as in the issue, the page open on the loops' machine). ``logs``: a folder
+    for the processes' stderr.
     """
     from mmteleop.kinematics import MobileManipulator
     from mmteleop.model import load_robot
@@ -245,9 +250,13 @@ def page(duration: float, browser_nice: int) -> None:
                 os.nice(browser_nice)  # the browser and its driver start after this
                 drags = _drag_page(f"http://127.0.0.1:{port}", anchor, duration)
             finally:
-                _stop(master)
+                m_err = _stop(master)
         finally:
-            _stop(slave)
+            s_err = _stop(slave)
+        if logs:  # the processes' consoles, for a closer look
+            Path(logs).mkdir(parents=True, exist_ok=True)
+            (Path(logs) / "master.log").write_text(m_err)
+            (Path(logs) / "slave.log").write_text(s_err)
         m = json.loads((tmp / "m.json").read_text())
         s = json.loads((tmp / "s.json").read_text())
         log = dict(np.load(tmp / "s.npz"))
@@ -257,6 +266,12 @@ def page(duration: float, browser_nice: int) -> None:
             f"  {name:6s} ticks {lp['ticks']:6d}  skipped {lp['skipped']:5d} ({100 * missed:.2f} %)  "
             f"overruns {lp['overruns']:5d}  tick p50 {1e3 * lp['body_median']:.3f} ms  "
             f"p99 {1e3 * lp['body_p99']:.3f} ms  max {1e3 * lp['body_max']:.1f} ms"
+        )
+    for name, r in (("master", m["loop_thread"]), ("slave", s["loop_thread"])):
+        print(
+            f"  {name:6s} loop thread {r['policy']} {r['priority']} on CPUs {r['cpus']}: "
+            f"involuntary switches {r['involuntary_switches']}, page faults {r['minor_faults']}, "
+            f"GC collections {r['gc_collections']}"
         )
     wd, seq = log["watchdog"], log["seq"]
     applied = np.nonzero((seq >= 0) & (wd == 0))[0]
@@ -320,7 +335,16 @@ def main() -> None:
     ap.add_argument("--page-duration", type=float, default=60.0, help="length of the page's drags [s]")
     ap.add_argument("--browser-nice", type=int, default=0, help="niceness added for the browser")
     ap.add_argument("--parts", default="rates,kill,page,hook", help="which parts to run (comma-separated)")
+    ap.add_argument("--realtime", action="store_true", help="run both loops with --realtime")
+    ap.add_argument("--cpus", default="", metavar="M,S", help="pin the master, slave loops to these CPUs")
+    ap.add_argument("--logs", default="", metavar="DIR", help="write the page part's consoles here")
     args = ap.parse_args()
+    if args.realtime:
+        for role in LOOP_ARGS:
+            LOOP_ARGS[role].append("--realtime")
+    if args.cpus:
+        for role, cpu in zip(("master", "slave"), args.cpus.split(","), strict=True):
+            LOOP_ARGS[role] += ["--cpu", cpu]
     parts = set(args.parts.split(","))
     if "rates" in parts:
         print(f"rates: scripted master and slave for {args.duration:g} s at 1 kHz")
@@ -337,7 +361,7 @@ def main() -> None:
         print(f"  (watchdog timeout {1000 * WATCHDOG_TIMEOUT:.0f} ms)")
     if "page" in parts:
         print(f"page: web master + slave, Chromium dragging the handle for {args.page_duration:g} s")
-        page(args.page_duration, args.browser_nice)
+        page(args.page_duration, args.browser_nice, args.logs)
     if "hook" in parts:
         print("hook: the web page's per-tick hook inside a 1 kHz master tick (3300 ticks)")
         hook()

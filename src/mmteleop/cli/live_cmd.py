@@ -28,12 +28,14 @@ from mmteleop.cli.run_cmd import add_overrides_argument
 from mmteleop.errors import ConfigError, MMTeleopError
 from mmteleop.runtime.config import RunConfig, run_config_from_dict
 from mmteleop.runtime.realtime import DEFAULT_ENDPOINT, DEFAULT_ROBOT, live_link_config
+from mmteleop.runtime.rt_sched import DEFAULT_PRIORITY, RealtimeOptions, check
 
 if TYPE_CHECKING:
     from mmteleop.channel.zenoh import ZenohLinkConfig
     from mmteleop.devices import Device
     from mmteleop.runtime.live_master import MasterHook
 
+MSG_NEEDS_REALTIME = "only with --realtime (the loop thread's real-time scheduling), got {value}"
 MSG_SLAVE_EXITED = "the slave process exited with status {rc} before it was ready (see above)"
 MSG_SLAVE_SLOW = "the slave process was not ready within {timeout:g} s"
 #: How long ``teleop`` waits for its slave to open the link [s].
@@ -87,6 +89,52 @@ def _common(p: argparse.ArgumentParser) -> None:
     )
 
 
+def _realtime_args(p: argparse.ArgumentParser, cpu: bool = True) -> None:
+    p.add_argument(
+        "--realtime",
+        action="store_true",
+        help="run the loop thread at SCHED_FIFO with locked memory and the GC off (needs "
+        "root, CAP_SYS_NICE or RLIMIT_RTPRIO; refused in one line otherwise; docs/live.md)",
+    )
+    p.add_argument(
+        "--rt-priority",
+        type=int,
+        default=None,
+        metavar="N",
+        help=f"SCHED_FIFO priority 1-99 with --realtime (default {DEFAULT_PRIORITY})",
+    )
+    if cpu:
+        p.add_argument(
+            "--cpu",
+            type=int,
+            default=None,
+            metavar="N",
+            help="pin the loop thread to CPU N (with --realtime)",
+        )
+    p.add_argument("--no-mlock", action="store_true", help="with --realtime: do not lock the process' memory")
+
+
+def _realtime(args: argparse.Namespace) -> RealtimeOptions | None:
+    """The ``--realtime`` options, checked now (before a device or the robot starts)."""
+    cpu = getattr(args, "cpu", None)
+    if not args.realtime:
+        for flag, v in (
+            ("--rt-priority", args.rt_priority),
+            ("--cpu", cpu),
+            ("--no-mlock", args.no_mlock or None),
+        ):
+            if v is not None:
+                raise ConfigError(flag, MSG_NEEDS_REALTIME.format(value=v))
+        return None
+    opts = RealtimeOptions(
+        priority=DEFAULT_PRIORITY if args.rt_priority is None else args.rt_priority,
+        cpu=cpu,
+        lock_memory=not args.no_mlock,
+    )
+    check(opts)
+    return opts
+
+
 def _secured(args: argparse.Namespace, link: ZenohLinkConfig) -> ZenohLinkConfig:
     """``link`` with the security flags, checked (before a device or the robot starts)."""
     link = replace(link, tls_dir=args.tls_dir, key_file=args.key_file, zenoh_file=args.zenoh_config)
@@ -118,6 +166,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     s.add_argument("--stats", default="", metavar="PATH", help="write final statistics (JSON)")
     s.add_argument("--log", default="", metavar="PATH", help="write the time series (.npz)")
     s.add_argument("--ready-file", default="", help=argparse.SUPPRESS)
+    _realtime_args(s)
     s.set_defaults(func=cmd_slave)
 
     m = sub.add_parser(
@@ -145,6 +194,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     )
     m.add_argument("--stats", default="", metavar="PATH", help="write final statistics (JSON)")
     m.add_argument("--ready-file", default="", help=argparse.SUPPRESS)
+    _realtime_args(m)
     m.set_defaults(func=cmd_master)
 
     t = sub.add_parser(
@@ -161,6 +211,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         help=f"loopback locator for the pair (default {DEFAULT_ENDPOINT})",
     )
     t.add_argument("--stats-dir", default="", metavar="DIR", help="write slave.json and master.json")
+    _realtime_args(t, cpu=False)
     t.set_defaults(func=cmd_teleop)
 
 
@@ -217,6 +268,7 @@ def cmd_slave(args: argparse.Namespace) -> int:
         stats_path=args.stats,
         log_path=args.log,
         ready_path=args.ready_file,
+        realtime=_realtime(args),
     )
     run_slave(config, link, opts)
     return 0
@@ -229,8 +281,9 @@ def cmd_master(args: argparse.Namespace) -> int:
     config = _config(args)
     link = live_link_config(config, "master", args.endpoint, args.robot, args.name, args.connect_timeout)
     link = _secured(args, link)
+    realtime = _realtime(args)
     device, hooks = open_master_device(args.device, config, args.web_port)
-    opts = MasterOptions(args.duration, args.stats, ready_path=args.ready_file)
+    opts = MasterOptions(args.duration, args.stats, ready_path=args.ready_file, realtime=realtime)
     run_master(config, link, device, opts, hooks)
     return 0
 
@@ -250,6 +303,9 @@ def _slave_argv(args: argparse.Namespace, ready: str, stats: str) -> list[str]:
         argv += [flag, v] if v else []
     if stats:
         argv += ["--stats", stats]
+    if args.realtime:
+        argv += ["--realtime", *(["--no-mlock"] if args.no_mlock else [])]
+        argv += ["--rt-priority", str(args.rt_priority)] if args.rt_priority is not None else []
     return argv
 
 
@@ -261,6 +317,7 @@ def cmd_teleop(args: argparse.Namespace) -> int:
     if not is_loopback(args.endpoint):
         raise ConfigError("--endpoint", f"teleop runs on loopback only, got {args.endpoint!r}")
     link = _secured(args, live_link_config(config, "master", args.endpoint, args.robot, "teleop"))
+    realtime = _realtime(args)
     device, hooks = open_master_device(args.device, config, args.web_port)
     stats_dir = Path(args.stats_dir) if args.stats_dir else None
     if stats_dir is not None:
@@ -278,7 +335,8 @@ def cmd_teleop(args: argparse.Namespace) -> int:
             except BaseException:
                 device.close()  # run_master closes it from here on
                 raise
-            run_master(config, link, device, MasterOptions(args.duration, master_stats), hooks)
+            opts = MasterOptions(args.duration, master_stats, realtime=realtime)
+            run_master(config, link, device, opts, hooks)
         finally:
             _stop_child(slave)
     return 0 if slave.returncode == 0 else 1

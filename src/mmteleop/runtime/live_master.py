@@ -49,6 +49,7 @@ from mmteleop.runtime.clock import WallClock
 from mmteleop.runtime.config import RunConfig
 from mmteleop.runtime.events import Console
 from mmteleop.runtime.realtime import FixedRateLoop, StopFlag, received_stats, write_stats
+from mmteleop.runtime.rt_sched import RealtimeOptions, ThreadReport, loop_thread
 
 #: The devices :func:`open_device` opens (the command line adds ``"web"``, the page).
 DEVICE_KINDS: tuple[str, ...] = ("omni", "scripted")
@@ -118,12 +119,14 @@ class MasterOptions:
         linger: Longest wait [s] between the last command and ``Bye`` for feedback that
             shows the slave has read it.
         ready_path: Create this file once this master holds the robot; empty for none.
+        realtime: Real-time scheduling of the loop thread (:mod:`.rt_sched`); ``None``: none.
     """
 
     duration: float | None = None
     stats_path: str = ""
     linger: float = 2.0
     ready_path: str = ""
+    realtime: RealtimeOptions | None = None
 
 
 class MasterProcess:
@@ -166,6 +169,7 @@ class MasterProcess:
         self.hold_ticks = 0
         self.feedback_ticks = 0
         self.last_status = ""
+        self.thread = ThreadReport(tid=0)  # what the loop thread went through (set by run)
 
     def tick(self, k: int, t: float) -> None:
         """One master period at clock time ``t`` [s] (deadline ``k``)."""
@@ -198,13 +202,16 @@ class MasterProcess:
                 self.link.connect()
                 if self.options.ready_path:
                     Path(self.options.ready_path).touch()
-                self.t_device0 = self.clock.now()
-                until = self.t_device0 + self.options.duration if self.options.duration else None
-                self.loop.run(self.tick, self.stop, until)
-                # Leave the robot still: clutch released, then Bye (in close()).
-                t_last = self.clock.now()
-                self.link.send(t_last, MasterCommand(np.zeros(6), clutch=False))
-                self.device.write_force(t_last - self.t_device0, np.zeros(3))
+                self._warm_up()
+                # the last command too: it must follow the loop's at once (watchdog)
+                with loop_thread(self.options.realtime) as self.thread:
+                    self.t_device0 = self.clock.now()
+                    until = self.t_device0 + self.options.duration if self.options.duration else None
+                    self.loop.run(self.tick, self.stop, until)
+                    # Leave the robot still: clutch released, then Bye (in close()).
+                    t_last = self.clock.now()
+                    self.link.send(t_last, MasterCommand(np.zeros(6), clutch=False))
+                    self.device.write_force(t_last - self.t_device0, np.zeros(3))
                 self._drain(t_last)
         finally:
             self.device.close()
@@ -212,6 +219,22 @@ class MasterProcess:
         stats = self.statistics()
         write_stats(self.options.stats_path, stats)
         return stats
+
+    def _warm_up(self) -> None:
+        """Run the parts of a tick once before the clock does, for their first calls' sake.
+
+        A first call loads numba's compiled kernels from its cache (the device's sample,
+        the master step, the link's intake and delay line): measured 0.3-1.1 s in the
+        first tick of a loaded machine, a second and more of deadlines skipped at the
+        start. Reading the device and the link takes nothing from them (the loop's first
+        tick reads again); the master steps a controller of its own, so the running one
+        keeps its state. The first send and force write stay in the loop: they would
+        send a command and drive the device (and cost well under a millisecond).
+        """
+        t = self.clock.now()
+        pen = self.device.read(0.0)
+        fb = self.link.receive(t)
+        MasterController(self.config.master).step(t, pen, fb)
 
     def _drain(self, t_last: float) -> None:
         """Wait until the slave has read the last command, before ``Bye`` frees the robot.
@@ -240,6 +263,7 @@ class MasterProcess:
             "session": f"{self.link.session:#018x}",
             "device": type(self.device).__name__,
             "loop": self.loop.stats().as_dict(),
+            "loop_thread": self.thread.as_dict(),
             "commands": {"sent": s.sent},
             "feedback": received_stats(s),
             "force_writes": self.force_writes,

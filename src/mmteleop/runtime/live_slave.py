@@ -54,6 +54,7 @@ from mmteleop.runtime.clock import WallClock
 from mmteleop.runtime.config import RunConfig
 from mmteleop.runtime.events import Console
 from mmteleop.runtime.realtime import FixedRateLoop, StopFlag, received_stats, write_stats
+from mmteleop.runtime.rt_sched import RealtimeOptions, ThreadReport, loop_thread
 from mmteleop.runtime.tick import BW_WIDTH, FEEDBACK_ROWS, FW_WIDTH, compiled_entry, slave_tick
 from mmteleop.runtime.watchdog import Watchdog
 from mmteleop.sim import make_plant
@@ -74,7 +75,10 @@ LOG_COLUMNS: dict[str, int] = {
     "ee_pos": 3,  # end-effector position, world [m] (config.slave.ee_frame)
     "q": 10,  # measured configuration
 }
-_CHUNK = 60_000  # log rows per allocation (60 s at 1 kHz)
+# Log rows per allocation (1 s at 1 kHz): under --realtime's locked memory a chunk is
+# faulted in whole when allocated, in the tick that needs it (60 s of rows, 18 MB, made
+# that one tick several ms long).
+_CHUNK = 1_000
 
 
 class _Log:
@@ -118,6 +122,7 @@ class SlaveOptions:
             (for a parent process that waits); empty for none.
         stop_timeout: Longest time [s] the stopping phase waits for the robot to rest.
         rest_speed: Every measured ``|u_i|`` below this [m/s, rad/s] counts as at rest.
+        realtime: Real-time scheduling of the loop thread (:mod:`.rt_sched`); ``None``: none.
     """
 
     duration: float | None = None
@@ -126,6 +131,7 @@ class SlaveOptions:
     ready_path: str = ""
     stop_timeout: float = 3.0
     rest_speed: float = 1e-3
+    realtime: RealtimeOptions | None = None
 
 
 class SlaveProcess:
@@ -172,6 +178,7 @@ class SlaveProcess:
         self.applied_ticks = 0
         self.last_hold_reason = ""  # the watchdog's reason at the last hold (stats)
         self._rest_ticks = 0
+        self.thread = ThreadReport(tid=0)  # what the loop thread went through (set by run)
         self._u, self._applied, self._cmd, self._row = (
             np.zeros(9),
             np.zeros(6),
@@ -256,7 +263,7 @@ class SlaveProcess:
         # monotonic time of the clock's zero, so other processes' events can be placed
         epoch = time.monotonic() - self.clock.now()
         try:
-            with self.stop.installed():
+            with self.stop.installed(), loop_thread(opt.realtime) as self.thread:
                 if opt.ready_path:
                     Path(opt.ready_path).touch()
                 t_start = self.clock.now()
@@ -291,6 +298,7 @@ class SlaveProcess:
             "robot": self.link_config.robot,
             "endpoint": self.link_config.endpoint,
             "loop": loop.as_dict(),
+            "loop_thread": self.thread.as_dict(),
             "commands": received_stats(s),
             "feedback": {"sent": s.sent},
             "masters": {"grants": self.link.lock.grants, "refused": self.link.lock.refused},
