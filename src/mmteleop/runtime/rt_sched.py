@@ -56,6 +56,8 @@ from mmteleop.errors import MMTeleopError
 #: interrupt handlers (50) that a loop does not wait for, below the watchdogs and
 #: migration threads (99).
 DEFAULT_PRIORITY = 80
+#: How far below the loop the process' other threads run by default.
+LINK_BELOW = 10
 #: Linux' CAP_SYS_NICE, the capability that allows real-time policies.
 CAP_SYS_NICE = 23
 _MCL_CURRENT, _MCL_FUTURE = 1, 2
@@ -89,18 +91,26 @@ class RealtimeOptions:
 
     Attributes:
         priority: SCHED_FIFO priority, 1 (lowest) to 99.
-        link_priority: SCHED_FIFO priority of the process' other threads (0: leave
-            them at normal priority).
+        link_priority: SCHED_FIFO priority of the process' other threads; ``None``:
+            :data:`LINK_BELOW` under ``priority`` (at least 1); 0: leave them at normal
+            priority.
         cpu: Pin the loop thread to this CPU; ``None``: any the process may use.
         lock_memory: ``mlockall`` the process' memory, now and future.
         freeze_gc: ``gc.freeze()`` and ``gc.disable()`` while the loop runs.
     """
 
     priority: int = DEFAULT_PRIORITY
-    link_priority: int = DEFAULT_PRIORITY - 10
+    link_priority: int | None = None
     cpu: int | None = None
     lock_memory: bool = True
     freeze_gc: bool = True
+
+    @property
+    def links(self) -> int:
+        """The priority the process' other threads get (0: none)."""
+        if self.link_priority is not None:
+            return self.link_priority
+        return max(self.priority - LINK_BELOW, 1) if self.priority > 1 else 0
 
 
 def refusal(
@@ -127,7 +137,7 @@ def refusal(
     elif cpu_allowed is not None:
         why = WHY_CPU.format(cpu=options.cpu, allowed=sorted(cpu_allowed))
     else:
-        why = WHY_PRIORITY.format(priority=p, link=options.link_priority)
+        why = WHY_PRIORITY.format(priority=p, link=options.links)
     return MSG_REFUSED.format(priority=p, why=why)
 
 
@@ -157,7 +167,7 @@ def _has_cap_sys_nice() -> bool:
 
 def _set_fifo(options: RealtimeOptions) -> None:
     """Put the calling thread on SCHED_FIFO (pid 0 is the calling thread on Linux)."""
-    if not 1 <= options.priority <= 99 or not 0 <= options.link_priority < options.priority:
+    if not 1 <= options.priority <= 99 or not 0 <= options.links < options.priority:
         raise RealtimeError(refusal(options, errno.EINVAL))
     if _rt_runtime() == "0":  # the call would succeed, and the thread then never run
         raise RealtimeError(refusal(options, errno.EPERM))
@@ -317,7 +327,7 @@ def loop_thread(options: RealtimeOptions | None) -> Iterator[ThreadReport]:
         except RealtimeError:
             os.sched_setscheduler(0, policy0, param0)
             raise
-        report.link_threads = _raise_others(tid, options.link_priority)
+        report.link_threads = _raise_others(tid, options.links)
         if options.freeze_gc:
             gc.collect()  # what start-up left, then everything alive is out of the GC's way
             gc.freeze()
@@ -351,6 +361,7 @@ def loop_thread(options: RealtimeOptions | None) -> Iterator[ThreadReport]:
 
 __all__ = [
     "DEFAULT_PRIORITY",
+    "LINK_BELOW",
     "MSG_REFUSED",
     "RealtimeError",
     "RealtimeOptions",
