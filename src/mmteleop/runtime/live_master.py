@@ -225,15 +225,18 @@ class MasterProcess:
 
         A first call loads numba's compiled kernels from its cache (the device's sample,
         the master step, the link's intake and delay line): measured 0.3-1.1 s in the
-        first tick of a loaded machine, a second and more of deadlines skipped at the
-        start. Reading the device and the link takes nothing from them (the loop's first
-        tick reads again); the master steps a controller of its own, so the running one
-        keeps its state. The first send and force write stay in the loop: they would
-        send a command and drive the device (and cost well under a millisecond).
+        first tick of a loaded machine (12 ms for the first feedback's receive alone),
+        a second and more of deadlines skipped at the start. Reading the device and the
+        link takes nothing from them (the loop's first tick reads again); the master
+        steps a controller of its own, so the running one keeps its state. The first
+        send and force write stay in the loop: they would send a command and drive the
+        device (and cost well under a millisecond).
         """
-        t = self.clock.now()
         pen = self.device.read(0.0)
-        fb = self.link.receive(t)
+        # the first feedback too (its intake and delay line), if it comes within a second
+        deadline = self.clock.now() + 1.0
+        while (fb := self.link.receive(t := self.clock.now())) is None and t < deadline:
+            time.sleep(0.001)
         MasterController(self.config.master).step(t, pen, fb)
 
     def _drain(self, t_last: float) -> None:

@@ -154,6 +154,9 @@ class SlaveProcess:
         self.plant = make_plant(config.plant, model)
         self.slave = SlaveController(config.slave, robot=self.robot)
         q0 = np.asarray(config.q0, dtype=float) if config.q0 else model.q_home
+        # one step before the clock runs, then back to q0: the first step's kernel
+        # loading took 8 ms of the loop's first tick
+        self.plant.step(np.zeros(9), 1)
         self.plant.reset(q0)
         self.slave.reset(base_moving=False)
         self.period = config.rates.slave_period
