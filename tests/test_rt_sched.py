@@ -174,7 +174,7 @@ def test_no_real_time_budget_is_refused_not_started(monkeypatch: pytest.MonkeyPa
     assert str(e.value) == MSG_REFUSED.format(priority=80, why=why)
 
 
-@pytest.mark.parametrize("flag", [["--cpu", "0"], ["--rt-priority", "50"], ["--no-mlock"]])
+@pytest.mark.parametrize("flag", [["--cpu", "0"], ["--rt-priority", "50"], ["--mlock"]])
 def test_real_time_flags_without_realtime_are_refused(
     flag: list[str], capsys: pytest.CaptureFixture[str]
 ) -> None:
@@ -194,7 +194,7 @@ def test_a_live_run_with_realtime_runs_its_loop_thread_fifo_and_loses_nothing(tm
     base = [sys.executable, "-m", "mmteleop"]
     common = ["--endpoint", ep, "--robot", f"rt{os.getpid()}", "--realtime"]
     slave = subprocess.Popen(
-        [*base, "slave", *common, "--cpu", str(cpu), "--stats", str(tmp_path / "s.json"),
+        [*base, "slave", *common, "--cpu", str(cpu), "--mlock", "--stats", str(tmp_path / "s.json"),
          "--ready-file", str(tmp_path / "s.rdy")],
         env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
@@ -222,10 +222,10 @@ def test_a_live_run_with_realtime_runs_its_loop_thread_fifo_and_loses_nothing(tm
     m = json.loads((tmp_path / "m.json").read_text())
     s = json.loads((tmp_path / "s.json").read_text())
     for r in (m["loop_thread"], s["loop_thread"]):
-        assert (r["policy"], r["priority"], r["memory_locked"], r["gc_frozen"], r["gc_collections"]) == (
-            "SCHED_FIFO", 80, True, True, 0,
-        )  # fmt: skip
+        assert (r["policy"], r["priority"], r["gc_frozen"]) == ("SCHED_FIFO", 80, True)
+        assert r["gc_collections"] == 0
     assert s["loop_thread"]["cpus"] == [cpu]
+    assert s["loop_thread"]["memory_locked"] and not m["loop_thread"]["memory_locked"]  # --mlock
     assert s["commands"]["accepted"] == s["commands"]["received"] == m["commands"]["sent"]
     assert s["commands"]["missing"] == 0 and m["feedback"]["missing"] == 0
     assert m["loop"]["ticks"] + m["loop"]["skipped"] == pytest.approx(2000, abs=3)

@@ -93,7 +93,7 @@ def _realtime_args(p: argparse.ArgumentParser, cpu: bool = True) -> None:
     p.add_argument(
         "--realtime",
         action="store_true",
-        help="run the loop thread at SCHED_FIFO with locked memory and the GC off (needs "
+        help="run the loop thread at SCHED_FIFO, the link's threads below it, the GC off (needs "
         "root, CAP_SYS_NICE or RLIMIT_RTPRIO; refused in one line otherwise; docs/live.md)",
     )
     p.add_argument(
@@ -111,7 +111,7 @@ def _realtime_args(p: argparse.ArgumentParser, cpu: bool = True) -> None:
             metavar="N",
             help="pin the loop thread to CPU N (with --realtime)",
         )
-    p.add_argument("--no-mlock", action="store_true", help="with --realtime: do not lock the process' memory")
+    p.add_argument("--mlock", action="store_true", help="with --realtime: lock the process' memory")
 
 
 def _realtime(args: argparse.Namespace) -> RealtimeOptions | None:
@@ -121,7 +121,7 @@ def _realtime(args: argparse.Namespace) -> RealtimeOptions | None:
         for flag, v in (
             ("--rt-priority", args.rt_priority),
             ("--cpu", cpu),
-            ("--no-mlock", args.no_mlock or None),
+            ("--mlock", args.mlock or None),
         ):
             if v is not None:
                 raise ConfigError(flag, MSG_NEEDS_REALTIME.format(value=v))
@@ -129,7 +129,7 @@ def _realtime(args: argparse.Namespace) -> RealtimeOptions | None:
     opts = RealtimeOptions(
         priority=DEFAULT_PRIORITY if args.rt_priority is None else args.rt_priority,
         cpu=cpu,
-        lock_memory=not args.no_mlock,
+        lock_memory=args.mlock,
     )
     check(opts)
     return opts
@@ -304,7 +304,7 @@ def _slave_argv(args: argparse.Namespace, ready: str, stats: str) -> list[str]:
     if stats:
         argv += ["--stats", stats]
     if args.realtime:
-        argv += ["--realtime", *(["--no-mlock"] if args.no_mlock else [])]
+        argv += ["--realtime", *(["--mlock"] if args.mlock else [])]
         argv += ["--rt-priority", str(args.rt_priority)] if args.rt_priority is not None else []
     return argv
 

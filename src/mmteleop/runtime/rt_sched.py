@@ -19,8 +19,12 @@ at normal priority, so a busy loop cannot starve its own link) as follows:
   in its send: 599 of the 601 slave ticks over 4 ms of a 2-minute page run, 10 s in all
   (docs/live.md, "Real-time scheduling"). They wait on events, so they never spin.
 - ``cpu``: pinned to one CPU (``os.sched_setaffinity``), if given.
-- memory locked (``mlockall(MCL_CURRENT | MCL_FUTURE)``): no page of the process is
-  paged out, and later allocations are faulted in when made rather than on first touch.
+- memory locked (``mlockall(MCL_CURRENT | MCL_FUTURE)``), if asked (``--mlock``): no
+  page of the process is paged out, and later allocations are faulted in when made
+  rather than on first touch. Off by default: on a machine that does not swap it did
+  not measurably help (20 s scripted pair: 14 and 13 page faults of the loop threads
+  without it, 2 and 0 with it, the same longest ticks), and it costs every thread's
+  whole stack in RAM.
 - the cyclic garbage collector frozen and off while the loop runs (``gc.freeze()``,
   ``gc.disable()``): a collection, triggered by whichever thread allocates, holds the
   GIL for as long as it takes; the loop's objects are freed by reference counting, and
@@ -76,7 +80,7 @@ WHY_BUDGET = (
 WHY_CPU = "--cpu {cpu} is not one this process may run on ({allowed})"
 WHY_MEMLOCK = (
     "cannot lock memory ({error}); needs CAP_IPC_LOCK or RLIMIT_MEMLOCK unlimited (ulimit -l "
-    "unlimited), or pass --no-mlock"
+    "unlimited), or leave out --mlock"
 )
 WHY_PRIORITY = "the priority must be 1-99 and the link threads' 0 or below it, got {priority} and {link}"
 
@@ -102,7 +106,7 @@ class RealtimeOptions:
     priority: int = DEFAULT_PRIORITY
     link_priority: int | None = None
     cpu: int | None = None
-    lock_memory: bool = True
+    lock_memory: bool = False
     freeze_gc: bool = True
 
     @property
