@@ -75,9 +75,8 @@ LOG_COLUMNS: dict[str, int] = {
     "ee_pos": 3,  # end-effector position, world [m] (config.slave.ee_frame)
     "q": 10,  # measured configuration
 }
-# Log rows per allocation (1 s at 1 kHz): under --realtime's locked memory a chunk is
-# faulted in whole when allocated, in the tick that needs it (60 s of rows, 18 MB, made
-# that one tick several ms long).
+# Log rows per allocation (1 s at 1 kHz): under --mlock a chunk is faulted in whole when
+# allocated, in the tick that needs it (60 s of rows, 18 MB: 12-15 ms measured).
 _CHUNK = 1_000
 
 
