@@ -200,20 +200,26 @@ def test_a_live_run_with_realtime_runs_its_loop_thread_fifo_and_loses_nothing(tm
     )  # fmt: skip
     try:
         wait_file(tmp_path / "s.rdy", slave)
-        # the loop thread (the main thread: tid = pid) at FIFO 80 on its CPU, the rest at 70
-        tasks = {int(t) for t in os.listdir(f"/proc/{slave.pid}/task")}
+        # the loop thread (the main thread: tid = pid) at FIFO 80 on its CPU
         assert _policy(slave.pid) == (os.SCHED_FIFO, 80)
         assert os.sched_getaffinity(slave.pid) == {cpu}
-        others = {_policy(t) for t in tasks - {slave.pid}}
-        assert others == {(os.SCHED_FIFO, 70)}, others
         sched = Path(f"/proc/{slave.pid}/task/{slave.pid}/sched").read_text()
         assert any(line.split() == ["policy", ":", str(os.SCHED_FIFO)] for line in sched.splitlines())
-        master = subprocess.run(
+        master = subprocess.Popen(
             [*base, "master", *common, "--device", "scripted", "--duration", "2",
-             "--stats", str(tmp_path / "m.json")],
-            env=ENV, capture_output=True, text=True, timeout=120,
+             "--stats", str(tmp_path / "m.json"), "--ready-file", str(tmp_path / "m.rdy")],
+            env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         )  # fmt: skip
-        assert master.returncode == 0, master.stderr
+        wait_file(tmp_path / "m.rdy", master)
+        # with a master: Zenoh's threads (named by Zenoh; the transport's, started after
+        # the loop, inherited it) at 70; nameless native ones (OpenBLAS') left alone
+        tasks = {int(t) for t in os.listdir(f"/proc/{slave.pid}/task")}
+        comm = {t: Path(f"/proc/{slave.pid}/task/{t}/comm").read_text().strip() for t in tasks}
+        zenoh = {t for t in tasks if comm[t] != comm[slave.pid]}
+        assert any(comm[t].startswith(("rx-", "tx-")) for t in zenoh), comm
+        assert {_policy(t) for t in zenoh} == {(os.SCHED_FIFO, 70)}, comm
+        _, m_err = master.communicate(timeout=120)
+        assert master.returncode == 0, m_err
     finally:
         if slave.poll() is None:
             slave.send_signal(signal.SIGINT)

@@ -11,8 +11,8 @@ at normal priority, so a busy loop cannot starve its own link) as follows:
   every normal thread; it sleeps most of each period, so the rest of the machine still
   runs (and the kernel keeps 5 % for normal threads anyway: ``sched_rt_runtime_us``).
   ``SCHED_RESET_ON_FORK``: nothing the loop starts inherits the policy.
-- the process' other threads (Zenoh's runtime, the ping thread) at SCHED_FIFO
-  ``link_priority``, below the loop: the loop waits for them. A send blocks while
+- the link's threads (Zenoh's runtime, the ping thread; :func:`_threads`) at
+  SCHED_FIFO ``link_priority``, below the loop: the loop waits for them. A send blocks while
   Zenoh's transmit queue is full (congestion control ``"block"``), and only Zenoh's
   threads empty it; Python callbacks on them hold the GIL the loop needs. Left at
   normal priority, a browser rendering beside them starved them, and the loop waited
@@ -209,8 +209,29 @@ def _lower_others(tid: int) -> None:
 
 
 def _threads(tid: int) -> list[int]:
-    """The native ids of the process' threads other than ``tid``."""
-    return [int(t) for t in os.listdir("/proc/self/task") if int(t) != tid]
+    """The native ids of the link's threads (the process' threads other than ``tid``).
+
+    Those that run Python (the ping thread) or carry a name of their own (Zenoh's
+    runtime: ``rx-0``, ``tx-0``, ``net-0`` ...); not the nameless native ones, such as
+    OpenBLAS' workers, which may busy-wait after a call (at FIFO, against every normal
+    thread) and which the loop never waits for.
+    """
+    python = {t.native_id for t in threading.enumerate()}
+    mine = _comm(os.getpid())
+    out = []
+    for name in os.listdir("/proc/self/task"):
+        t = int(name)
+        if t != tid and (t in python or _comm(t) not in (mine, "")):
+            out.append(t)
+    return out
+
+
+def _comm(tid: int) -> str:
+    try:
+        with open(f"/proc/self/task/{tid}/comm") as f:
+            return f.read().strip()
+    except OSError:
+        return ""
 
 
 def _pin(options: RealtimeOptions) -> None:
