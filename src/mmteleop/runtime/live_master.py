@@ -202,9 +202,9 @@ class MasterProcess:
                 self.link.connect()
                 if self.options.ready_path:
                     Path(self.options.ready_path).touch()
-                self._warm_up()
                 # the last command too: it must follow the loop's at once (watchdog)
                 with loop_thread(self.options.realtime) as self.thread:
+                    self._warm_up()  # in here: nothing between its last receive and the loop
                     self.t_device0 = self.clock.now()
                     until = self.t_device0 + self.options.duration if self.options.duration else None
                     self.loop.run(self.tick, self.stop, until)
@@ -238,6 +238,8 @@ class MasterProcess:
         while (fb := self.link.receive(t := self.clock.now())) is None and t < deadline:
             time.sleep(0.001)
         MasterController(self.config.master).step(t, pen, fb)
+        # what came in meanwhile: a backlog of feedback made the first tick's receive 10 ms
+        self.link.receive(self.clock.now())
 
     def _drain(self, t_last: float) -> None:
         """Wait until the slave has read the last command, before ``Bye`` frees the robot.
