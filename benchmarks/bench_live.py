@@ -21,6 +21,10 @@ loopback port (default RunConfig: 1 kHz both sides, 100 ms watchdog):
   browser's priority): both loops' skipped deadlines
   and overruns, tick (body) times p50/p99/max, and the slave's watchdog holds while
   the master drove (spurious: the master never stopped sending), from the slave's log.
+  With ``--realtime`` every master and slave runs with ``--realtime`` (``--cpus M,S``
+  pins their loops) and the page part also prints what each loop thread went through
+  (policy read back, involuntary switches, page faults, GC collections); ``--logs DIR``
+  keeps the two processes' consoles.
 - ``hook``: the web page's per-tick hook as the master's tick calls it, 3300 times (a
   redraw every 33rd): its time on all ticks and on the redraw ticks, independent of the
   machine's other load (run it with an older ``src`` on ``PYTHONPATH`` to compare).
