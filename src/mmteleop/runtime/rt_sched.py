@@ -4,16 +4,16 @@ A 1 kHz haptic loop under the kernel's normal scheduler (SCHED_OTHER) shares the
 fairly with everything else on the machine: a browser rendering its page in software
 takes slices of several milliseconds from it, and the loop misses deadlines. With
 :class:`RealtimeOptions` the live processes (``mmteleop slave/master --realtime``) run
-their **loop thread only** (Zenoh's threads, the ping thread and the page process stay
-at normal priority, so a busy loop cannot starve its own link) as follows:
+their loop thread, and below it the threads the loop waits for, as follows (everything
+else, the page process and the browser included, stays at normal priority):
 
 - ``SCHED_FIFO`` at ``priority`` (1-99): the loop runs whenever it is ready, ahead of
   every normal thread; it sleeps most of each period, so the rest of the machine still
   runs (and the kernel keeps 5 % for normal threads anyway: ``sched_rt_runtime_us``).
   ``SCHED_RESET_ON_FORK``: nothing the loop starts inherits the policy.
 - the link's threads (Zenoh's runtime, the ping thread; :func:`_threads`) at
-  SCHED_FIFO ``link_priority``, below the loop: the loop waits for them. A send blocks while
-  Zenoh's transmit queue is full (congestion control ``"block"``), and only Zenoh's
+  SCHED_FIFO ``link_priority``, below the loop: the loop waits for them. A send blocks
+  while Zenoh's transmit queue is full (congestion control ``"block"``), and only Zenoh's
   threads empty it; Python callbacks on them hold the GIL the loop needs. Left at
   normal priority, a browser rendering beside them starved them, and the loop waited
   in its send: 599 of the 601 slave ticks over 4 ms of a 2-minute page run, 10 s in all
