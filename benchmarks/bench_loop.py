@@ -70,7 +70,7 @@ def _time_slave(n, q, tw, dt, SL, out):  # type: ignore[no-untyped-def]
 @njit(cache=True)
 def _time_master(n, t0, p, R, T, q, M):  # type: ignore[no-untyped-def]
     for k in range(n):  # a clutched step with feedback (flags 36), the pen still
-        master_step(t0 + k * 1e-3, p, R, 36, T, q, M.P, M.S, M.I, M.res)
+        master_step(t0 + k * 1e-3, p, R, 36, T, q, T, M.P, M.S, M.I, M.res)
 
 
 @njit(cache=True)

@@ -9,8 +9,18 @@ to the rounding of 3x3 products (summed here in index order).
 State it keeps between calls (owned by the controller, reset by it):
 
 - ``st_f`` (float): ``[t0, p_pen(3), R_pen(9), p_ee(3), R_ee(9)]`` of the clutch start
-  (thesis 4.2.1), then the last position (3), then the velocity history: times
+  (thesis 4.2.1), then the last position (3), then the loop's start pose
+  ``[p_ee(3), R_ee(9)]`` (the pose (4.13)-(4.14) act on at ``t0``: the delivered one, or
+  the predictor's with :data:`F_LOOP_POSE`), then the velocity history: times
   ``(W + 1)`` and positions ``(W + 1, 3)`` in a ring.
+
+The loop pose (``master.loop_pose``). Without :data:`F_LOOP_POSE` (4.13)-(4.14) act on
+the delivered pose ``T``, as the thesis has it. With it they act on ``Tl``, the
+predictor's pose of the robot when this command arrives (a Smith predictor: the round
+trip leaves the loop); the measured change, the force (4.17)-(4.18) and the frame map
+``G`` keep the delivered view. ``P_FF`` adds the velocity feedforward
+``P_FF k1 G p_dot`` to (4.13) (``p_dot`` the running pen velocity of the damping): an
+input to the loop, not part of it.
 - ``st_i`` (int): ``[start valid, last position valid, history length, ring head]``.
 """
 
@@ -34,16 +44,21 @@ F_POSITION_SHAPE, F_ROTATION_SHAPE, F_HAS_FEEDBACK, F_POSE_SHAPE, F_Q_SHAPE, F_C
     16,
     32,
 )
+#: Input flag: (4.13)-(4.14) act on the loop pose ``Tl`` (module docstring).
+F_LOOP_POSE = 64
 
 FRAME_EE, FRAME_WORLD, FRAME_BASE = 0, 1, 2
 
-# Parameter vector P (frame: FRAME_*, window: samples; both whole numbers).
+# Parameter vector P (frame: FRAME_*, window: samples; both whole numbers; P_FF: the
+# velocity feedforward's gain; P_LOOP: 1 where the loop should act on the predictor's pose,
+# which the caller passes with F_LOOP_POSE once the predictor runs).
 (P_K1, P_K2, P_K3, P_K4, P_KM, P_BM, P_MAX_FORCE, P_MAX_JUMP, P_ROT_TOL, P_FRAME, P_WINDOW,
- P_SESSION, N_P) = range(13)  # fmt: skip
+ P_SESSION, P_FF, P_LOOP, N_P) = range(15)  # fmt: skip
 
 # Layout of st_f.
 S_T0, S_PPEN, S_RPEN, S_PEE, S_REE, S_LAST = 0, 1, 4, 13, 16, 25
-S_HIST = 28
+S_LPEE, S_LREE = 28, 31
+S_HIST = 40
 
 # Layout of the output res: twist (6), force, desired, measured, error, rotation error,
 # epsilon_m, velocity (3 each), saturated, jump.
@@ -159,7 +174,7 @@ def _velocity_update(t, p, st_f, st_i, window, out, o):  # type: ignore[no-untyp
 
 
 @njit(cache=True)
-def master_step(t, p, R, flags, T, phi_q, P, st_f, st_i, res):  # type: ignore[no-untyped-def]
+def master_step(t, p, R, flags, T, phi_q, Tl, P, st_f, st_i, res):  # type: ignore[no-untyped-def]
     """One master step (see :meth:`MasterController.step`); returns a result code.
 
     On any code but :data:`OK` the outputs before the velocity are zero (a hold commands
@@ -172,6 +187,7 @@ def master_step(t, p, R, flags, T, phi_q, P, st_f, st_i, res):  # type: ignore[n
         flags: ``F_*`` bits.
         T: Delivered ``T_world_ee`` (4, 4) (unused without feedback or if flagged).
         phi_q: Delivered ``q`` (10,) for ``frame == FRAME_BASE`` (unused otherwise).
+        Tl: The loop pose ``T_world_ee`` (4, 4), read only with ``F_LOOP_POSE``.
         P: Parameters (``P_*``).
         st_f: Float state (module docstring).
         st_i: Int state (module docstring).
@@ -218,6 +234,12 @@ def master_step(t, p, R, flags, T, phi_q, P, st_f, st_i, res):  # type: ignore[n
                 if not math.isfinite(T[i, j]):
                     ok = False
         ok = ok and _is_rotation(T[:3, :3], P[P_ROT_TOL])
+    if ok and flags & F_LOOP_POSE:
+        for i in range(4):
+            for j in range(4):
+                if not math.isfinite(Tl[i, j]):
+                    ok = False
+        ok = ok and _is_rotation(Tl[:3, :3], P[P_ROT_TOL])
     if not ok:
         st_i[0] = 0
         return BAD_POSE
@@ -240,6 +262,11 @@ def master_step(t, p, R, flags, T, phi_q, P, st_f, st_i, res):  # type: ignore[n
             for j in range(3):
                 st_f[S_RPEN + 3 * i + j] = R[i, j]
                 st_f[S_REE + 3 * i + j] = T[i, j]
+        L0 = Tl if flags & F_LOOP_POSE else T
+        for i in range(3):
+            st_f[S_LPEE + i] = L0[i, 3]
+            for j in range(3):
+                st_f[S_LREE + 3 * i + j] = L0[i, j]
         st_i[0] = 1
     Rp0 = st_f[S_RPEN : S_RPEN + 9].reshape((3, 3))
     Re0 = st_f[S_REE : S_REE + 9].reshape((3, 3))
@@ -294,10 +321,25 @@ def master_step(t, p, R, flags, T, phi_q, P, st_f, st_i, res):  # type: ignore[n
     for i in range(3):
         p_star[i] = G[i, 0] * d_joy[0] + G[i, 1] * d_joy[1] + G[i, 2] * d_joy[2]
         p_meas[i] = T[0, i] * d_ee[0] + T[1, i] * d_ee[1] + T[2, i] * d_ee[2]
+    # the pose (4.13)-(4.14) act on: the delivered one, or the predictor's at arrival
+    p_loop, theta_loop = p_meas, theta_meas
+    if flags & F_LOOP_POSE:
+        Le0 = st_f[S_LREE : S_LREE + 9].reshape((3, 3))
+        for i in range(3):
+            for j in range(3):
+                Mr[i, j] = Le0[0, i] * Tl[0, j] + Le0[1, i] * Tl[1, j] + Le0[2, i] * Tl[2, j]
+        theta_loop = np.empty(3)
+        rotvec_into(Mr, theta_loop, 0)
+        d_l = np.empty(3)
+        for i in range(3):
+            d_l[i] = Tl[i, 3] - st_f[S_LPEE + i]
+        p_loop = np.empty(3)
+        for i in range(3):
+            p_loop[i] = Tl[0, i] * d_l[0] + Tl[1, i] * d_l[1] + Tl[2, i] * d_l[2]
     diff = np.empty(3)
     for i in range(3):
-        err = p_meas[i] - k1 * p_star[i]
-        rerr = theta_meas[i] - k2 * theta_star[i]
+        err = p_loop[i] - k1 * p_star[i]
+        rerr = theta_loop[i] - k2 * theta_star[i]
         res[O_ERROR + i] = err
         res[O_ROTERR + i] = rerr
         res[O_TWIST + i] = -k3 * err  # (4.13)
@@ -305,6 +347,11 @@ def master_step(t, p, R, flags, T, phi_q, P, st_f, st_i, res):  # type: ignore[n
         res[O_DESIRED + i] = k1 * p_star[i]
         res[O_MEASURED + i] = p_meas[i]
         diff[i] = p_star[i] - p_meas[i] / k1
+    ff = P[P_FF]
+    if ff != 0.0:  # velocity feedforward: k1 G p_dot, the desired change's rate (pen turns aside)
+        for i in range(3):
+            v = G[i, 0] * res[O_VEL] + G[i, 1] * res[O_VEL + 1] + G[i, 2] * res[O_VEL + 2]
+            res[O_TWIST + i] += ff * k1 * v
     # (4.18) epsilon_m = G^T (p~* - p~/k1), joystick frame; (4.17) force, norm saturated
     Km, Bm, fmax = P[P_KM], P[P_BM], P[P_MAX_FORCE]
     nn = 0.0

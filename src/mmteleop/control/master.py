@@ -129,6 +129,15 @@ class MasterConfig:
         schedule_fall: Time constant [s] of the round trip's filter when it shrinks.
         predict_period: Step [s] of the predictive display's model of the slave
             (:mod:`mmteleop.control.predictor`); 0: no prediction.
+        feedforward: Gain [1] of the velocity feedforward added to (4.13):
+            ``feedforward k1 G p_dot`` with ``p_dot`` the running pen velocity of the
+            damping (the desired change's rate while the pen does not turn). An input to
+            the loop, not part of it: the loop's stability is unchanged. 0: the thesis.
+        loop_pose: What (4.13)-(4.14) act on: ``"delayed"`` (thesis), the pose the
+            feedback delivers; ``"predicted"``, the predictor's pose of the robot when the
+            command arrives (a Smith predictor: the round trip leaves the loop; needs
+            ``predict_period > 0`` and the session's tick, docs/delay.md). The force
+            (4.17) and the measured change keep the delivered view either way.
     """
 
     k1: float = 5.0
@@ -148,6 +157,8 @@ class MasterConfig:
     schedule_slave_lag: float = 0.5
     schedule_fall: float = 2.0
     predict_period: float = 0.0
+    feedforward: float = 0.0
+    loop_pose: Literal["delayed", "predicted"] = "delayed"
 
     def validate(self) -> None:
         """Range checks.
@@ -159,9 +170,9 @@ class MasterConfig:
         for name in ("k1", "k2", "k3", "k4", "max_force", "max_jump", "schedule_margin", "schedule_fall"):
             v = getattr(self, name)
             require(v > 0.0, name, f"expected a number > 0, got {v!r}")
-        for name in ("Km", "Bm", "schedule_slave_lag", "predict_period"):
+        for name in ("Km", "Bm", "schedule_slave_lag", "predict_period", "feedforward"):
             v = getattr(self, name)
-            require(v >= 0.0, name, f"expected a number >= 0, got {v!r}")
+            require(v >= 0.0 and math.isfinite(v), name, f"expected a finite number >= 0, got {v!r}")
         require(
             self.velocity_window >= 1,
             "velocity_window",
@@ -176,6 +187,16 @@ class MasterConfig:
             self.gain_schedule in ("off", "delay"),
             "gain_schedule",
             f"expected one of ['off', 'delay'], got {self.gain_schedule!r}",
+        )
+        require(
+            self.loop_pose in ("delayed", "predicted"),
+            "loop_pose",
+            f"expected one of ['delayed', 'predicted'], got {self.loop_pose!r}",
+        )
+        require(
+            self.loop_pose != "predicted" or self.predict_period > 0.0,
+            "loop_pose",
+            "'predicted' needs the predictor: set master.predict_period > 0 (e.g. 0.001 s)",
         )
 
 
@@ -275,7 +296,8 @@ class MasterController:
                      (_K.P_KM, cfg.Km), (_K.P_BM, cfg.Bm), (_K.P_MAX_FORCE, cfg.max_force),
                      (_K.P_MAX_JUMP, cfg.max_jump), (_K.P_ROT_TOL, ROTATION_TOL),
                      (_K.P_FRAME, _FRAMES[cfg.frame]), (_K.P_WINDOW, cfg.velocity_window),
-                     (_K.P_SESSION, cfg.session)):  # fmt: skip
+                     (_K.P_SESSION, cfg.session), (_K.P_FF, cfg.feedforward),
+                     (_K.P_LOOP, float(cfg.loop_pose == "predicted"))):  # fmt: skip
             P[i] = v
         window = int(cfg.velocity_window)
         G = _GS.schedule_array(cfg.gain_schedule == "delay", cfg.schedule_margin, cfg.schedule_slave_lag,
@@ -394,7 +416,9 @@ class MasterController:
         if st.G[_GS.G_ON] and feedback is not None:
             age_fw = float(getattr(feedback.message.payload, "command_age", math.inf))
             _GS.schedule_gains(float(t), _GS.round_trip(float(feedback.age), age_fw), st.G, st.P)
-        code = _K.master_step(float(t), p, R, flags, T, q, st.P, st.S, st.I, st.res)
+        # (no predictor here: the loop acts on the delivered pose; the session's tick
+        # passes the predicted one under loop_pose = "predicted")
+        code = _K.master_step(float(t), p, R, flags, T, q, T, st.P, st.S, st.I, st.res)
         if code != _K.OK and late is not None and code == late[0]:
             raise late[1]
         return self.output(code, age)

@@ -135,27 +135,36 @@ def _anchor(PR, q_fb, T_fb, t_fb, age_fb):  # type: ignore[no-untyped-def]
 
 
 @njit(cache=True)
-def predictor_step(t, twist, clutch, has_fb, q_fb, T_fb, t_fb, age_fb, PR, FK):  # type: ignore[no-untyped-def]
-    """At master time ``t`` [s], after the master sent ``twist`` (6,) with ``clutch``.
+def predictor_anchor(t, has_fb, q_fb, T_fb, t_fb, age_fb, PR, FK):  # type: ignore[no-untyped-def]
+    """At master time ``t`` [s], before the master: whether a step is due, and the re-anchoring.
 
     Does something once per period (the first call with feedback starts the shadow at
     it): re-anchor on the feedback (``q_fb`` (10,), ``T_fb`` its ``T_world_ee`` as 16
-    row-major values, sent at ``t_fb`` [s], reporting the forward age ``age_fb`` [s]),
-    then one shadow step under the command. ``FK``: the ee pose kernel's arguments after
-    ``q``.
+    row-major values, sent at ``t_fb`` [s], reporting the forward age ``age_fb`` [s]).
+    Returns True when the step is due: :func:`predictor_advance` then follows with the
+    command the master sends at ``t``. Before the master, so that a loop on the
+    prediction (``master.loop_pose = "predicted"``) sees the newest feedback. ``FK``: the
+    ee pose kernel's arguments after ``q``.
     """
     if PR.i[I_ON] == 0 or t < PR.f[F_NEXT] - 1e-9:  # (a sum of periods rounds)
-        return
-    P = PR.f[F_PERIOD]
+        return False
     if PR.i[I_COUNT] == 0:
         if not has_fb:
-            return
+            return False
         for j in range(10):
             PR.q[j] = q_fb[j]
         _push(PR, t, FK)
         PR.f[F_NEXT] = t
     if has_fb:
         _anchor(PR, q_fb, T_fb, t_fb, age_fb)
+    return True
+
+
+@njit(cache=True)
+def predictor_advance(t, twist, clutch, PR, FK):  # type: ignore[no-untyped-def]
+    """After :func:`predictor_anchor` returned True: one shadow step under the ``twist`` (6,)
+    the master sent at ``t`` [s] with ``clutch``."""
+    P = PR.f[F_PERIOD]
     for j in range(6):
         PR.tw[j] = twist[j] if clutch else 0.0
     q, u = PR.q, PR.u
@@ -170,6 +179,26 @@ def predictor_step(t, twist, clutch, has_fb, q_fb, T_fb, t_fb, age_fb, PR, FK): 
         q[3 + j] += P * u[2 + j]
     _push(PR, t + P, FK)
     PR.f[F_NEXT] += P
+
+
+@njit(cache=True)
+def predictor_pose(s, PR, FK, T_out):  # type: ignore[no-untyped-def]
+    """The shadow's ee pose at master time ``s`` [s] (the robot's when the command of ``s``
+    arrives) into ``T_out`` (4, 4), from the history's ``q`` interpolated at ``s``.
+
+    Returns False (``T_out`` untouched) before the shadow has started.
+    """
+    if PR.i[I_COUNT] == 0:
+        return False
+    a, b, w = _find(PR, s)
+    q = np.empty(10)
+    for j in range(10):
+        q[j] = (1.0 - w) * PR.ring_q[a, j] + w * PR.ring_q[b, j]
+    T = frame_pose(q, *FK)
+    for r in range(4):
+        for c in range(4):
+            T_out[r, c] = T[r, c]
+    return True
 
 
 @njit(cache=True)

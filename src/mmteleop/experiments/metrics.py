@@ -512,6 +512,7 @@ def compute_metrics(
     p_a = np.asarray(data.get("manipulability", np.full(n, np.nan)), dtype=float).reshape(-1)
 
     lag_axes, lag_all = lag(t, d, m, cfg.max_lag)
+    lag_true = _lag_true(t, d, data.get("true_change"), cfg.max_lag)
     os_stop, os_rel = overshoot_after_stop(t, d, m, cfg.input_stop, cfg.settle_abs)
     ripple_axes, ripple_all = ripple_index(t, force, cfg.ripple_cutoff)
     hold = 0.5 * cfg.ss_window
@@ -535,6 +536,7 @@ def compute_metrics(
         "overshoot_after_stop_relative": _axes(os_rel),
         "peak_overshoot": _axes(peak_overshoot(d, m)),
         "lag": {**_axes(lag_axes), "combined": _f(lag_all)},
+        "lag_true": lag_true,
         "settling_time": {
             **_axes(np.array(settle_axes)),
             "norm": _f(settling_time(t, e, cfg.input_stop, cfg.settle_fraction, cfg.settle_abs, hold)),
@@ -558,6 +560,18 @@ def compute_metrics(
         },
         "stability": _stability(verdict, loop, data),
     }
+
+
+def _lag_true(t: np.ndarray, d: np.ndarray, true_change: np.ndarray | None, max_lag: float) -> dict[str, Any] | None:
+    """``lag_true``: the lag of the robot's true change behind the desired one (None without
+    the column ``true_change``, e.g. a live run or a run saved before it existed)."""
+    if true_change is None:
+        return None
+    x = _as_columns(true_change, t.size, "true_change", 3)
+    if not np.isfinite(x).any():
+        return None
+    axes, combined = lag(t, d, x, max_lag)
+    return {**_axes(axes), "combined": _f(combined)}
 
 
 def _stability(verdict: Verdict, loop: LoopModel | None, data: dict[str, np.ndarray]) -> dict[str, Any]:

@@ -47,9 +47,12 @@ COLUMNS: dict[str, int] = {
     # slave IN, OUT; then the power [W] its dampers dissipate at the master, the slave
     "tdpa_energy": 8,
     "tdpa_power": 2,
+    # the measured change of (4.13) on the TRUE ee pose (no feedback delay), ee frame [m]
+    # (runtime/tick.py _log_true_change; docs/metrics.md lag_true)
+    "true_change": 3,
 }
 #: Columns of a part a run may leave out (all NaN: not in :meth:`Recorder.arrays`).
-OPTIONAL = ("tdpa_energy", "tdpa_power")
+OPTIONAL = ("tdpa_energy", "tdpa_power", "true_change")
 
 
 #: Column name -> first index in a row of :attr:`Recorder.buffer`.

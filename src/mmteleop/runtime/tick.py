@@ -39,7 +39,14 @@ from mmteleop.control import _master_kernel as MK
 from mmteleop.control import passivity as PV
 from mmteleop.control.gain_schedule import round_trip, schedule_gains
 from mmteleop.control.messages import MasterCommand, SlaveFeedback
-from mmteleop.control.predictor import O_ARRIVAL, O_NOW, predictor_sample, predictor_step
+from mmteleop.control.predictor import (
+    O_ARRIVAL,
+    O_NOW,
+    predictor_advance,
+    predictor_anchor,
+    predictor_pose,
+    predictor_sample,
+)
 from mmteleop.control.slave._fast import slave_step
 from mmteleop.kinematics._chain import frame_pose
 from mmteleop.runtime.recorder import OFFSETS, log_row
@@ -163,11 +170,12 @@ def compiled_entry(kernel: Any, *args: object) -> Callable[..., Any]:
 
 
 @njit(cache=True)
-def master_tick(t, p, R, flags, fb_row, M, cmd_row, T, q, PX):  # type: ignore[no-untyped-def]
+def master_tick(t, p, R, flags, fb_row, M, cmd_row, T, q, Tl, PX):  # type: ignore[no-untyped-def]
     """The master step on the pen ``p``, ``R`` and the feedback row; returns its code.
 
     ``flags`` are the master kernel's ``F_*`` (the feedback is read only with
-    ``F_HAS_FEEDBACK``, into the work arrays ``T`` (4, 4) and ``q`` (10,)). The command
+    ``F_HAS_FEEDBACK``, into the work arrays ``T`` (4, 4) and ``q`` (10,); with
+    ``F_LOOP_POSE`` (4.13)-(4.14) act on ``Tl`` (4, 4), the predictor's pose). The command
     goes into ``cmd_row``; the force and the other outputs stay in ``M.res``. ``PX`` is
     the master side of the passivity layer (:func:`~mmteleop.control.passivity.master_port`).
     """
@@ -177,7 +185,7 @@ def master_tick(t, p, R, flags, fb_row, M, cmd_row, T, q, PX):  # type: ignore[n
                 T[r, c] = fb_row[BW_T + 4 * r + c]
         for i in range(10):
             q[i] = fb_row[BW_Q + i]
-    code = MK.master_step(t, p, R, flags, T, q, M.P, M.S, M.I, M.res)
+    code = MK.master_step(t, p, R, flags, T, q, Tl, M.P, M.S, M.I, M.res)
     PV.master_port(PX, code == MK.OK, T, M.res, fb_row[BW_EFFORT:BW_ENERGY], fb_row[BW_ENERGY:],
                    cmd_row[FW_ANCHOR:FW_ENERGY], cmd_row[FW_ENERGY:FW_DAMPED],
                    cmd_row[FW_DAMPED:])  # fmt: skip
@@ -249,6 +257,28 @@ def slave_tick(t, seq, age, clutch, cmd, stopping, q, dt, WD, SL, FK, u_cmd, app
 
 
 _PRED_NOW, _PRED_ARRIVAL = OFFSETS["pred_ee_now"], OFFSETS["pred_ee_arrival"]
+_TRUE_CHANGE = OFFSETS["true_change"]
+
+
+@njit(cache=True)
+def _log_true_change(r, code, T_ee, M):  # type: ignore[no-untyped-def]
+    """The true ee change ``R_we^T (p_ee - p_ee(t0))`` into the log row ``r``.
+
+    The master's measured change (4.13) applied to the true pose ``T_ee`` instead of the
+    delivered one, from the same clutch start (the pose delivered at ``t0``): the robot's
+    own motion, without the feedback path's delay (docs/metrics.md, ``lag_true``). Zero
+    where the master holds, as the measured change.
+    """
+    for i in range(3):
+        r[_TRUE_CHANGE + i] = 0.0
+    if code != MK.OK:
+        return
+    S = M.S
+    for i in range(3):
+        v = 0.0
+        for j in range(3):
+            v += T_ee[j, i] * (T_ee[j, 3] - S[MK.S_PEE + j])
+        r[_TRUE_CHANGE + i] = v
 
 
 @njit(cache=True)
@@ -295,7 +325,7 @@ def run_ticks(k0, k1, PEN, M, SL, WD, FK, PL, FW, BW, LOG, L, PR, PAS):  # type:
     dt = sf[SF_DT]
     km, ks, kl = si[SI_K_MASTER], si[SI_K_SLAVE], si[SI_K_LOG]
     stock_plant = PL.kind != PLANT_EXTERNAL
-    T_fb, q_fb, T_ee = np.eye(4), np.zeros(10), np.eye(4)
+    T_fb, q_fb, T_ee, T_loop = np.eye(4), np.zeros(10), np.eye(4), np.eye(4)
     j = 0  # master tick of the stretch
     for k in range(k0, k1):
         t = k * dt
@@ -320,15 +350,21 @@ def run_ticks(k0, k1, PEN, M, SL, WD, FK, PL, FW, BW, LOG, L, PR, PAS):  # type:
             if flags & MK.F_CLUTCH and seq >= 0:
                 flags |= MK.F_HAS_FEEDBACK
                 age = t - b_lf[F_CUR_TSEND]
-            si[SI_MASTER_CODE] = master_tick(t, pen_p, pen_R, flags, b_cur, M, fw_row, T_fb, q_fb, PAS[0])
+            due = False  # the predictor steps after this master tick
+            if PR.i[0] != 0:  # the predictor is on: re-anchored before the master reads it
+                due = predictor_anchor(t, seq >= 0, b_cur[BW_Q : BW_Q + 10], b_cur[BW_T : BW_T + 16],
+                                       b_lf[F_CUR_TSEND], b_cur[BW_CMD_AGE], PR, FK)  # fmt: skip
+                # master.loop_pose = "predicted": (4.13)-(4.14) on the pose at arrival
+                if M.P[MK.P_LOOP] != 0.0 and flags & MK.F_HAS_FEEDBACK and predictor_pose(t, PR, FK, T_loop):
+                    flags |= MK.F_LOOP_POSE
+            si[SI_MASTER_CODE] = master_tick(t, pen_p, pen_R, flags, b_cur, M, fw_row, T_fb, q_fb, T_loop,
+                                             PAS[0])  # fmt: skip
             sf[SF_MASTER_AGE] = age
             if line_send(t, fw_row, f_lf, f_li, f_times, f_seqs, f_rows, f_used, f_ha, f_hs, f_hc, f_uni) < 0:
                 si[SI_FAIL_TICK] = k
                 return LINE_FULL
-            if PR.i[0] != 0:  # the predictor is on
-                predictor_step(t, fw_row[FW_TWIST : FW_TWIST + 6], fw_row[FW_CLUTCH] != 0.0, seq >= 0,
-                               b_cur[BW_Q : BW_Q + 10], b_cur[BW_T : BW_T + 16], b_lf[F_CUR_TSEND],
-                               b_cur[BW_CMD_AGE], PR, FK)  # fmt: skip
+            if due:
+                predictor_advance(t, fw_row[FW_TWIST : FW_TWIST + 6], fw_row[FW_CLUTCH] != 0.0, PR, FK)
             si[SI_HAS_MASTER] = 1
             si[SI_HAS_PEN] = 1
             sf[SF_BWD_AGE] = (t - b_lf[F_CUR_TSEND]) if seq >= 0 else np.nan
@@ -373,6 +409,8 @@ def run_ticks(k0, k1, PEN, M, SL, WD, FK, PL, FW, BW, LOG, L, PR, PAS):  # type:
                 si[SI_HAS_CMD] != 0, SL.flags[0] != 0, sf[SF_PA], si[SI_N_ACTIVE],
                 sf[SF_FWD_AGE], sf[SF_BWD_AGE], si[SI_WD_HOLD] != 0, PAS[0], PAS[1],
             )  # fmt: skip
+            if si[SI_HAS_MASTER] != 0:
+                _log_true_change(buf[row], mcode, T_ee, M)
             if PR.i[0] != 0:
                 _log_prediction(buf[row], t, PR)
             si[SI_LOG_ROW] = row + 1
