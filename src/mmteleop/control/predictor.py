@@ -114,7 +114,14 @@ def _anchor(PR, q_fb, T_fb, t_fb, age_fb):  # type: ignore[no-untyped-def]
     for j in (3, 7, 11):
         if not math.isfinite(T_fb[j]):
             return
-    fwd = age_fb if math.isfinite(age_fb) and age_fb > 0.0 else 0.0
+    if not math.isfinite(age_fb):
+        # the slave has applied no command yet (inf): the robot is where the shadow
+        # started, whatever the shadow has done since, and the feedback says nothing new
+        # (moving the shadow onto it would drag it back by the commands in flight); "now"
+        # is the oldest history (the start, within the horizon)
+        PR.f[F_FWD_AGE] = math.inf
+        return
+    fwd = age_fb if age_fb > 0.0 else 0.0
     PR.f[F_FWD_AGE] = fwd
     a, b, w = _find(PR, t_fb - fwd)
     dq = np.empty(10)
