@@ -47,8 +47,14 @@ CONFIGS: dict[str, tuple[str, list[str]]] = {
     "ff": ("thesis gains + feedforward", FF),
     "pred": ("predicted loop, fast gains", [*PREDICTED, *FAST]),
     "pred_ff": ("predicted loop, fast gains + feedforward", [*PREDICTED, *FAST, *FF]),
-    "pred_ff_ordered": ("predicted loop, fast gains + feedforward, ordered policy", [*PREDICTED, *FAST, *FF, *ORDERED]),
-    "pred_ff_slow_ordered": ("predicted loop, thesis gains + feedforward, ordered policy", [*PREDICTED, *FF, *ORDERED]),
+    "pred_ff_ordered": (
+        "predicted loop, fast gains + feedforward, ordered policy",
+        [*PREDICTED, *FAST, *FF, *ORDERED],
+    ),
+    "pred_ff_slow_ordered": (
+        "predicted loop, thesis gains + feedforward, ordered policy",
+        [*PREDICTED, *FF, *ORDERED],
+    ),
 }
 
 
@@ -57,8 +63,9 @@ def row(case: str, extra: list[str], plant: str) -> dict[str, object]:
     s = Session(run_config_from_dict(case_tables(case), [*extra, f"plant.kind={plant}"]))
     m = compute_metrics(s.run().arrays())
     st = m["stability"]
-    return {"lag": m["lag"]["combined"], "lag_true": m["lag_true"]["combined"], "rmse": m["rmse"]["norm"],
-            "ripple": m["force_ripple"]["combined"], "verdict": st.get("label", st.get("stable"))}  # fmt: skip
+    return {"lag": m["lag"]["combined"], "lag_true": m["lag_true"]["combined"],
+            "rmse": m["rmse"]["norm"], "ripple": m["force_ripple"]["combined"],
+            "verdict": st.get("label", st.get("stable"))}  # fmt: skip
 
 
 def main() -> None:

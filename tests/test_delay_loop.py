@@ -78,7 +78,8 @@ def test_the_options_are_checked() -> None:
 def test_both_off_give_todays_rows_with_or_without_the_predictor() -> None:
     base = ["duration=4", "plant.kind=kinematic", "rates.log_period=0.01"]
     ref = _run("case3", *base)
-    got = _run("case3", *base, "master.feedforward=0", "master.loop_pose=delayed", "master.predict_period=0.01")
+    off = ["master.feedforward=0", "master.loop_pose=delayed", "master.predict_period=0.01"]
+    got = _run("case3", *base, *off)
     assert set(ref) == set(got)
     for name, want in ref.items():
         if name not in ("pred_ee_now", "pred_ee_arrival"):

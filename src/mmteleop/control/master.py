@@ -170,9 +170,11 @@ class MasterConfig:
         for name in ("k1", "k2", "k3", "k4", "max_force", "max_jump", "schedule_margin", "schedule_fall"):
             v = getattr(self, name)
             require(v > 0.0, name, f"expected a number > 0, got {v!r}")
-        for name in ("Km", "Bm", "schedule_slave_lag", "predict_period", "feedforward"):
+        for name in ("Km", "Bm", "schedule_slave_lag", "predict_period"):
             v = getattr(self, name)
-            require(v >= 0.0 and math.isfinite(v), name, f"expected a finite number >= 0, got {v!r}")
+            require(v >= 0.0, name, f"expected a number >= 0, got {v!r}")
+        ff = self.feedforward
+        require(math.isfinite(ff) and ff >= 0.0, "feedforward", f"expected a finite number >= 0, got {ff!r}")
         require(
             self.velocity_window >= 1,
             "velocity_window",

@@ -169,8 +169,10 @@ def predictor_anchor(t, has_fb, q_fb, T_fb, t_fb, age_fb, PR, FK):  # type: igno
 
 @njit(cache=True)
 def predictor_advance(t, twist, clutch, PR, FK):  # type: ignore[no-untyped-def]
-    """After :func:`predictor_anchor` returned True: one shadow step under the ``twist`` (6,)
-    the master sent at ``t`` [s] with ``clutch``."""
+    """One shadow step under the command of ``t`` [s], after :func:`predictor_anchor` said so.
+
+    ``twist`` (6,) and ``clutch`` are what the master sent at ``t``.
+    """
     P = PR.f[F_PERIOD]
     for j in range(6):
         PR.tw[j] = twist[j] if clutch else 0.0
@@ -190,10 +192,10 @@ def predictor_advance(t, twist, clutch, PR, FK):  # type: ignore[no-untyped-def]
 
 @njit(cache=True)
 def predictor_pose(s, PR, FK, T_out):  # type: ignore[no-untyped-def]
-    """The shadow's ee pose at master time ``s`` [s] (the robot's when the command of ``s``
-    arrives) into ``T_out`` (4, 4), from the history's ``q`` interpolated at ``s``.
+    """The shadow's ee pose at master time ``s`` [s] into ``T_out`` (4, 4).
 
-    Returns False (``T_out`` untouched) before the shadow has started.
+    That is the robot's pose when the command of ``s`` arrives, from the history's ``q``
+    interpolated at ``s``. Returns False (``T_out`` untouched) before the shadow has started.
     """
     if PR.i[I_COUNT] == 0:
         return False

@@ -562,9 +562,13 @@ def compute_metrics(
     }
 
 
-def _lag_true(t: np.ndarray, d: np.ndarray, true_change: np.ndarray | None, max_lag: float) -> dict[str, Any] | None:
-    """``lag_true``: the lag of the robot's true change behind the desired one (None without
-    the column ``true_change``, e.g. a live run or a run saved before it existed)."""
+def _lag_true(
+    t: np.ndarray, d: np.ndarray, true_change: np.ndarray | None, max_lag: float
+) -> dict[str, Any] | None:
+    """``lag_true``: the lag of the robot's true change behind the desired one.
+
+    None without the column ``true_change`` (a live run, a run saved before it existed).
+    """
     if true_change is None:
         return None
     x = _as_columns(true_change, t.size, "true_change", 3)
