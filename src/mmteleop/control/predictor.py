@@ -115,11 +115,10 @@ def _anchor(PR, q_fb, T_fb, t_fb, age_fb):  # type: ignore[no-untyped-def]
         if not math.isfinite(T_fb[j]):
             return
     if not math.isfinite(age_fb):
-        # the slave has applied no command yet (inf): the robot is where the shadow
+        # the slave had applied no command yet (inf): the robot is where the shadow
         # started, whatever the shadow has done since, and the feedback says nothing new
-        # (moving the shadow onto it would drag it back by the commands in flight); "now"
-        # is the oldest history (the start, within the horizon)
-        PR.f[F_FWD_AGE] = math.inf
+        # (moving the shadow onto it would drag it back by the commands in flight). The
+        # forward age for "now" keeps its last value (0 at the start: the thesis' path)
         return
     fwd = age_fb if age_fb > 0.0 else 0.0
     PR.f[F_FWD_AGE] = fwd
