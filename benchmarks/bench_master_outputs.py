@@ -1,7 +1,7 @@
 """CPU cost of the live master's step with the passivity layer and the predictor.
 
 ``MasterController.step`` alone, and followed by ``MasterProcess._after_step`` (the
-compiled ``runtime/tick.py`` ``master_outputs``: master port, command row, predictor),
+compiled ``runtime/tick.py`` ``master_after_step``: master port, command row, predictor),
 on a fixed feedback, device read included; best of 5 x 5000 ticks, CPU time.
 
     ./py benchmarks/bench_master_outputs.py

@@ -14,7 +14,7 @@ clock time ``t``:
    (the Phantom Omni's 1 kHz) gets a fresh force every servo cycle.
 
 Between 3's step and its send, with ``link.passivity`` on or ``master.predict_period >
-0``: :func:`mmteleop.runtime.tick.master_outputs`, the compiled part of the headless
+0``: :func:`mmteleop.runtime.tick.master_after_step`, the compiled part of the headless
 master tick after its step: the passivity layer's master port (the anchor, the master's
 ``IN``, the damper on the command; docs/delay.md), the command row the command is sent
 from, and the predictor (:attr:`MasterProcess.prediction`, drawn by the page's ghost).
@@ -66,7 +66,7 @@ from mmteleop.runtime.tick import (
     FW_ANCHOR,
     FW_WIDTH,
     compiled_entry,
-    master_outputs,
+    master_after_step,
 )
 
 #: The devices :func:`open_device` opens (the command line adds ``"web"``, the page).
@@ -169,6 +169,13 @@ class MasterProcess:
         options: MasterOptions | None = None,
         hooks: Sequence[MasterHook] = (),
     ) -> None:
+        if config.master.loop_pose != "delayed":
+            # the live master steps MasterController.step, which has no predictor inside
+            raise ConfigError(
+                "master.loop_pose",
+                'expected "delayed" in a live master ("predicted" runs headless only), '
+                f"got {config.master.loop_pose!r}",
+            )
         self.config = config
         self.options = options or MasterOptions()
         self.device = device
@@ -190,12 +197,12 @@ class MasterProcess:
         self.thread = ThreadReport(tid=0)  # what the loop thread went through (set by run)
         #: The passivity layer's master side (docs/delay.md; ``link.passivity``).
         self.passivity = PV.new_state(config.link.passivity, self.period)
-        self._outputs: Any = None  # master_outputs, resolved for its arguments (None: not run)
+        self._outputs: Any = None  # master_after_step, resolved for its arguments (None: not run)
         if config.link.passivity != "off" or config.master.predict_period > 0:
             self._init_outputs(config)
 
     def _init_outputs(self, config: RunConfig) -> None:
-        """The arrays of :func:`~mmteleop.runtime.tick.master_outputs` and its compiled entry."""
+        """The arrays of :func:`~mmteleop.runtime.tick.master_after_step` and its compiled entry."""
         from mmteleop.kinematics import MobileManipulator
         from mmteleop.model import load_robot
         from mmteleop.runtime.session import make_predictor
@@ -207,7 +214,7 @@ class MasterProcess:
         self._T = self._fb_row[BW_T : BW_T + 16].reshape(4, 4)  # a view: the row's pose
         self._T[:] = np.eye(4)
         self._pose = robot.pose_args(config.slave.ee_frame)
-        self._outputs = compiled_entry(master_outputs, *self._outputs_args(0.0, False, False, 0.0))
+        self._outputs = compiled_entry(master_after_step, *self._outputs_args(0.0, False, False, 0.0))
         self._sample = compiled_entry(predictor_sample, 0.0, self.predictor)
         self._t_last = 0.0  # clock time [s] of the last tick
 
@@ -228,7 +235,7 @@ class MasterProcess:
         return prediction(self.predictor)
 
     def _after_step(self, t: float, out: MasterOutput, fb: Delivery[SlaveFeedback] | None) -> MasterOutput:
-        """:func:`~mmteleop.runtime.tick.master_outputs` after the step; the output as sent."""
+        """:func:`~mmteleop.runtime.tick.master_after_step` after the step; the output as sent."""
         t_fb = math.nan
         if fb is not None:
             FEEDBACK_ROWS.encode(fb.message.payload, self._fb_row)

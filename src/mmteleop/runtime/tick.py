@@ -42,7 +42,14 @@ from mmteleop.control import _master_kernel as MK
 from mmteleop.control import passivity as PV
 from mmteleop.control.gain_schedule import round_trip, schedule_gains
 from mmteleop.control.messages import COMMAND_PORT_WIDTH, FEEDBACK_PORT_WIDTH, MasterCommand, SlaveFeedback
-from mmteleop.control.predictor import O_ARRIVAL, O_NOW, predictor_sample, predictor_step
+from mmteleop.control.predictor import (
+    O_ARRIVAL,
+    O_NOW,
+    predictor_advance,
+    predictor_anchor,
+    predictor_pose,
+    predictor_sample,
+)
 from mmteleop.control.slave._fast import slave_step
 from mmteleop.kinematics._chain import frame_pose
 from mmteleop.runtime.recorder import OFFSETS, log_row
@@ -169,12 +176,14 @@ def compiled_entry(kernel: Any, *args: object) -> Callable[..., Any]:
 
 
 @njit(cache=True)
-def master_tick(t, p, R, flags, fb_row, has_fb, t_fb, M, cmd_row, T, q, PX, PR, FK):  # type: ignore[no-untyped-def]
+def master_tick(t, p, R, flags, fb_row, has_fb, t_fb, M, cmd_row, T, q, Tl, PX, PR, FK):  # type: ignore[no-untyped-def]
     """The master step on the pen ``p``, ``R`` and the feedback row; returns its code.
 
     ``flags`` are the master kernel's ``F_*`` (the feedback is read only with
-    ``F_HAS_FEEDBACK``, into the work arrays ``T`` (4, 4) and ``q`` (10,)). Then
-    :func:`master_outputs` with the other arguments.
+    ``F_HAS_FEEDBACK``, into the work arrays ``T`` (4, 4) and ``q`` (10,)). The predictor
+    ``PR`` re-anchors on the feedback first (:func:`~mmteleop.control.predictor.predictor_anchor`),
+    so that with ``master.loop_pose = "predicted"`` (4.13)-(4.14) act on its pose at
+    arrival (into ``Tl`` (4, 4), ``F_LOOP_POSE``). Then :func:`master_outputs`.
     """
     if flags & MK.F_HAS_FEEDBACK:
         for r in range(4):
@@ -182,13 +191,35 @@ def master_tick(t, p, R, flags, fb_row, has_fb, t_fb, M, cmd_row, T, q, PX, PR, 
                 T[r, c] = fb_row[BW_T + 4 * r + c]
         for i in range(10):
             q[i] = fb_row[BW_Q + i]
-    code = MK.master_step(t, p, R, flags, T, q, M.P, M.S, M.I, M.res)
-    master_outputs(t, code == MK.OK, T, M, fb_row, has_fb, t_fb, cmd_row, PX, PR, FK)
+    due = False  # the predictor steps after this master tick
+    if PR.i[0] != 0:  # the predictor is on: re-anchored before the master reads it
+        due = predictor_anchor(t, has_fb, fb_row[BW_Q : BW_Q + 10], fb_row[BW_T : BW_T + 16], t_fb,
+                               fb_row[BW_CMD_AGE], PR, FK)  # fmt: skip
+        # master.loop_pose = "predicted": (4.13)-(4.14) on the pose at arrival
+        if M.P[MK.P_LOOP] != 0.0 and flags & MK.F_HAS_FEEDBACK and predictor_pose(t, PR, FK, Tl):
+            flags |= MK.F_LOOP_POSE
+    code = MK.master_step(t, p, R, flags, T, q, Tl, M.P, M.S, M.I, M.res)
+    master_outputs(t, code == MK.OK, T, M, fb_row, cmd_row, PX, PR, FK, due)
     return code
 
 
 @njit(cache=True)
-def master_outputs(t, ok, T, M, fb_row, has_fb, t_fb, cmd_row, PX, PR, FK):  # type: ignore[no-untyped-def]
+def master_after_step(t, ok, T, M, fb_row, has_fb, t_fb, cmd_row, PX, PR, FK):  # type: ignore[no-untyped-def]
+    """The live master's part of :func:`master_tick` after its own step (``MasterController.step``).
+
+    The predictor's re-anchoring comes after the step here: the step does not touch the
+    predictor, so the result is the one :func:`master_tick` gives (a live master has no
+    loop on the prediction: ``master.loop_pose = "predicted"`` is refused there).
+    """
+    due = False
+    if PR.i[0] != 0:
+        due = predictor_anchor(t, has_fb, fb_row[BW_Q : BW_Q + 10], fb_row[BW_T : BW_T + 16], t_fb,
+                               fb_row[BW_CMD_AGE], PR, FK)  # fmt: skip
+    master_outputs(t, ok, T, M, fb_row, cmd_row, PX, PR, FK, due)
+
+
+@njit(cache=True)
+def master_outputs(t, ok, T, M, fb_row, cmd_row, PX, PR, FK, due):  # type: ignore[no-untyped-def]
     """After the master's step at ``t`` [s]: the master port, the command row, the predictor.
 
     The passivity layer's master port damps the step's twist and writes the anchor and
@@ -200,14 +231,12 @@ def master_outputs(t, ok, T, M, fb_row, has_fb, t_fb, cmd_row, PX, PR, FK):  # t
         T: The delivered ``T_world_ee`` (4, 4) the step used.
         M: The master's state (its outputs ``M.res``: the port damps the twist there).
         fb_row: The feedback in use, as a row (``BW_*``).
-        has_fb: Whether there is any feedback (the predictor re-anchors on it).
-        t_fb: Its send time [s] on this side's clock.
         cmd_row: Out: the command row (``FW_*``).
         PX: The master side of the passivity layer
             (:func:`~mmteleop.control.passivity.master_port`).
-        PR: The predictor's state (:func:`~mmteleop.control.predictor.predictor_step`;
-            off: nothing done).
+        PR: The predictor's state (:func:`~mmteleop.control.predictor.predictor_advance`).
         FK: The ee pose kernel's arguments after ``q`` (for the predictor).
+        due: The predictor's step is due (what ``predictor_anchor`` returned).
     """
     PV.master_port(PX, ok, T, M.res, fb_row[BW_EFFORT:BW_ENERGY], fb_row[BW_ENERGY:],
                    cmd_row[FW_ANCHOR:FW_ENERGY], cmd_row[FW_ENERGY:FW_DAMPED],
@@ -216,9 +245,8 @@ def master_outputs(t, ok, T, M, fb_row, has_fb, t_fb, cmd_row, PX, PR, FK):  # t
         cmd_row[FW_TWIST + i] = M.res[MK.O_TWIST + i]
     cmd_row[FW_CLUTCH] = 1.0 if ok else 0.0
     cmd_row[FW_SESSION] = M.P[MK.P_SESSION]
-    if PR.i[0] != 0:  # the predictor is on
-        predictor_step(t, cmd_row[FW_TWIST : FW_TWIST + 6], ok, has_fb, fb_row[BW_Q : BW_Q + 10],
-                       fb_row[BW_T : BW_T + 16], t_fb, fb_row[BW_CMD_AGE], PR, FK)  # fmt: skip
+    if due:
+        predictor_advance(t, cmd_row[FW_TWIST : FW_TWIST + 6], ok, PR, FK)
 
 
 @njit(cache=True)
@@ -282,6 +310,28 @@ def slave_tick(t, seq, age, clutch, cmd, stopping, q, dt, WD, SL, FK, u_cmd, app
 
 
 _PRED_NOW, _PRED_ARRIVAL = OFFSETS["pred_ee_now"], OFFSETS["pred_ee_arrival"]
+_TRUE_CHANGE = OFFSETS["true_change"]
+
+
+@njit(cache=True)
+def _log_true_change(r, code, T_ee, M):  # type: ignore[no-untyped-def]
+    """The true ee change ``R_we^T (p_ee - p_ee(t0))`` into the log row ``r``.
+
+    The master's measured change (4.13) applied to the true pose ``T_ee`` instead of the
+    delivered one, from the same clutch start (the pose delivered at ``t0``): the robot's
+    own motion, without the feedback path's delay (docs/metrics.md, ``lag_true``). Zero
+    where the master holds, as the measured change.
+    """
+    for i in range(3):
+        r[_TRUE_CHANGE + i] = 0.0
+    if code != MK.OK:
+        return
+    S = M.S
+    for i in range(3):
+        v = 0.0
+        for j in range(3):
+            v += T_ee[j, i] * (T_ee[j, 3] - S[MK.S_PEE + j])
+        r[_TRUE_CHANGE + i] = v
 
 
 @njit(cache=True)
@@ -328,7 +378,7 @@ def run_ticks(k0, k1, PEN, M, SL, WD, FK, PL, FW, BW, LOG, L, PR, PAS):  # type:
     dt = sf[SF_DT]
     km, ks, kl = si[SI_K_MASTER], si[SI_K_SLAVE], si[SI_K_LOG]
     stock_plant = PL.kind != PLANT_EXTERNAL
-    T_fb, q_fb, T_ee = np.eye(4), np.zeros(10), np.eye(4)
+    T_fb, q_fb, T_ee, T_loop = np.eye(4), np.zeros(10), np.eye(4), np.eye(4)
     j = 0  # master tick of the stretch
     for k in range(k0, k1):
         t = k * dt
@@ -354,7 +404,7 @@ def run_ticks(k0, k1, PEN, M, SL, WD, FK, PL, FW, BW, LOG, L, PR, PAS):  # type:
                 flags |= MK.F_HAS_FEEDBACK
                 age = t - b_lf[F_CUR_TSEND]
             si[SI_MASTER_CODE] = master_tick(t, pen_p, pen_R, flags, b_cur, seq >= 0, b_lf[F_CUR_TSEND], M,
-                                             fw_row, T_fb, q_fb, PAS[0], PR, FK)  # fmt: skip
+                                             fw_row, T_fb, q_fb, T_loop, PAS[0], PR, FK)  # fmt: skip
             sf[SF_MASTER_AGE] = age
             if line_send(t, fw_row, f_lf, f_li, f_times, f_seqs, f_rows, f_used, f_ha, f_hs, f_hc, f_uni) < 0:
                 si[SI_FAIL_TICK] = k
@@ -403,6 +453,8 @@ def run_ticks(k0, k1, PEN, M, SL, WD, FK, PL, FW, BW, LOG, L, PR, PAS):  # type:
                 si[SI_HAS_CMD] != 0, SL.flags[0] != 0, sf[SF_PA], si[SI_N_ACTIVE],
                 sf[SF_FWD_AGE], sf[SF_BWD_AGE], si[SI_WD_HOLD] != 0, PAS[0], PAS[1],
             )  # fmt: skip
+            if si[SI_HAS_MASTER] != 0:
+                _log_true_change(buf[row], mcode, T_ee, M)
             if PR.i[0] != 0:
                 _log_prediction(buf[row], t, PR)
             si[SI_LOG_ROW] = row + 1
