@@ -9,6 +9,13 @@ from numba import njit
 JACOBI_TOL = 1e-15
 #: Sweeps allowed before giving up on convergence (six rows converge in 5-8).
 JACOBI_SWEEPS = 40
+#: A row whose norm is below ``JACOBI_ZERO |A|_F`` is numerically zero: it takes part in
+#: no rotation. The rows a rank-deficient matrix leaves (the slave's Jacobian with
+#: columns of saturated joints zeroed) hold only rounding noise; with no such floor
+#: every pair of them fails the relative test forever and the sweeps run out (40).
+JACOBI_ZERO = 1e-14
+#: Squared norms updated by a rotation are summed again below this fraction of before.
+JACOBI_RENORM = 1e-8
 
 
 @njit(cache=True)
@@ -29,17 +36,22 @@ def svd(A):  # type: ignore[no-untyped-def]
     R = A.copy()
     V = np.eye(m)
     norms = np.empty(m)
+    total = 0.0
     for i in range(m):
         acc = 0.0
         for k in range(n):
             acc += R[i, k] * R[i, k]
         norms[i] = acc
+        total += acc
+    tiny = JACOBI_ZERO * JACOBI_ZERO * total  # rotations keep |A|_F
     for _ in range(JACOBI_SWEEPS):
         rotated = False
         for p in range(m - 1):
             for q in range(p + 1, m):
                 alpha = norms[p]
                 beta = norms[q]
+                if alpha <= tiny or beta <= tiny:
+                    continue
                 gamma = 0.0
                 for k in range(n):
                     gamma += R[p, k] * R[q, k]
@@ -60,9 +72,19 @@ def svd(A):  # type: ignore[no-untyped-def]
                     vq = V[k, q]
                     V[k, p] = c * vp - s * vq
                     V[k, q] = s * vp + c * vq
-                # exact update of the squared norms (the rotation zeroes gamma)
+                # exact update of the squared norms (the rotation zeroes gamma); a norm
+                # that falls by 8 orders of magnitude has lost its digits to cancellation
+                # and is summed again (as LAPACK's dgesvj does), else a row of rank
+                # deficiency keeps a wrong norm, stops rotating and keeps what it holds
                 norms[p] = alpha - t * gamma
                 norms[q] = beta + t * gamma
+                floor = JACOBI_RENORM * max(alpha, beta)
+                for r in (p, q):
+                    if norms[r] < floor:
+                        acc = 0.0
+                        for k in range(n):
+                            acc += R[r, k] * R[r, k]
+                        norms[r] = acc
         if not rotated:
             break
     sv = np.empty(m)
