@@ -31,15 +31,31 @@ def svd(A):  # type: ignore[no-untyped-def]
     are unique up to a common sign per pair (and a rotation within repeated values),
     which nothing downstream depends on. A zero row (rank deficiency) gets a zero
     ``Vt`` row; its ``s`` is 0, so no formula here uses it.
+
+    Columns that are exactly zero (the base columns of a fixed base, the joints the
+    smooth method saturated) stay exactly zero under the rotations and add exact zeros
+    to every sum, so the rotations run on the other columns only: the same numbers, for
+    fewer operations.
     """
     m, n = A.shape
-    R = A.copy()
+    cols = np.empty(n, dtype=np.int64)  # the columns that are not all zero
+    nc = 0
+    for k in range(n):
+        for i in range(m):
+            if A[i, k] != 0.0:
+                cols[nc] = k
+                nc += 1
+                break
+    R = np.empty((m, nc))
+    for i in range(m):
+        for k in range(nc):
+            R[i, k] = A[i, cols[k]]
     V = np.eye(m)
     norms = np.empty(m)
     total = 0.0
     for i in range(m):
         acc = 0.0
-        for k in range(n):
+        for k in range(nc):
             acc += R[i, k] * R[i, k]
         norms[i] = acc
         total += acc
@@ -53,7 +69,7 @@ def svd(A):  # type: ignore[no-untyped-def]
                 if alpha <= tiny or beta <= tiny:
                     continue
                 gamma = 0.0
-                for k in range(n):
+                for k in range(nc):
                     gamma += R[p, k] * R[q, k]
                 if gamma == 0.0 or abs(gamma) <= JACOBI_TOL * np.sqrt(alpha * beta):
                     continue
@@ -62,7 +78,7 @@ def svd(A):  # type: ignore[no-untyped-def]
                 t = (1.0 if zeta >= 0.0 else -1.0) / (abs(zeta) + np.sqrt(1.0 + zeta * zeta))
                 c = 1.0 / np.sqrt(1.0 + t * t)
                 s = c * t
-                for k in range(n):
+                for k in range(nc):
                     rp = R[p, k]
                     rq = R[q, k]
                     R[p, k] = c * rp - s * rq
@@ -82,7 +98,7 @@ def svd(A):  # type: ignore[no-untyped-def]
                 for r in (p, q):
                     if norms[r] < floor:
                         acc = 0.0
-                        for k in range(n):
+                        for k in range(nc):
                             acc += R[r, k] * R[r, k]
                         norms[r] = acc
         if not rotated:
@@ -90,7 +106,7 @@ def svd(A):  # type: ignore[no-untyped-def]
     sv = np.empty(m)
     for i in range(m):
         acc = 0.0
-        for k in range(n):
+        for k in range(nc):
             acc += R[i, k] * R[i, k]
         sv[i] = np.sqrt(acc)
     order = np.argsort(-sv)
@@ -104,6 +120,6 @@ def svd(A):  # type: ignore[no-untyped-def]
             U[k, j] = V[k, i]
         if sv[i] > 0.0:
             inv = 1.0 / sv[i]
-            for k in range(n):
-                Vt[j, k] = R[i, k] * inv
+            for k in range(nc):
+                Vt[j, cols[k]] = R[i, k] * inv
     return U, s_out, Vt
