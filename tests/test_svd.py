@@ -11,7 +11,7 @@ import numpy as np
 
 from mmteleop.control.slave import _geometry as G
 from mmteleop.kinematics import MobileManipulator
-from mmteleop.kinematics._svd import svd
+from mmteleop.kinematics._svd import svd, svd_from
 
 MM = MobileManipulator.default()
 DH = np.array([[r.a, r.alpha, r.d, r.theta] for r in MM.model.dh])
@@ -68,3 +68,52 @@ def test_pseudoinverse_of_a_rank_deficient_matrix_matches_numpy() -> None:
         mine = Vt[keep].T @ ((U[:, keep].T @ x) / s[keep])
         ref = np.linalg.pinv(A, rcond=1e-7) @ x
         np.testing.assert_allclose(mine, ref, rtol=0, atol=1e-9 * max(1.0, np.abs(ref).max()))
+
+
+def _orthogonal(rng: np.random.Generator) -> np.ndarray:
+    Q, _ = np.linalg.qr(rng.standard_normal((6, 6)))
+    return Q
+
+
+def test_warm_started_svd_is_the_decomposition_whatever_the_start() -> None:
+    rng = np.random.default_rng(6)
+    for A in _saturated_jacobians(rng, 300):
+        ref = np.linalg.svd(A, compute_uv=False)
+        scale = ref[0]
+        near = np.linalg.svd(A + 1e-3 * rng.standard_normal(A.shape) * (A != 0))[0]
+        for W in (_orthogonal(rng), near):  # any start, and last period's U
+            U, s, Vt = svd_from(A, W)
+            np.testing.assert_allclose(s, ref, rtol=0, atol=1e-13 * scale)
+            np.testing.assert_allclose(U @ np.diag(s) @ Vt, A, rtol=0, atol=1e-13 * scale)
+            np.testing.assert_allclose(U.T @ U, np.eye(6), atol=1e-13)
+
+
+def test_warm_start_from_the_identity_is_the_cold_svd_bit_for_bit() -> None:
+    for A in _saturated_jacobians(np.random.default_rng(7), 100):
+        for x, y in zip(svd_from(A, np.eye(6)), svd(A), strict=True):
+            assert np.array_equal(x, y)
+
+
+def test_slave_with_warm_starts_steps_as_a_cold_one_to_rounding() -> None:
+    # a trajectory that drives joints into their limits (saturation rounds), stepped by
+    # one controller (warm starts from its last period) and by one reset every period
+    from mmteleop.control.slave import SlaveConfig, SlaveController
+
+    rng = np.random.default_rng(8)
+    warm, cold = SlaveController(SlaveConfig()), SlaveController(SlaveConfig())
+    q = MM.q_home.copy()
+    tw = np.array([0.4, -0.3, 0.2, 0.3, 0.5, -0.4])
+    worst, saturated = 0.0, 0
+    for k in range(1500):
+        if k % 100 == 0:
+            tw = rng.uniform(-0.5, 0.5, 6)
+        u_prev, moving = warm.state.u_prev.copy(), warm.base_moving
+        a = warm.step(q, tw, 1e-3)
+        cold.reset(base_moving=moving)
+        cold.state.u_prev[:] = u_prev
+        b = cold.step(q, tw, 1e-3)
+        worst = max(worst, float(np.abs(a.u - b.u).max()))
+        saturated += a.diagnostics["saturated"] > 0
+        q[3:] += 1e-3 * a.u[2:]
+    assert saturated > 100  # the saturation rounds ran (their warm slots were used)
+    assert worst < 1e-12

@@ -19,26 +19,10 @@ JACOBI_RENORM = 1e-8
 
 
 @njit(cache=True)
-def svd(A):  # type: ignore[no-untyped-def]
-    """Thin SVD ``A = U diag(s) Vt`` of an (m, n) matrix, m <= n (here 6 x 7 or 6 x 9).
-
-    One-sided Jacobi (Hestenes; Demmel and Veselic 1992): plane rotations from the left
-    make the rows of ``A`` mutually orthogonal, ``V^T A = R`` with orthogonal rows; then
-    ``s_i = |r_i|``, ``Vt`` the rows normalised, ``U = V``; sorted by decreasing ``s``
-    as LAPACK returns them. For these small matrices it is about twice as fast as
-    ``np.linalg.svd`` (LAPACK ``gesdd`` and its workspace) and as accurate (the tests
-    hold it to LAPACK within 1e-13 of the largest singular value). Singular vectors
-    are unique up to a common sign per pair (and a rotation within repeated values),
-    which nothing downstream depends on. A zero row (rank deficiency) gets a zero
-    ``Vt`` row; its ``s`` is 0, so no formula here uses it.
-
-    Columns that are exactly zero (the base columns of a fixed base, the joints the
-    smooth method saturated) stay exactly zero under the rotations and add exact zeros
-    to every sum, so the rotations run on the other columns only: the same numbers, for
-    fewer operations.
-    """
+def _nonzero_columns(A):  # type: ignore[no-untyped-def]
+    """Indices of the columns of ``A`` that are not all exactly zero, and their count."""
     m, n = A.shape
-    cols = np.empty(n, dtype=np.int64)  # the columns that are not all zero
+    cols = np.empty(n, dtype=np.int64)
     nc = 0
     for k in range(n):
         for i in range(m):
@@ -46,11 +30,13 @@ def svd(A):  # type: ignore[no-untyped-def]
                 cols[nc] = k
                 nc += 1
                 break
-    R = np.empty((m, nc))
-    for i in range(m):
-        for k in range(nc):
-            R[i, k] = A[i, cols[k]]
-    V = np.eye(m)
+    return cols, nc
+
+
+@njit(cache=True)
+def _jacobi(R, V):  # type: ignore[no-untyped-def]
+    """Rotate the rows of ``R`` (m, nc) until orthogonal, in place; ``V`` (m, m) follows."""
+    m, nc = R.shape
     norms = np.empty(m)
     total = 0.0
     for i in range(m):
@@ -103,6 +89,12 @@ def svd(A):  # type: ignore[no-untyped-def]
                         norms[r] = acc
         if not rotated:
             break
+
+
+@njit(cache=True)
+def _sorted(R, V, cols, n):  # type: ignore[no-untyped-def]
+    """``(U, s, Vt)`` of the orthogonal rows ``R`` of the columns ``cols``, by decreasing s."""
+    m, nc = R.shape
     sv = np.empty(m)
     for i in range(m):
         acc = 0.0
@@ -123,3 +115,57 @@ def svd(A):  # type: ignore[no-untyped-def]
             for k in range(nc):
                 Vt[j, cols[k]] = R[i, k] * inv
     return U, s_out, Vt
+
+
+@njit(cache=True)
+def svd(A):  # type: ignore[no-untyped-def]
+    """Thin SVD ``A = U diag(s) Vt`` of an (m, n) matrix, m <= n (here 6 x 7 or 6 x 9).
+
+    One-sided Jacobi (Hestenes; Demmel and Veselic 1992): plane rotations from the left
+    make the rows of ``A`` mutually orthogonal, ``V^T A = R`` with orthogonal rows; then
+    ``s_i = |r_i|``, ``Vt`` the rows normalised, ``U = V``; sorted by decreasing ``s``
+    as LAPACK returns them. For these small matrices it is about twice as fast as
+    ``np.linalg.svd`` (LAPACK ``gesdd`` and its workspace) and as accurate (the tests
+    hold it to LAPACK within 1e-13 of the largest singular value). Singular vectors
+    are unique up to a common sign per pair (and a rotation within repeated values),
+    which nothing downstream depends on. A zero row (rank deficiency) gets a zero
+    ``Vt`` row; its ``s`` is 0, so no formula here uses it.
+
+    Columns that are exactly zero (the base columns of a fixed base, the joints the
+    smooth method saturated) stay exactly zero under the rotations and add exact zeros
+    to every sum, so the rotations run on the other columns only: the same numbers, for
+    fewer operations.
+    """
+    m, n = A.shape
+    cols, nc = _nonzero_columns(A)
+    R = np.empty((m, nc))
+    for i in range(m):
+        for k in range(nc):
+            R[i, k] = A[i, cols[k]]
+    V = np.eye(m)
+    _jacobi(R, V)
+    return _sorted(R, V, cols, n)
+
+
+@njit(cache=True)
+def svd_from(A, W):  # type: ignore[no-untyped-def]
+    """:func:`svd` of ``A`` with the rotations started from the orthogonal ``W`` (m, m).
+
+    ``R = W^T A`` is rotated instead of ``A`` (so ``A = W R`` throughout). With ``W``
+    the ``U`` of a nearby matrix (last period's, the slave's configuration having moved
+    by one step) the rows start almost orthogonal and fewer sweeps remain; the result is
+    the decomposition of ``A`` to the same tolerance, whatever ``W``. ``W = I`` gives
+    :func:`svd` exactly.
+    """
+    m, n = A.shape
+    cols, nc = _nonzero_columns(A)
+    R = np.empty((m, nc))
+    for i in range(m):
+        for k in range(nc):
+            acc = 0.0
+            for r in range(m):
+                acc += W[r, i] * A[r, cols[k]]
+            R[i, k] = acc
+    V = W.copy()
+    _jacobi(R, V)
+    return _sorted(R, V, cols, n)

@@ -22,7 +22,7 @@ OK, BAD_Q, BAD_TWIST = 0, 1, 2
 @njit(cache=True)
 def checked_step(  # type: ignore[no-untyped-def]
     q, tw_in, dt, R_pe, rotate, allow_base, u_prev, moving, method, p, dh, jtype, qidx,
-    target, q_lo, q_hi, vmax, amax, u, active, diag, out,
+    target, q_lo, q_hi, vmax, amax, u, active, diag, out, W,
 ):  # fmt: skip
     """Check, rotate, step, post-process. Returns ``(code, moving, P_a, active mask)``.
 
@@ -46,7 +46,7 @@ def checked_step(  # type: ignore[no-untyped-def]
         tw = tw_in
     new_moving, pa = control_step(
         q, tw, dt, u_prev, moving, method, p, dh, jtype, qidx, target, q_lo, q_hi, vmax,
-        amax, u, active, diag,
+        amax, u, active, diag, W,
     )  # fmt: skip
     for i in range(9):
         out[i] = u[i]
@@ -73,6 +73,7 @@ def slave_step(q, tw, dt, hold, SL, out):  # type: ignore[no-untyped-def]
     code, moving, pa, mask = checked_step(
         q, tw, dt, SL.R_pe, SL.rotate, SL.allow_base, u_prev, SL.flags[0] != 0, SL.method, SL.p, SL.dh,
         SL.jtype, SL.qidx, SL.target, SL.q_lo, SL.q_hi, SL.vmax, SL.amax, SL.u, SL.active, SL.diag, out,
+        SL.W,
     )  # fmt: skip
     if code != OK:
         return code, pa, mask

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from mmteleop.kinematics._svd import svd  # noqa: F401  (the slave's SVD, re-exported)
+from mmteleop.kinematics._svd import svd, svd_from  # noqa: F401  (the slave's SVD, re-exported)
 
 
 @njit(cache=True)

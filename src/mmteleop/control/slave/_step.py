@@ -20,30 +20,37 @@ from mmteleop.control.slave._geometry import (
     pa_and_gradient,
     sv_gradient,
 )
-from mmteleop.control.slave._linalg import svd
+from mmteleop.control.slave._linalg import svd_from
 from mmteleop.control.slave.base_rule import next_base_moving
 from mmteleop.control.slave.limits import acceleration_step, hold_brake, position_guard, velocity_scale
 from mmteleop.control.slave.smooth import rule_measure, smooth_solve
 from mmteleop.control.slave.thesis import thesis_solve
 
 METHOD_SMOOTH, METHOD_THESIS = 0, 1
+#: Warm-start slots of the step's SVDs: the arm Jacobian, the moving base's Jbar, and
+#: one per saturation round of the smooth method (N_ARM + 1).
+N_WARM = 2 + N_ARM + 1
 
 
 @njit(cache=True)
 def control_step(  # type: ignore[no-untyped-def]
     q, tw, dt, u_prev, moving, method, p, dh, jtype, qidx, target, q_lo, q_hi, vmax, amax, u,
-    active, diag,
+    active, diag, W,
 ):  # fmt: skip
     """One period: fills ``u`` (9,), ``active`` (7,), ``diag``; returns (moving, P_a).
 
     ``tw`` is the twist in the end-effector frame; (4.5) rotates it to the world frame.
+    ``W`` (N_WARM, 6, 6): each SVD's ``U`` of the last period, its start in this one
+    (:func:`~mmteleop.kinematics._svd.svd_from`; slot 0 the arm Jacobian, the others
+    the smooth method's).
     """
     n = 9
     J = np.empty((6, 10))
     R = np.empty((3, 3))
     ee_jacobian(q, dh, jtype, qidx, target, J, R)
     Ja = np.ascontiguousarray(J[:, ARM0:])
-    Ua, sa, Vta = svd(Ja)
+    Ua, sa, Vta = svd_from(Ja, W[0])
+    W[0, :, :] = Ua
     colq_arm = np.arange(ARM0, ARM0 + N_ARM)
     ds = sv_gradient(J, Ua, sa, Vta, colq_arm)
     pa, gPa = pa_and_gradient(q, sa, ds)
@@ -99,7 +106,7 @@ def control_step(  # type: ignore[no-untyped-def]
     else:
         P = smooth_solve(
             q, xi, J, Jb, moving, Ua, sa, Vta, gPa, p, q_lo, q_hi, vmax, amax, dt, colq_bar, u,
-            active, diag,
+            active, diag, W,
         )  # fmt: skip
     diag[D.D_P] = P
     diag[D.D_VSCALE] = velocity_scale(u, vmax)

@@ -21,7 +21,7 @@ import numpy as np
 from mmteleop._frozen import maker
 from mmteleop.control.slave import _diag
 from mmteleop.control.slave._fast import OK, slave_step
-from mmteleop.control.slave._step import METHOD_SMOOTH, METHOD_THESIS
+from mmteleop.control.slave._step import METHOD_SMOOTH, METHOD_THESIS, N_WARM
 from mmteleop.control.slave.config import SlaveConfig
 from mmteleop.errors import InvalidInputError
 from mmteleop.kinematics import MobileManipulator, check_vector
@@ -81,6 +81,7 @@ class SlaveState(NamedTuple):
     diag: np.ndarray  # diagnostics (_diag.DIAG_NAMES)
     u_prev: np.ndarray  # the previous command (9,): the acceleration limits' start
     flags: np.ndarray  # [base moving]
+    W: np.ndarray  # (N_WARM, 6, 6) the SVDs' U of the last period, their warm starts
 
 
 class SlaveController:
@@ -126,6 +127,7 @@ class SlaveController:
             diag=np.zeros(_diag.N_DIAG),
             u_prev=np.zeros(9),
             flags=np.zeros(1, dtype=np.int64),
+            W=np.tile(np.eye(6), (N_WARM, 1, 1)),
         )
         self.reset()
 
@@ -148,6 +150,7 @@ class SlaveController:
         """Forget the previous command (the robot is at rest) and set the base state."""
         self.state.flags[0] = bool(base_moving) and self.config.allow_base_motion
         self.state.u_prev[:] = 0.0
+        self.state.W[:] = np.eye(6)  # a reset controller steps as a new one, bit for bit
 
     def step(self, q: np.ndarray, twist_ee: np.ndarray, dt: float) -> SlaveCommand:
         """One control period.

@@ -41,7 +41,7 @@ from numba import njit
 from mmteleop.control.slave import _diag as D
 from mmteleop.control.slave import config as C
 from mmteleop.control.slave._geometry import N_ARM, ratio_and_gradient, sv_gradient
-from mmteleop.control.slave._linalg import damping_squared, solve_with_null, svd
+from mmteleop.control.slave._linalg import damping_squared, solve_with_null, svd_from
 from mmteleop.control.slave.limits import smooth_box
 
 _VIOLATION_TOL = 1e-12  # [rad/s]
@@ -101,9 +101,13 @@ def rule_measure(pa, gPa, q, u_prev, q_lo, q_hi, amax, p):  # type: ignore[no-un
 @njit(cache=True)
 def smooth_solve(  # type: ignore[no-untyped-def]
     q, xi, J, Jb, moving, Ua, sa, Vta, gPa, p, q_lo, q_hi, vmax, amax, dt, colq_bar, u, active,
-    diag,
+    diag, W,
 ):  # fmt: skip
-    """Desired u (9,) of the smooth method into ``u``; active mask (7,); returns P."""
+    """Desired u (9,) of the smooth method into ``u``; active mask (7,); returns P.
+
+    ``W``: the warm starts of the SVDs (:func:`~mmteleop.control.slave._step.control_step`):
+    slot 1 the moving base's Jbar, slot 2 + r the task Jacobian of saturation round r.
+    """
     n = 9
     eps = p[C.P_EPSILON]
     lo = np.empty(n)
@@ -118,7 +122,8 @@ def smooth_solve(  # type: ignore[no-untyped-def]
     c = p[C.P_C_ALPHA]
     Ub, sb, Vtb = Ua, sa, Vta
     if moving:
-        Ub, sb, Vtb = svd(Jb)
+        Ub, sb, Vtb = svd_from(Jb, W[1])
+        W[1, :, :] = Ub
         ds = sv_gradient(J, Ub, sb, Vtb, colq_bar)
         r, gr = ratio_and_gradient(sb, ds)
         pref = p[C.P_PA_REF]
@@ -215,7 +220,8 @@ def smooth_solve(  # type: ignore[no-untyped-def]
                 Vt = np.zeros((6, n))
                 Vt[:, 2:] = Vta
         else:
-            U, s, Vt = svd(Jw)
+            U, s, Vt = svd_from(Jw, W[2 + _it])
+            W[2 + _it, :, :] = U
         # Null-space preference in u (not in the weighted coordinates): a joint in the
         # limit zone can still leave it at the full rate of w3; the end-effector task is
         # solved for what remains, xr - Jbar z.
