@@ -1,7 +1,8 @@
 """CPU cost of the live master's step with the passivity layer and the predictor.
 
-``MasterController.step`` alone, and followed by ``MasterProcess._after_step`` (the
-compiled ``runtime/tick.py`` ``master_after_step``: master port, command row, predictor),
+``MasterProcess._step``: ``MasterController.step`` alone (all off), or between the
+compiled ``runtime/tick.py`` ``master_before_step`` and ``master_outputs`` (predictor,
+master port, command row),
 on a fixed feedback, device read included; best of 5 x 5000 ticks, CPU time.
 
     ./py benchmarks/bench_master_outputs.py
@@ -38,9 +39,7 @@ def main(n: int = 5000, repeat: int = 5) -> None:
             c0 = time.process_time()
             for k in range(n):
                 t = 1.0 + (r * n + k) * 0.001
-                out = proc.master.step(t, proc.device.read(t), delivery)
-                if proc._outputs is not None:
-                    out = proc._after_step(t, out, delivery)
+                out = proc._step(t, proc.device.read(t), delivery)
             best = min(best, (time.process_time() - c0) / n)
         print(f"{name:>18}: {1e6 * best:.1f} us CPU per master tick ({out.status})")
 

@@ -23,7 +23,7 @@ from test_live import Procs, finish, free_port, stop_slave  # (it skips without 
 
 from mmteleop.channel import codec
 from mmteleop.channel.auth import LOOPBACK_SECRET, TAG_SIZE, Mac, reply_mac, session_macs
-from mmteleop.channel.message import Message
+from mmteleop.channel.message import Delivery, Message
 from mmteleop.channel.receiver_guard import Hello, HelloReply
 from mmteleop.channel.zenoh import SlaveLink, ZenohLinkConfig
 from mmteleop.channel.zenoh.config import zenoh_config
@@ -203,3 +203,39 @@ def test_the_page_block_carries_the_prediction_and_nan_hides_the_ghost() -> None
         np.testing.assert_array_equal(x, y)
     # no prediction (off, or not started): NaN, which Ghost.draw hides
     assert all(np.isnan(x).all() for x in prediction_of(prediction_array(None)))
+
+
+def test_the_live_master_closes_its_loop_on_the_prediction_under_loop_pose_predicted() -> None:
+    """``master.loop_pose = "predicted"`` live: (4.13) acts on the shadow, not the stale view.
+
+    One in-process master, a pen held 5 cm from where the clutch closed, and a feedback
+    that always shows the start pose, measured 0.5 s ago with no command in flight: the
+    robot seen standing still. On that view the thesis loop keeps commanding the whole
+    error, ``v = k3 e``. The loop on the prediction re-anchors the shadow on it each tick,
+    so the shadow is the start plus the last 0.5 s of commands, and the loop settles where
+    ``v = k3 (e - v T)``: ``v = k3 e / (1 + k3 T)``, half of it for k3 = 2, T = 0.5 s
+    (the Smith predictor's closed form on this feedback).
+    """
+    from mmteleop.control.pen import CLUTCH_BIT, DeviceState
+    from mmteleop.kinematics import MobileManipulator
+
+    mm = MobileManipulator.default()
+    fb = SlaveFeedback(mm.q_home, mm.fk(mm.q_home, "ee"), False, 0.02, 0.0)
+    speeds = {}
+    for loop in ("delayed", "predicted"):
+        config = run_config_from_dict(
+            {}, ["master.k3=2", "master.predict_period=0.001", f"master.loop_pose={loop}"]
+        )
+        proc = MasterProcess(config, live_link_config(config, "master"), open_device("scripted", config))
+        v = []
+        for k in range(1500):
+            t = 1.0 + k * 0.001
+            p = np.array([0.0, 0.0, 0.0]) if k == 0 else np.array([0.05, 0.0, 0.0])
+            pen = DeviceState(t, p, np.eye(3), CLUTCH_BIT)
+            out = proc._step(t, pen, Delivery(Message(0, t - 0.5, fb), 0.5))
+            v.append(float(np.linalg.norm(out.command.twist_ee[:3])))
+        speeds[loop] = np.array(v)
+    d, p = speeds["delayed"], speeds["predicted"]
+    assert np.all(np.isfinite(p)) and p[10] > 0.05  # both command the 5 cm error at first
+    assert d[-1] == pytest.approx(d[10], rel=1e-6)  # the stale view: the whole error, still
+    assert p[-1] == pytest.approx(d[-1] / (1 + 2 * 0.5), rel=0.1)

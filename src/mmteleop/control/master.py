@@ -354,7 +354,13 @@ class MasterController:
             P[_K.P_FRAME] = _FRAMES[frame]
             self.state.I[0] = 0
 
-    def step(self, t: float, device: DeviceState, feedback: Delivery[SlaveFeedback] | None) -> MasterOutput:
+    def step(
+        self,
+        t: float,
+        device: DeviceState,
+        feedback: Delivery[SlaveFeedback] | None,
+        loop_pose: np.ndarray | None = None,
+    ) -> MasterOutput:
         """One master step.
 
         Args:
@@ -363,6 +369,10 @@ class MasterController:
             feedback: What the backward channel delivered at ``t`` (the newest message the
                 receiver uses, with its age), or ``None`` before anything arrived. Its
                 ``T_world_ee`` is the delayed pose ``p_g(t - T(t))`` of (4.13).
+            loop_pose: Under ``loop_pose = "predicted"``, the predictor's ``T_world_ee``
+                (4, 4) at arrival (:func:`mmteleop.runtime.tick.master_before_step`):
+                (4.13)-(4.14) act on it instead of the delivered pose (used only with
+                feedback); ``None``: the delivered pose.
 
         Returns:
             The command, the force and the terms of (4.13)-(4.18).
@@ -418,9 +428,11 @@ class MasterController:
         if st.G[_GS.G_ON] and feedback is not None:
             age_fw = float(getattr(feedback.message.payload, "command_age", math.inf))
             _GS.schedule_gains(float(t), _GS.round_trip(float(feedback.age), age_fw), st.G, st.P)
-        # (no predictor here: the loop acts on the delivered pose; the session's tick
-        # passes the predicted one under loop_pose = "predicted")
-        code = _K.master_step(float(t), p, R, flags, T, q, T, st.P, st.S, st.I, st.res)
+        Tl = T
+        if loop_pose is not None and flags & _K.F_HAS_FEEDBACK:  # master.loop_pose = "predicted"
+            flags |= _K.F_LOOP_POSE
+            Tl = loop_pose
+        code = _K.master_step(float(t), p, R, flags, T, q, Tl, st.P, st.S, st.I, st.res)
         if code != _K.OK and late is not None and code == late[0]:
             raise late[1]
         return self.output(code, age)

@@ -13,11 +13,14 @@ clock time ``t``:
 4. the force is written: every tick, so that a device whose servo runs at the same rate
    (the Phantom Omni's 1 kHz) gets a fresh force every servo cycle.
 
-Between 3's step and its send, with ``link.passivity`` on or ``master.predict_period >
-0``: :func:`mmteleop.runtime.tick.master_after_step`, the compiled part of the headless
-master tick after its step: the passivity layer's master port (the anchor, the master's
-``IN``, the damper on the command; docs/delay.md), the command row the command is sent
-from, and the predictor (:attr:`MasterProcess.prediction`, drawn by the page's ghost).
+Around 3's step, with ``link.passivity`` on or ``master.predict_period > 0``: the
+compiled parts of the headless master tick around its step,
+:func:`mmteleop.runtime.tick.master_before_step` (the predictor re-anchors; under
+``master.loop_pose = "predicted"`` the step acts on its pose at arrival, as headless) and
+:func:`mmteleop.runtime.tick.master_outputs` (the passivity layer's master port: the
+anchor, the master's ``IN``, the damper on the command, docs/delay.md; the command row
+the command is sent from; the predictor's step, :attr:`MasterProcess.prediction`, drawn
+by the page's ghost).
 
 Devices (:func:`open_device`): ``"scripted"`` plays the run configuration's
 ``[device]`` input (the thesis' predefined inputs; a simulated operator), ``"omni"`` the
@@ -48,9 +51,11 @@ import numpy as np
 from mmteleop._frozen import maker
 from mmteleop.channel.message import Delivery
 from mmteleop.channel.zenoh import MasterLink, ZenohLinkConfig
+from mmteleop.control import _master_kernel as MK
 from mmteleop.control import passivity as PV
 from mmteleop.control.master import STATUS_OK, MasterController, MasterOutput
 from mmteleop.control.messages import MasterCommand, SlaveFeedback
+from mmteleop.control.pen import DeviceState
 from mmteleop.control.predictor import prediction, predictor_sample
 from mmteleop.devices import Device
 from mmteleop.errors import ConfigError
@@ -66,7 +71,8 @@ from mmteleop.runtime.tick import (
     FW_ANCHOR,
     FW_WIDTH,
     compiled_entry,
-    master_after_step,
+    master_before_step,
+    master_outputs,
 )
 
 #: The devices :func:`open_device` opens (the command line adds ``"web"``, the page).
@@ -169,13 +175,6 @@ class MasterProcess:
         options: MasterOptions | None = None,
         hooks: Sequence[MasterHook] = (),
     ) -> None:
-        if config.master.loop_pose != "delayed":
-            # the live master steps MasterController.step, which has no predictor inside
-            raise ConfigError(
-                "master.loop_pose",
-                'expected "delayed" in a live master ("predicted" runs headless only), '
-                f"got {config.master.loop_pose!r}",
-            )
         self.config = config
         self.options = options or MasterOptions()
         self.device = device
@@ -197,12 +196,12 @@ class MasterProcess:
         self.thread = ThreadReport(tid=0)  # what the loop thread went through (set by run)
         #: The passivity layer's master side (docs/delay.md; ``link.passivity``).
         self.passivity = PV.new_state(config.link.passivity, self.period)
-        self._outputs: Any = None  # master_after_step, resolved for its arguments (None: not run)
+        self._outputs: Any = None  # master_outputs, resolved for its arguments (None: not run)
         if config.link.passivity != "off" or config.master.predict_period > 0:
             self._init_outputs(config)
 
     def _init_outputs(self, config: RunConfig) -> None:
-        """The arrays of :func:`~mmteleop.runtime.tick.master_after_step` and its compiled entry."""
+        """The arrays of the compiled parts of the master tick around its step (runtime/tick.py)."""
         from mmteleop.kinematics import MobileManipulator
         from mmteleop.model import load_robot
         from mmteleop.runtime.session import make_predictor
@@ -214,13 +213,14 @@ class MasterProcess:
         self._T = self._fb_row[BW_T : BW_T + 16].reshape(4, 4)  # a view: the row's pose
         self._T[:] = np.eye(4)
         self._pose = robot.pose_args(config.slave.ee_frame)
-        self._outputs = compiled_entry(master_after_step, *self._outputs_args(0.0, False, False, 0.0))
+        self._Tl = np.eye(4)  # the predictor's pose at arrival (master.loop_pose = "predicted")
+        st = self.master.state
+        self._before = compiled_entry(master_before_step, 0.0, 0, self._fb_row, False, 0.0, st, self._Tl,
+                                      self.predictor, self._pose)  # fmt: skip
+        self._outputs = compiled_entry(master_outputs, 0.0, False, self._T, st, self._fb_row, self._cmd_row,
+                                       self.passivity, self.predictor, self._pose, False)  # fmt: skip
         self._sample = compiled_entry(predictor_sample, 0.0, self.predictor)
         self._t_last = 0.0  # clock time [s] of the last tick
-
-    def _outputs_args(self, t: float, ok: bool, has_fb: bool, t_fb: float) -> tuple:  # type: ignore[type-arg]
-        return (t, ok, self._T, self.master.state, self._fb_row, has_fb, t_fb, self._cmd_row,
-                self.passivity, self.predictor, self._pose)  # fmt: skip
 
     @property
     def prediction(self) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
@@ -234,15 +234,26 @@ class MasterProcess:
         self._sample(self._t_last, self.predictor)
         return prediction(self.predictor)
 
-    def _after_step(self, t: float, out: MasterOutput, fb: Delivery[SlaveFeedback] | None) -> MasterOutput:
-        """:func:`~mmteleop.runtime.tick.master_after_step` after the step; the output as sent."""
+    def _step(self, t: float, pen: DeviceState, fb: Delivery[SlaveFeedback] | None) -> MasterOutput:
+        """The master's step in :func:`~mmteleop.runtime.tick.master_tick`'s order; the output as sent.
+
+        Between :func:`~mmteleop.runtime.tick.master_before_step` and
+        :func:`~mmteleop.runtime.tick.master_outputs` when either part is on.
+        """
+        if self._outputs is None:
+            return self.master.step(t, pen, fb)
         t_fb = math.nan
         if fb is not None:
             FEEDBACK_ROWS.encode(fb.message.payload, self._fb_row)
             t_fb = t - fb.age
-        ok = out.status == STATUS_OK
         self._t_last = t
-        self._outputs(*self._outputs_args(t, ok, fb is not None, t_fb))
+        st = self.master.state
+        has = MK.F_HAS_FEEDBACK if fb is not None and pen.clutch else 0
+        due, flags = self._before(t, has, self._fb_row, fb is not None, t_fb, st, self._Tl, self.predictor,
+                                  self._pose)  # fmt: skip
+        out = self.master.step(t, pen, fb, self._Tl if flags & MK.F_LOOP_POSE else None)
+        self._outputs(t, out.status == STATUS_OK, self._T, st, self._fb_row, self._cmd_row, self.passivity,
+                      self.predictor, self._pose, due)  # fmt: skip
         if self.passivity[PV.X_MODE] == PV.OFF:  # the command is the step's own
             return out
         row, c = self._cmd_row, out.command
@@ -254,9 +265,7 @@ class MasterProcess:
         t_dev = t - self.t_device0
         pen = self.device.read(t_dev)
         fb = self.link.receive(t)
-        out = self.master.step(t, pen, fb)
-        if self._outputs is not None:
-            out = self._after_step(t, out, fb)
+        out = self._step(t, pen, fb)
         self.link.send(t, out.command)
         self.device.write_force(t_dev, out.force)
         self.force_writes += 1

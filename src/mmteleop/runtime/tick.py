@@ -181,9 +181,9 @@ def master_tick(t, p, R, flags, fb_row, has_fb, t_fb, M, cmd_row, T, q, Tl, PX, 
 
     ``flags`` are the master kernel's ``F_*`` (the feedback is read only with
     ``F_HAS_FEEDBACK``, into the work arrays ``T`` (4, 4) and ``q`` (10,)). The predictor
-    ``PR`` re-anchors on the feedback first (:func:`~mmteleop.control.predictor.predictor_anchor`),
-    so that with ``master.loop_pose = "predicted"`` (4.13)-(4.14) act on its pose at
-    arrival (into ``Tl`` (4, 4), ``F_LOOP_POSE``). Then :func:`master_outputs`.
+    ``PR`` re-anchors on the feedback first (:func:`master_before_step`), so that with
+    ``master.loop_pose = "predicted"`` (4.13)-(4.14) act on its pose at arrival (into
+    ``Tl`` (4, 4)). Then :func:`master_outputs`.
     """
     if flags & MK.F_HAS_FEEDBACK:
         for r in range(4):
@@ -191,31 +191,30 @@ def master_tick(t, p, R, flags, fb_row, has_fb, t_fb, M, cmd_row, T, q, Tl, PX, 
                 T[r, c] = fb_row[BW_T + 4 * r + c]
         for i in range(10):
             q[i] = fb_row[BW_Q + i]
-    due = False  # the predictor steps after this master tick
-    if PR.i[0] != 0:  # the predictor is on: re-anchored before the master reads it
-        due = predictor_anchor(t, has_fb, fb_row[BW_Q : BW_Q + 10], fb_row[BW_T : BW_T + 16], t_fb,
-                               fb_row[BW_CMD_AGE], PR, FK)  # fmt: skip
-        # master.loop_pose = "predicted": (4.13)-(4.14) on the pose at arrival
-        if M.P[MK.P_LOOP] != 0.0 and flags & MK.F_HAS_FEEDBACK and predictor_pose(t, PR, FK, Tl):
-            flags |= MK.F_LOOP_POSE
+    due, flags = master_before_step(t, flags, fb_row, has_fb, t_fb, M, Tl, PR, FK)
     code = MK.master_step(t, p, R, flags, T, q, Tl, M.P, M.S, M.I, M.res)
     master_outputs(t, code == MK.OK, T, M, fb_row, cmd_row, PX, PR, FK, due)
     return code
 
 
 @njit(cache=True)
-def master_after_step(t, ok, T, M, fb_row, has_fb, t_fb, cmd_row, PX, PR, FK):  # type: ignore[no-untyped-def]
-    """The live master's part of :func:`master_tick` after its own step (``MasterController.step``).
+def master_before_step(t, flags, fb_row, has_fb, t_fb, M, Tl, PR, FK):  # type: ignore[no-untyped-def]
+    """Before the master's step at ``t`` [s]: the predictor's re-anchoring; ``(due, flags)``.
 
-    The predictor's re-anchoring comes after the step here: the step does not touch the
-    predictor, so the result is the one :func:`master_tick` gives (a live master has no
-    loop on the prediction: ``master.loop_pose = "predicted"`` is refused there).
+    With the predictor on, it re-anchors on the feedback row (``has_fb``: there is one,
+    sent at ``t_fb`` [s]) and says whether its step is due (:func:`master_outputs` takes
+    it); under ``master.loop_pose = "predicted"`` the pose at arrival goes into ``Tl``
+    (4, 4) and ``flags`` (the master kernel's ``F_*``) gain ``F_LOOP_POSE`` when they have
+    ``F_HAS_FEEDBACK``. Shared by :func:`master_tick` and the live master.
     """
     due = False
-    if PR.i[0] != 0:
+    if PR.i[0] != 0:  # the predictor is on: re-anchored before the master reads it
         due = predictor_anchor(t, has_fb, fb_row[BW_Q : BW_Q + 10], fb_row[BW_T : BW_T + 16], t_fb,
                                fb_row[BW_CMD_AGE], PR, FK)  # fmt: skip
-    master_outputs(t, ok, T, M, fb_row, cmd_row, PX, PR, FK, due)
+        # master.loop_pose = "predicted": (4.13)-(4.14) on the pose at arrival
+        if M.P[MK.P_LOOP] != 0.0 and flags & MK.F_HAS_FEEDBACK and predictor_pose(t, PR, FK, Tl):
+            flags |= MK.F_LOOP_POSE
+    return due, flags
 
 
 @njit(cache=True)
