@@ -1,8 +1,10 @@
 """MuJoCo plant: rigid-body physics of the Seekur Jr + LWA3 with its low-level drives.
 
-The model is the generated MJCF (:func:`mmteleop.model.mjcf.mjcf_string`) with one change
-made here through ``mujoco.MjSpec``: the three base actuators become velocity servos
-(``kv`` from :class:`PlantConfig`, no force or control range) instead of force motors.
+The model is the generated MJCF (:func:`mmteleop.model.mjcf.mjcf_string`) with two
+changes made here through ``mujoco.MjSpec``: the three base actuators become velocity
+servos (``kv`` from :class:`PlantConfig`, no force or control range) instead of force
+motors, and the arm joints' range constraints (the mechanical stops) move
+:data:`ARM_STOP_MARGIN` behind the drive's limits, which the drive holds itself.
 
 Each physics step is ``mj_step1`` (positions, velocities, bias forces), the controls of
 :func:`~mmteleop.sim._kernels.mujoco_control`, then ``mj_step2`` (actuation, constraints,
@@ -42,17 +44,29 @@ _Z10, _Z9 = np.zeros(10), np.zeros(9)
 
 #: Joint (and actuator) names of the base in the generated MJCF.
 BASE_JOINTS = ("base_x", "base_y", "base_yaw")
+#: How far [rad] beyond each arm joint's limit (robot.toml) MuJoCo's joint-range
+#: constraint sits: a mechanical stop behind the drive's limit. The drive keeps the joint
+#: at its limit (the reference damper of ``_kernels.shape_reference`` and the PI) to
+#: within 0.3 mrad even with the base swinging at its acceleration limit
+#: (tests/test_plant_stop.py); the stop only catches a drive that has failed by 10 times
+#: the campaign's position tolerance (1e-3 rad, docs/campaign.md). Not at the limit itself:
+#: MuJoCo sizes constraint forces against the plain mass matrix, before the implicit
+#: update that tames the stiff base servos, so a stop touched while the base accelerates
+#: (explicit servo forces of ~1e5 N, coupled into the arm through M) receives a spurious
+#: impulse, 2.2 rad/s in one step in campaign 20261217 session 4024 (docs/campaign.md).
+ARM_STOP_MARGIN = 0.01
 
 
 def build_mj_model(config: PlantConfig, robot_model: RobotModel | None = None) -> mujoco.MjModel:
-    """Build the MuJoCo model of the plant: the generated MJCF, base velocity-servoed.
+    """Build the MuJoCo model of the plant: the generated MJCF, base velocity-servoed, arm stops set back.
 
     Args:
         config: Plant options (``dt``, base servo gains).
         robot_model: Robot description (the packaged one by default).
 
     Returns:
-        The compiled model; ``qpos`` and ``qvel`` follow ``q`` (10,) of the conventions.
+        The compiled model; ``qpos`` and ``qvel`` follow ``q`` (10,) of the conventions;
+        arm joint ranges widened by :data:`ARM_STOP_MARGIN` on each side.
     """
     spec = mujoco.MjSpec.from_string(mjcf_string(robot_model, timestep=config.dt))
     for name, kv in zip(
@@ -65,6 +79,9 @@ def build_mj_model(config: PlantConfig, robot_model: RobotModel | None = None) -
         # No clamping: a clamped force would also drop the servo's implicit damping.
         act.ctrllimited = mujoco.mjtLimited.mjLIMITED_FALSE
         act.forcelimited = mujoco.mjtLimited.mjLIMITED_FALSE
+    arm = (robot_model or load_robot()).arm
+    for name, lo, hi in zip(arm.joints, arm.position_lower, arm.position_upper, strict=True):
+        spec.joint(name).range = [lo - ARM_STOP_MARGIN, hi + ARM_STOP_MARGIN]
     model = spec.compile()
     names = [model.joint(i).name for i in range(model.njnt)]
     if model.nq != 10 or model.nv != 10 or names[:3] != list(BASE_JOINTS):
