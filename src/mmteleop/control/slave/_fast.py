@@ -38,10 +38,13 @@ def checked_step(  # type: ignore[no-untyped-def]
             return BAD_TWIST, moving, 0.0, 0
     if rotate:
         # "ee" is a fixed rotation of its parent DH frame: the twist in the parent frame
-        # (np.dot: the BLAS product the numpy wrapper used)
+        # (written out: two BLAS calls on slices cost more than the 18 products)
         tw = np.empty(6)
-        tw[:3] = np.dot(R_pe, tw_in[:3])
-        tw[3:] = np.dot(R_pe, tw_in[3:])
+        for h in range(2):
+            for r in range(3):
+                tw[3 * h + r] = (
+                    R_pe[r, 0] * tw_in[3 * h] + R_pe[r, 1] * tw_in[3 * h + 1] + R_pe[r, 2] * tw_in[3 * h + 2]
+                )
     else:
         tw = tw_in
     new_moving, pa = control_step(
