@@ -19,6 +19,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from scipy import fft as sp_fft
 from scipy import signal
 
 from mmteleop.configtools import require
@@ -222,13 +223,18 @@ def lag(
         return np.full(k, np.nan), float("nan")
     d, m = both[:, :k], both[:, k:]
     n = tt.size
-    lags = signal.correlation_lags(n, n, mode="full")
-    keep = np.abs(lags) <= int(round(max_lag / dt))
-    lags = lags[keep]
+    most = min(int(round(max_lag / dt)), n - 1)  # [samples]
+    lags = np.arange(-most, most + 1)
+    # r_j(tau) for every axis at once: one transform per signal, zero-padded to a fast
+    # length >= 2n - 1 so the circular correlation is the linear one; only |tau| <=
+    # max_lag is read back (what scipy.signal.correlate gives, for a third of the work)
+    nfft = sp_fft.next_fast_len(2 * n - 1, real=True)
+    c = sp_fft.irfft(sp_fft.rfft(m, nfft, axis=0) * np.conj(sp_fft.rfft(d, nfft, axis=0)), nfft, axis=0)
+    r_all = c[lags % nfft]
     out = np.full(k, np.nan)
     total = np.zeros(lags.size)
     for j in range(k):
-        r = signal.correlate(m[:, j], d[:, j], mode="full", method="fft")[keep]
+        r = r_all[:, j]
         total += r
         if np.max(np.abs(d[:, j])) > 1e-9:
             out[j] = _peak(r, lags) * dt
