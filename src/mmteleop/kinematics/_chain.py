@@ -74,11 +74,33 @@ def frame_pose(q, a, alpha, d, theta, jtype, qidx, row, R_pe, rotate):  # type: 
     feedback and log): the chain of :func:`chain_frames`, then the fixed rotation of the
     shared ``"ee"`` frame (robot.toml ``[ee]``), which keeps the parent's origin.
     """
-    F = chain_frames(q, a, alpha, d, theta, jtype, qidx)
-    T = F[row].copy()
+    # the running product of chain_frames up to ``row`` only, in one 4x4 and with the
+    # same operations in the same order (so the same bits), without the (R, 4, 4) frames
+    T = np.eye(4)
+    for r in range(row + 1):
+        th = theta[r]
+        dd = d[r]
+        if jtype[r] == PRISMATIC:
+            dd += q[qidx[r]]
+        elif jtype[r] == REVOLUTE:
+            th += q[qidx[r]]
+        ct = np.cos(th)
+        st = np.sin(th)
+        ca = np.cos(alpha[r])
+        sa = np.sin(alpha[r])
+        a00, a01, a02, a03 = ct, -st * ca, st * sa, a[r] * ct
+        a10, a11, a12, a13 = st, ct * ca, -ct * sa, a[r] * st
+        a20, a21, a22, a23 = 0.0, sa, ca, dd
+        for i in range(3):  # row i of T @ A_r needs row i of T only: in place
+            t0, t1, t2, t3 = T[i, 0], T[i, 1], T[i, 2], T[i, 3]
+            T[i, 0] = t0 * a00 + t1 * a10 + t2 * a20
+            T[i, 1] = t0 * a01 + t1 * a11 + t2 * a21
+            T[i, 2] = t0 * a02 + t1 * a12 + t2 * a22
+            T[i, 3] = t0 * a03 + t1 * a13 + t2 * a23
+            T[i, 3] += t3
     if rotate:
         for i in range(3):
-            r0, r1, r2 = F[row, i, 0], F[row, i, 1], F[row, i, 2]
+            r0, r1, r2 = T[i, 0], T[i, 1], T[i, 2]
             for j in range(3):
                 T[i, j] = r0 * R_pe[0, j] + r1 * R_pe[1, j] + r2 * R_pe[2, j]
     return T
