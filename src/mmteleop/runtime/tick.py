@@ -6,9 +6,9 @@ steps through one compiled kernel. This module composes them:
 
 - :func:`master_tick`: pen sample + the newest feedback row -> master step (4.13)-(4.18)
   -> :func:`master_outputs` (the passivity layer's master port, the command row, the
-  predictor; the force stays in the master's outputs). The live master
-  (:mod:`mmteleop.runtime.live_master`) steps its controller in Python and calls
-  :func:`master_outputs` after it;
+  predictor; the force stays in the master's outputs), after :func:`master_before_step`
+  (the predictor's re-anchoring, the loop pose). The live master
+  (:mod:`mmteleop.runtime.live_master`) steps its controller in Python between those two;
 - :func:`slave_tick`: watchdog -> slave step under the hold rule -> feedback row. The
   live slave (:mod:`mmteleop.runtime.live_slave`) calls it between the Zenoh receive
   and send;
