@@ -193,6 +193,7 @@ CHILD = textwrap.dedent(
     from mmteleop.runtime.mcap import McapLogger
     signal.signal(signal.SIGTERM, lambda signum, _: sys.exit(128 + signum))  # unwind like Ctrl-C
     names = [f"j{i}" for i in range(10)]
+    slow = sys.argv[2] == "slow"  # else the signal most likely lands inside a write
     with McapLogger(sys.argv[1], joint_names=names) as log:
         i = 0
         while True:
@@ -200,17 +201,20 @@ CHILD = textwrap.dedent(
             i += 1
             if i == 200:
                 print("ready", flush=True)
-            if i > 200:
+            if i > 200 and slow:
                 time.sleep(0.0005)
     """
 )
 
 
+@pytest.mark.parametrize("pace", ["slow", "flat out"])
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
-def test_interrupted_writer_leaves_a_finished_file(tmp_path, sig):
+def test_interrupted_writer_leaves_a_finished_file(tmp_path, sig, pace):
+    # "flat out" lands the signal in the writer more often: before the writes moved off the
+    # main thread (mcap/offthread.py) it tore a record in 2 of 30 runs, "slow" in 1 of 40.
     path = tmp_path / "i.mcap"
     proc = subprocess.Popen(
-        [sys.executable, "-c", CHILD, str(path)], stdout=subprocess.PIPE, env=_env(), text=True
+        [sys.executable, "-c", CHILD, str(path), pace], stdout=subprocess.PIPE, env=_env(), text=True
     )
     try:
         assert proc.stdout is not None and proc.stdout.readline().strip() == "ready"
@@ -227,6 +231,41 @@ def test_interrupted_writer_leaves_a_finished_file(tmp_path, sig):
     assert n >= 200
     forces = [m.ros_msg.wrench.force.x for m in read_ros2_messages(str(path))]
     assert forces == [float(i) for i in range(n)]
+
+
+UNCLOSED = textwrap.dedent(
+    """
+    import gc, sys, threading
+    import numpy as np
+    from mmteleop.runtime.mcap import McapLogger
+    log = McapLogger(sys.argv[1], joint_names=[f"j{i}" for i in range(10)])
+    for i in range(50):
+        log.write_row({"t": i * 0.001, "force": np.array([i, 0.0, 0.0])})
+    if sys.argv[2] == "dropped":
+        del log
+        gc.collect()
+        print(threading.active_count(), flush=True)
+    """
+)
+
+
+@pytest.mark.parametrize("how", ["left open at exit", "dropped"])
+def test_a_logger_never_closed_still_finishes_its_file(tmp_path, how):
+    path = tmp_path / "u.mcap"
+    out = subprocess.run(
+        [sys.executable, "-c", UNCLOSED, str(path), how.split()[0]],
+        capture_output=True,
+        env=_env(),
+        text=True,
+        timeout=60,
+        check=True,
+    ).stdout
+    if how == "dropped":
+        assert out.strip() == "1"  # its writer thread has ended with it
+    with open(path, "rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None and summary.statistics is not None
+    assert summary.statistics.message_count == 50
 
 
 KILLED = textwrap.dedent(

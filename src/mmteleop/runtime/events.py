@@ -12,13 +12,22 @@ from __future__ import annotations
 import sys
 import threading
 from collections.abc import Callable
-from typing import IO
+from functools import partial
+from typing import IO, Any
 
+from mmteleop.runtime.mcap.offthread import OffThread
 from mmteleop.runtime.mcap.schemas import Events
 
 WARN, INFO = 30, 20
 #: Kinds logged as warnings (the rest as information).
 WARNINGS = frozenset({"refused", "lost", "dropped", "hold", "notice"})
+
+
+def _finish(writer: Any, file: IO[bytes]) -> None:
+    try:
+        writer.finish()
+    finally:
+        file.close()
 
 
 class Console:
@@ -44,9 +53,11 @@ class Console:
         if mcap_path:
             from mcap_ros2.writer import Writer
 
-            self._file = open(mcap_path, "wb")  # noqa: SIM115 (closed by close())
-            self._writer = Writer(self._file)
+            file = open(mcap_path, "wb")  # noqa: SIM115 (closed by _finish)
+            self._writer = Writer(file)
             self._schema = self._writer.register_msgdef(Events.schema, Events.msgdef)
+            # written off the main thread, so a signal never tears a record (mcap/offthread.py)
+            self._thread = OffThread(f"events {mcap_path}", partial(_finish, self._writer, file))
 
     def __call__(self, kind: str, text: str) -> None:
         """One event: ``kind`` (a word) and its line of ``text``."""
@@ -59,7 +70,8 @@ class Console:
                 level = WARN if kind in WARNINGS else INFO
                 stamp = {"sec": ns // 1_000_000_000, "nanosec": ns % 1_000_000_000}
                 msg = {"stamp": stamp, "level": level, "name": self.role, "msg": text, "function": kind}
-                self._writer.write_message(Events.name, self._schema, {**msg, "file": "", "line": 0}, ns, ns)
+                msg = {**msg, "file": "", "line": 0}
+                self._thread.call(self._writer.write_message, Events.name, self._schema, msg, ns, ns)
 
     def watchdog(self, applying: bool, reason: str) -> None:
         """The slave's tick: whether it applies commands, else why it holds (one event per change)."""
@@ -74,6 +86,5 @@ class Console:
         """Finish the MCAP file (idempotent)."""
         with self._lock:
             if self._writer is not None:
-                self._writer.finish()
-                self._file.close()
+                self._thread.close()
                 self._writer = None

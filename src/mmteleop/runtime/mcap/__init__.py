@@ -6,7 +6,8 @@ no standard type (base mode, manipulability P_a (4.8), message ages, the changes
 
 Modules: :mod:`.schemas` (the topics, one class per message type: :data:`TOPICS`),
 :mod:`.cdr` (their packed CDR layouts), :mod:`.writer` (:class:`McapLogger`,
-:func:`write_mcap`), :mod:`.recovery` (:func:`recover` of a hard-killed writer's file).
+:func:`write_mcap`), :mod:`.offthread` (the thread it writes on, out of signals' way),
+:mod:`.recovery` (:func:`recover` of a hard-killed writer's file).
 """
 
 from mmteleop.runtime.mcap.recovery import recover

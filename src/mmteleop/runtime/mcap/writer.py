@@ -8,9 +8,10 @@ The first message of every topic is also encoded by mcap-ros2-support's encoder 
 schema text and must match byte for byte, so a CDR layout can never drift from its schema
 unnoticed.
 
-An interrupted run keeps a readable file: :class:`McapLogger` is a context manager and
-closes itself at interpreter exit, so an exception (Ctrl-C's ``KeyboardInterrupt``, a
-SIGTERM handler's ``SystemExit``) leaves a finished file. A file cut off by a hard kill
+An interrupted run keeps a readable file: :class:`McapLogger` is a context manager, writes
+on a thread no signal handler runs on (:mod:`.offthread`), and closes itself when the main
+thread ends, so an exception (Ctrl-C's ``KeyboardInterrupt``, a SIGTERM handler's
+``SystemExit``) leaves a finished file. A file cut off by a hard kill
 keeps its completed chunks; :func:`mmteleop.runtime.mcap.recover` finishes it.
 """
 
@@ -18,6 +19,7 @@ from __future__ import annotations
 
 import weakref
 from collections.abc import Mapping, Sequence
+from functools import partial
 from pathlib import Path
 from typing import IO, Any
 
@@ -26,6 +28,7 @@ from mcap.writer import CompressionType
 from mcap.writer import Writer as _McapWriter
 
 from mmteleop.errors import InvalidInputError, MMTeleopError
+from mmteleop.runtime.mcap.offthread import OffThread
 from mmteleop.runtime.mcap.schemas import TOPICS, Topic
 
 
@@ -45,13 +48,72 @@ def _default_joint_names() -> tuple[str, ...]:
     return load_robot().joint_names
 
 
-def _finish(writer: _McapWriter, stream: IO[bytes], state: dict[str, bool]) -> None:
-    if not state["closed"]:
-        state["closed"] = True
-        try:
-            writer.finish()
-        finally:
-            stream.close()
+def _finish(writer: _McapWriter, stream: IO[bytes]) -> None:
+    try:
+        writer.finish()
+    finally:
+        stream.close()
+
+
+def _close(thread: OffThread, state: dict[str, bool]) -> None:
+    state["closed"] = True
+    thread.close()
+
+
+class _Sink:
+    """The open file and what is written to it.
+
+    Used only from the logger's writer thread after the set-up; holds no reference to
+    the logger, so the logger can be garbage collected while its thread runs.
+    """
+
+    def __init__(self, path: Path, names: tuple[str, ...], chunk_size: int, counts: dict[str, int]) -> None:
+        self.joint_names = names
+        self.counts = counts
+        self.stream: IO[bytes] = open(path, "wb")  # noqa: SIM115 (closed by _finish)
+        self.writer = _McapWriter(self.stream, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+        # The library name predates the package split; kept so the files stay byte-identical.
+        self.writer.start(profile="ros2", library="mmteleop mcap_log")
+        self.schema_ids: dict[str, int] = {}
+        self.channels: dict[str, int] = {}
+        for tp in TOPICS:  # an optional topic: at its first message
+            if not tp.optional:
+                self.register(tp)
+        self.packers = {tp.name: tp.packer(names) for tp in TOPICS}
+        self.checked: set[str] = set()
+
+    def register(self, tp: Topic) -> None:
+        if tp.schema not in self.schema_ids:  # a schema shared by several topics is stored once
+            self.schema_ids[tp.schema] = self.writer.register_schema(tp.schema, "ros2msg", tp.msgdef.encode())
+        self.channels[tp.name] = self.writer.register_channel(tp.name, "cdr", self.schema_ids[tp.schema])
+        self.counts.setdefault(tp.name, 0)
+
+    def check(self, tp: Topic, stamp: tuple[int, int], row: list[Any], data: bytes) -> None:
+        """Compare the first message of a topic with mcap-ros2-support's encoding."""
+        from mcap_ros2._dynamic import serialize_dynamic
+
+        enc = serialize_dynamic(tp.schema, tp.msgdef)[tp.schema]
+        header = {"stamp": {"sec": stamp[0], "nanosec": stamp[1]}, "frame_id": tp.frame_id}
+        if bytes(enc({"header": header, **tp.fields(row, self.joint_names)})) != data:
+            raise McapLogError(f"CDR layout of {tp.schema} on {tp.name} disagrees with its schema")
+        self.checked.add(tp.name)
+
+    def write_rows(
+        self, t: np.ndarray, values: Mapping[Topic, np.ndarray], rows: Sequence[int], offset_ns: int
+    ) -> None:
+        for i in rows:
+            stamp = stamp_of(float(t[i]), offset_ns)
+            log_time = stamp[0] * 1_000_000_000 + stamp[1]
+            for tp, arr in values.items():
+                row = tp.pack_values(arr[i])
+                data = self.packers[tp.name].pack([stamp[0], stamp[1], *row])
+                if tp.name not in self.checked:
+                    if tp.name not in self.channels:
+                        self.register(tp)
+                    self.check(tp, stamp, row, data)
+                seq = self.counts[tp.name]
+                self.writer.add_message(self.channels[tp.name], log_time, data, log_time, seq)
+                self.counts[tp.name] = seq + 1
 
 
 class McapLogger:
@@ -67,8 +129,10 @@ class McapLogger:
         metadata: Key-value strings stored as MCAP metadata ``"mmteleop"`` (run name,
             configuration text).
 
-    Use as a context manager, or call :meth:`close`; a logger not closed is closed at
-    interpreter exit.
+    Use as a context manager, or call :meth:`close`; a logger not closed is closed when
+    it is garbage collected or the main thread ends. The file is written on a thread of
+    the logger's own (:mod:`.offthread`), so a signal can interrupt a call but never tear
+    a record.
     """
 
     def __init__(
@@ -92,21 +156,13 @@ class McapLogger:
         self.offset_ns = int(stamp_offset_ns)
         self.counts: dict[str, int] = {tp.name: 0 for tp in TOPICS if not tp.optional}
         self._last_t = -np.inf
-        self._stream: IO[bytes] = open(self.path, "wb")  # noqa: SIM115 (closed by close())
-        self._writer = _McapWriter(self._stream, chunk_size=chunk_size, compression=CompressionType.ZSTD)
-        # The library name predates the package split; kept so the files stay byte-identical.
-        self._writer.start(profile="ros2", library="mmteleop mcap_log")
-        self._schema_ids: dict[str, int] = {}
-        self._channels: dict[str, int] = {}
-        for tp in TOPICS:  # an optional topic: at its first message
-            if not tp.optional:
-                self._register(tp)
-        self._packers = {tp.name: tp.packer(names) for tp in TOPICS}
-        self._checked: set[str] = set()
+        sink = _Sink(self.path, names, chunk_size, self.counts)
         if metadata:
-            self._writer.add_metadata("mmteleop", {str(k): str(v) for k, v in metadata.items()})
+            sink.writer.add_metadata("mmteleop", {str(k): str(v) for k, v in metadata.items()})
+        self._sink = sink
+        self._thread = OffThread(f"mcap {self.path.name}", partial(_finish, sink.writer, sink.stream))
         self._state = {"closed": False}
-        self._finalizer = weakref.finalize(self, _finish, self._writer, self._stream, self._state)
+        self._finalizer = weakref.finalize(self, _close, self._thread, self._state)
 
     @property
     def closed(self) -> bool:
@@ -122,38 +178,6 @@ class McapLogger:
     def close(self) -> None:
         """Write the summary and footer and close the file; safe to call twice."""
         self._finalizer()
-
-    def _register(self, tp: Topic) -> None:
-        if tp.schema not in self._schema_ids:  # a schema shared by several topics is stored once
-            self._schema_ids[tp.schema] = self._writer.register_schema(
-                tp.schema, "ros2msg", tp.msgdef.encode()
-            )
-        self._channels[tp.name] = self._writer.register_channel(tp.name, "cdr", self._schema_ids[tp.schema])
-        self.counts.setdefault(tp.name, 0)
-
-    def _check(self, tp: Topic, stamp: tuple[int, int], row: list[Any], data: bytes) -> None:
-        """Compare the first message of a topic with mcap-ros2-support's encoding."""
-        from mcap_ros2._dynamic import serialize_dynamic
-
-        enc = serialize_dynamic(tp.schema, tp.msgdef)[tp.schema]
-        header = {"stamp": {"sec": stamp[0], "nanosec": stamp[1]}, "frame_id": tp.frame_id}
-        if bytes(enc({"header": header, **tp.fields(row, self.joint_names)})) != data:
-            raise McapLogError(f"CDR layout of {tp.schema} on {tp.name} disagrees with its schema")
-        self._checked.add(tp.name)
-
-    def _write(self, t: float, values: Mapping[Topic, np.ndarray], i: int) -> None:
-        stamp = stamp_of(t, self.offset_ns)
-        log_time = stamp[0] * 1_000_000_000 + stamp[1]
-        for tp, arr in values.items():
-            row = tp.pack_values(arr[i])
-            data = self._packers[tp.name].pack([stamp[0], stamp[1], *row])
-            if tp.name not in self._checked:
-                if tp.name not in self._channels:
-                    self._register(tp)
-                self._check(tp, stamp, row, data)
-            seq = self.counts[tp.name]
-            self._writer.add_message(self._channels[tp.name], log_time, data, log_time, seq)
-            self.counts[tp.name] = seq + 1
 
     def write_row(self, row: Mapping[str, Any]) -> None:
         """Log one row: ``t`` [s] and any recorder columns.
@@ -190,10 +214,12 @@ class McapLogger:
                 raise InvalidInputError(k, f"{t.size} rows like 't'", f"{a.shape[0]} rows")
             cols[k] = a
         values = _topic_values(cols)
+        rows = []
         for i in range(t.size):
             if self.period is None or t[i] >= self._last_t + self.period - 1e-9:
-                self._write(float(t[i]), values, i)
+                rows.append(i)
                 self._last_t = float(t[i])
+        self._thread.call(self._sink.write_rows, t, values, rows, self.offset_ns)
 
 
 def _topic_values(cols: Mapping[str, np.ndarray]) -> dict[Topic, np.ndarray]:
