@@ -23,15 +23,22 @@ loopback port (default RunConfig: 1 kHz both sides, 100 ms watchdog):
   the master drove (spurious: the master never stopped sending), from the slave's log.
   With ``--realtime`` every master and slave runs with ``--realtime`` (``--cpus M,S``
   pins their loops) and the page part also prints what each loop thread went through
-  (policy read back, involuntary switches, page faults, GC collections); ``--logs DIR``
-  keeps the two processes' consoles.
+  (policy read back, involuntary switches, page faults, GC collections); with
+  ``--low-latency`` both use Zenoh's low-latency transport. It also prints the ticks
+  over 2 ms: whether the loop thread was off the CPU meanwhile, and whether the two
+  loops stalled at once. ``--logs DIR`` keeps the two processes' consoles.
+- ``timer``: the machine's own floor: a bare thread (SCHED_FIFO 90 with ``--realtime``)
+  sleeps 0.5 ms over and over for ``--timer-duration`` s, nothing else running, and the
+  bench prints how often and how late it woke. A loop that sleeps between ticks cannot
+  do better than this; on this 2-vCPU virtual machine it woke up to 8 ms late about once
+  a second (docs/live.md, "What the machine allows").
 - ``hook``: the web page's per-tick hook as the master's tick calls it, 3300 times (a
   redraw every 33rd): its time on all ticks and on the redraw ticks, independent of the
   machine's other load (run it with an older ``src`` on ``PYTHONPATH`` to compare).
 
 Run: ``./py benchmarks/bench_live.py [--duration 10] [--drive 1.0] [--repeat 3]
-[--page-duration 60] [--browser-nice 0] [--parts rates,kill,page,hook] [--realtime]
-[--cpus M,S] [--logs DIR]``
+[--page-duration 60] [--browser-nice 0] [--parts rates,kill,page,timer,hook] [--realtime]
+[--low-latency] [--cpus M,S] [--logs DIR] [--timer-duration 30]``
 (figures depend on the machine and its load: say which when you quote them).
 """
 
@@ -271,6 +278,7 @@ def page(duration: float, browser_nice: int, logs: str = "") -> None:
             f"overruns {lp['overruns']:5d}  tick p50 {1e3 * lp['body_median']:.3f} ms  "
             f"p99 {1e3 * lp['body_p99']:.3f} ms  max {1e3 * lp['body_max']:.1f} ms"
         )
+    _slow_ticks(m["loop"], s["loop"])
     for name, r in (("master", m["loop_thread"]), ("slave", s["loop_thread"])):
         print(
             f"  {name:6s} loop thread {r['policy']} {r['priority']} on CPUs {r['cpus']}: "
@@ -290,6 +298,46 @@ def page(duration: float, browser_nice: int, logs: str = "") -> None:
         )
     else:
         print("  the slave applied no command: no drive to judge")
+
+
+def _slow_ticks(m: dict, s: dict) -> None:
+    """Ticks over 2 ms: on or off the CPU, and whether both loops stalled at once."""
+    spans = {}
+    for name, lp in (("master", m), ("slave", s)):
+        slow = lp.get("slow", [])
+        off = sum(1 for x in slow if x["cpu"] < 0.5 * x["wall"])
+        spans[name] = [(x["start"], x["start"] + x["wall"]) for x in slow]
+        worst = sorted(slow, key=lambda x: -x["wall"])[:3]
+        print(
+            f"  {name:6s} ticks over 2 ms: {lp.get('slow_ticks', 0)} ({off} of {len(slow)} kept "
+            "mostly off the CPU); longest (wall/CPU ms): "
+            + ", ".join(f"{1e3 * x['wall']:.1f}/{1e3 * x['cpu']:.1f}" for x in worst)
+        )
+    both = sum(1 for a, b in spans["master"] if any(c < b and a < d for c, d in spans["slave"]))
+    print(f"  master slow ticks overlapping a slave slow tick: {both} of {len(spans['master'])}")
+
+
+def timer(duration: float, realtime: bool) -> None:
+    """A bare thread sleeping 0.5 ms over and over: how late the machine wakes it."""
+    if realtime:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(90))
+    late = []
+    n = 0
+    end = time.perf_counter() + duration
+    try:
+        while (t := time.perf_counter()) < end:
+            time.sleep(0.0005)
+            late.append(time.perf_counter() - t - 0.0005)
+            n += 1
+    finally:
+        if realtime:
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    a = np.sort(np.asarray(late))
+    print(
+        f"  {n} sleeps of 0.5 ms ({'SCHED_FIFO 90' if realtime else 'SCHED_OTHER'}): woke late by "
+        f"p50 {1e3 * a[n // 2]:.3f} ms, p99 {1e3 * a[int(0.99 * n)]:.3f} ms, max {1e3 * a[-1]:.1f} ms; "
+        f"{int(np.sum(a > 0.001))} over 1 ms, {int(np.sum(a > 0.005))} over 5 ms"
+    )
 
 
 def hook(n: int = 3300) -> None:
@@ -338,14 +386,19 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=3, help="kills to time")
     ap.add_argument("--page-duration", type=float, default=60.0, help="length of the page's drags [s]")
     ap.add_argument("--browser-nice", type=int, default=0, help="niceness added for the browser")
-    ap.add_argument("--parts", default="rates,kill,page,hook", help="which parts to run (comma-separated)")
+    ap.add_argument("--parts", default="rates,kill,page,timer,hook", help="parts to run (comma-separated)")
     ap.add_argument("--realtime", action="store_true", help="run both loops with --realtime")
+    ap.add_argument("--low-latency", action="store_true", help="both loops on Zenoh's low-latency transport")
+    ap.add_argument("--timer-duration", type=float, default=30.0, help="length of the timer part [s]")
     ap.add_argument("--cpus", default="", metavar="M,S", help="pin the master, slave loops to these CPUs")
     ap.add_argument("--logs", default="", metavar="DIR", help="write the page part's consoles here")
     args = ap.parse_args()
     if args.realtime:
         for role in LOOP_ARGS:
             LOOP_ARGS[role].append("--realtime")
+    if args.low_latency:
+        for role in LOOP_ARGS:
+            LOOP_ARGS[role].append("--low-latency")
     if args.cpus:
         for role, cpu in zip(("master", "slave"), args.cpus.split(","), strict=True):
             LOOP_ARGS[role] += ["--cpu", cpu]
@@ -366,6 +419,9 @@ def main() -> None:
     if "page" in parts:
         print(f"page: web master + slave, Chromium dragging the handle for {args.page_duration:g} s")
         page(args.page_duration, args.browser_nice, args.logs)
+    if "timer" in parts:
+        print(f"timer: a bare thread sleeping 0.5 ms over and over for {args.timer_duration:g} s")
+        timer(args.timer_duration, args.realtime)
     if "hook" in parts:
         print("hook: the web page's per-tick hook inside a 1 kHz master tick (3300 ticks)")
         hook()

@@ -87,6 +87,12 @@ def _common(p: argparse.ArgumentParser) -> None:
         metavar="FILE",
         help="a Zenoh configuration (JSON5) under the link's own",
     )
+    p.add_argument(
+        "--low-latency",
+        action="store_true",
+        help="Zenoh's low-latency transport: a send writes to the socket in the loop's own "
+        "thread, never waiting for Zenoh's transmit thread; both ends must give it (docs/live.md)",
+    )
 
 
 def _realtime_args(p: argparse.ArgumentParser, cpu: bool = True) -> None:
@@ -137,7 +143,13 @@ def _realtime(args: argparse.Namespace) -> RealtimeOptions | None:
 
 def _secured(args: argparse.Namespace, link: ZenohLinkConfig) -> ZenohLinkConfig:
     """``link`` with the security flags, checked (before a device or the robot starts)."""
-    link = replace(link, tls_dir=args.tls_dir, key_file=args.key_file, zenoh_file=args.zenoh_config)
+    link = replace(
+        link,
+        tls_dir=args.tls_dir,
+        key_file=args.key_file,
+        zenoh_file=args.zenoh_config,
+        low_latency=args.low_latency or link.low_latency,
+    )
     link.validate()
     link.secret()
     return link
@@ -301,6 +313,7 @@ def _slave_argv(args: argparse.Namespace, ready: str, stats: str) -> list[str]:
         ("--zenoh-config", args.zenoh_config),
     ):
         argv += [flag, v] if v else []
+    argv += ["--low-latency"] if args.low_latency else []
     if stats:
         argv += ["--stats", stats]
     if args.realtime:

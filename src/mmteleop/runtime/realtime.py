@@ -9,8 +9,12 @@ gives up on the missed deadlines, counts them as ``skipped`` and goes on from th
 the body learns from its tick index ``k`` how many periods passed, so a plant can still
 advance by the real time elapsed.
 
-What it measures costs two clock reads and a store per tick: the body's own time goes
-into a ring of the latest :data:`BODY_WINDOW` ticks for the percentiles of the summary.
+What it measures costs two clock reads, a read of the thread's CPU time and a store per
+tick: the body's own time goes into a ring of the latest :data:`BODY_WINDOW` ticks for the
+percentiles of the summary, and every tick longer than :data:`SLOW_TICK` is kept with its
+start on the machine's monotonic clock and the CPU time it used, so a long tick can be
+told apart (off the CPU: preempted or waiting for the GIL; on it: work) and set beside
+the other process's (:class:`SlowTick`).
 
 :class:`StopFlag` turns SIGINT (Ctrl-C) and SIGTERM into a flag the loop polls, so a
 process ends its loop between two ticks and can stop the robot before it exits;
@@ -23,6 +27,7 @@ import json
 import math
 import signal
 import threading
+import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, fields, replace
@@ -52,7 +57,29 @@ DEFAULT_ROBOT = "seekur"
 #: Ticks whose body times are kept for the percentiles (60 s at 1 kHz).
 BODY_WINDOW = 60_000
 
+#: A tick whose body takes longer than this [s] is kept in :attr:`LoopStats.slow`.
+SLOW_TICK = 0.002
+#: At most this many slow ticks are kept (the first ones).
+SLOW_KEEP = 2000
+
 Body = Callable[[int, float], None]
+
+
+@dataclass(frozen=True)
+class SlowTick:
+    """A tick whose body took longer than :data:`SLOW_TICK`.
+
+    Attributes:
+        start: When its body started [s], on ``time.perf_counter`` (the machine's
+            monotonic clock on Linux, shared by all processes).
+        wall: How long its body took [s].
+        cpu: The CPU time [s] the loop thread used meanwhile (``time.thread_time``):
+            much less than ``wall`` means the thread was off the CPU.
+    """
+
+    start: float
+    wall: float
+    cpu: float
 
 
 @dataclass(frozen=True)
@@ -70,6 +97,8 @@ class LoopStats:
         body_median: Median time [s] the body took (latest :data:`BODY_WINDOW` ticks).
         body_p99: Its 99th percentile [s].
         body_max: The longest body [s] of the whole run.
+        slow_ticks: Ticks whose body took longer than :data:`SLOW_TICK`.
+        slow: The first :data:`SLOW_KEEP` of them.
     """
 
     period: float
@@ -82,6 +111,8 @@ class LoopStats:
     body_median: float
     body_p99: float
     body_max: float
+    slow_ticks: int = 0
+    slow: tuple[SlowTick, ...] = ()
 
     def as_dict(self) -> dict[str, float | int]:
         """Return the stats as plain numbers (JSON-ready)."""
@@ -125,6 +156,8 @@ class FixedRateLoop:
         self._t_end = 0.0
         self._body = np.zeros(BODY_WINDOW)
         self._body_max = 0.0
+        self._slow_ticks = 0
+        self._slow: list[SlowTick] = []
 
     def run(
         self,
@@ -146,6 +179,7 @@ class FixedRateLoop:
             self._t_start = now()
         t0 = self._t_start
         window = self._body
+        cpu_time = time.thread_time
         while not should_stop():
             target = t0 + self.k * period
             if until is not None and target >= until:
@@ -158,6 +192,7 @@ class FixedRateLoop:
                 self.k += missed
                 target = t0 + self.k * period
             clock.wait_until(target)
+            c = cpu_time()
             t = now()
             body(self.k, t)
             t_done = now()
@@ -165,9 +200,16 @@ class FixedRateLoop:
             window[self.ticks % BODY_WINDOW] = dt
             if dt > self._body_max:
                 self._body_max = dt
+            if dt > SLOW_TICK:
+                self._slow_tick(dt, cpu_time() - c)
             self.ticks += 1
             self.k += 1
             self._t_end = t_done
+
+    def _slow_tick(self, wall: float, cpu: float) -> None:
+        self._slow_ticks += 1
+        if len(self._slow) < SLOW_KEEP:
+            self._slow.append(SlowTick(time.perf_counter() - wall, wall, cpu))
 
     def stats(self) -> LoopStats:
         """Return the loop's counts and timings so far."""
@@ -186,6 +228,8 @@ class FixedRateLoop:
             body_median=float(np.median(body)) if n else 0.0,
             body_p99=float(np.percentile(body, 99)) if n else 0.0,
             body_max=self._body_max,
+            slow_ticks=self._slow_ticks,
+            slow=tuple(self._slow),
         )
 
 
