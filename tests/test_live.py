@@ -8,6 +8,7 @@ with ``-m slow`` / ``-m "not slow"``) but runs in the normal suite.
 
 from __future__ import annotations
 
+import argparse
 import ctypes
 import importlib.util
 import json
@@ -101,6 +102,47 @@ def test_loop_keeps_deadlines_catches_up_and_skips_after_a_stall() -> None:
     # a tick never starts before its deadline
     assert all(t >= k * period for k, t in starts)
     assert "overruns" in st.summary("test") and st.as_dict()["ticks"] == st.ticks
+
+
+def test_loop_keeps_its_slow_ticks_with_the_cpu_they_used() -> None:
+    planted: dict[int, float] = {}
+
+    def body(k: int, t: float) -> None:
+        if k in (5, 10):
+            planted[k] = time.perf_counter()
+        if k == 5:
+            time.sleep(0.004)  # off the CPU
+        if k == 10:
+            c = time.thread_time()
+            while time.thread_time() - c < 0.004:  # 4 ms of this thread's own CPU time
+                pass
+
+    loop = FixedRateLoop(0.001)
+    loop.run(body, lambda: False, until=0.02)
+    st = loop.stats()
+    assert st.slow_ticks == len(st.slow) >= 2
+    by_start = {k: min(st.slow, key=lambda x: abs(x.start - t0)) for k, t0 in planted.items()}
+    slept, spun = by_start[5], by_start[10]
+    assert abs(slept.start - planted[5]) < 1e-3 and abs(spun.start - planted[10]) < 1e-3
+    assert slept.wall >= 0.004 and slept.cpu < 0.5 * slept.wall
+    assert spun.cpu >= 0.004 and spun.wall >= spun.cpu - 1e-4  # the two clocks read apart
+    assert all(x.wall > 0.002 for x in st.slow)
+    assert st.as_dict()["slow"][0]["wall"] == st.slow[0].wall  # into the statistics JSON
+
+
+def test_teleop_passes_the_link_flags_to_its_slave() -> None:
+    from mmteleop.cli.live_cmd import _slave_argv
+
+    args = argparse.Namespace(
+        target=None, overrides=["link.channel.delay=0.1"], endpoint="tcp/127.0.0.1:7447", robot="r",
+        tls_dir="", key_file="", zenoh_config="z.json5", low_latency=True, realtime=False,
+        mlock=False, rt_priority=None,
+    )  # fmt: skip
+    argv = _slave_argv(args, "ready", "")
+    assert argv[argv.index("--zenoh-config") + 1] == "z.json5"
+    assert "--low-latency" in argv and "--realtime" not in argv
+    plain = argparse.Namespace(**{**vars(args), "low_latency": False})
+    assert "--low-latency" not in _slave_argv(plain, "r", "")
 
 
 def test_loop_refuses_a_bad_period() -> None:
@@ -387,9 +429,11 @@ def test_killed_master_stops_the_robot_refuses_a_second_and_a_new_one_does_not_j
     assert v[first].max() < 0.05
 
 
-def test_teleop_runs_both_in_one_command(tmp_path: Path) -> None:
+@pytest.mark.parametrize("transport", ["normal", "low-latency"])
+def test_teleop_runs_both_in_one_command(tmp_path: Path, transport: str) -> None:
     ep = f"tcp/127.0.0.1:{free_port()}"
     argv = [sys.executable, "-m", "mmteleop", "teleop", "--device", "scripted", "--duration", "2"]
+    argv += ["--low-latency"] if transport == "low-latency" else []
     argv += ["--endpoint", ep, "--robot", f"tele{os.getpid()}", "--stats-dir", str(tmp_path)]
     p = subprocess.run(argv, env=ENV, capture_output=True, text=True, timeout=60)
     assert p.returncode == 0, p.stderr

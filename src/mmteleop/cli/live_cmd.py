@@ -91,7 +91,8 @@ def _common(p: argparse.ArgumentParser) -> None:
         "--low-latency",
         action="store_true",
         help="Zenoh's low-latency transport: a send writes to the socket in the loop's own "
-        "thread, never waiting for Zenoh's transmit thread; both ends must give it (docs/live.md)",
+        "thread, never waiting for Zenoh's transmit thread; used when both ends give it, else "
+        "Zenoh falls back to its normal transport (docs/live.md)",
     )
 
 
