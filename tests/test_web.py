@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import os
 import shutil
+import signal
 import socket
 import threading
 import time
@@ -396,6 +397,48 @@ def test_page_hook_retunes_resets_and_draws_the_running_live_master(mm):
     finally:
         drawn.block.close()  # its view into the shared memory, before the memory closes
         pp.close()
+
+
+@needs_viser
+def test_a_page_process_that_dies_releases_the_clutch_and_the_master_still_closes(mm, capsys):
+    """Killed while it waits (where it always is), the page process must not hang the
+    master's exit, and the master must stop following the page: clutch released, pen held."""
+    pytest.importorskip("zenoh", reason="the live master needs the [live] extra")
+    from mmteleop.runtime.config import run_config_from_dict
+    from mmteleop.runtime.live_master import MasterProcess
+    from mmteleop.runtime.realtime import live_link_config
+    from mmteleop.web.device import PEN_SIZE
+    from mmteleop.web.process import CHECK_EVERY, PageProcess
+
+    cfg = run_config_from_dict({"master": {"frame": "world"}})
+    pp = PageProcess(cfg, port=free_port())
+    proc = MasterProcess(cfg, live_link_config(cfg, "master"), pp, hooks=(pp.on_tick,))
+    fb = feedback(mm.fk(mm.q_home, "ee"), mm.q_home)
+    try:
+        p = np.array([0.01, 0.02, 0.03])
+        held = np.concatenate([p, [0.0], p, [0.0], np.eye(3).ravel(), [1.0, 0.0]])  # clutch held
+        assert held.size == PEN_SIZE
+        pp.pen.write(held)  # as the page writes it (WebDevice.pen_snapshot)
+        assert pp.read(0.0).clutch and not pp.gone
+        out = proc.master.step(0.0, pp.read(0.0), fb)
+        pp.on_tick(1, 0.001, fb, out, proc)  # not a check tick
+        os.kill(pp._proc.pid, signal.SIGKILL)
+        pp._proc.join(10.0)
+        pp.on_tick(CHECK_EVERY - 1, 0.099, fb, out, proc)
+        assert not pp.gone  # noticed only on a check tick
+        pp.on_tick(CHECK_EVERY, 0.1, fb, out, proc)
+        assert pp.gone == "the page process ended (exit status -9)"
+        err = capsys.readouterr().err
+        assert "page: the page process ended (exit status -9): clutch released, the pen held" in err
+        state = pp.read(0.2)
+        assert not state.clutch
+        np.testing.assert_allclose(state.position, p, atol=1e-12)  # the pen held where it was
+        assert proc.events.counts["page"] == 1
+    finally:
+        closer = threading.Thread(target=pp.close, daemon=True)
+        closer.start()
+        closer.join(20.0)
+    assert not closer.is_alive(), "PageProcess.close() hung on the dead page process"
 
 
 class SeqBlockReader:

@@ -20,7 +20,7 @@ from mmteleop.runtime.mcap.schemas import Events
 
 WARN, INFO = 30, 20
 #: Kinds logged as warnings (the rest as information).
-WARNINGS = frozenset({"refused", "lost", "dropped", "hold", "notice"})
+WARNINGS = frozenset({"refused", "lost", "dropped", "hold", "notice", "page"})
 
 
 def _finish(writer: Any, file: IO[bytes]) -> None:

@@ -6,7 +6,7 @@ own interpreter and GIL, at a lower CPU priority) that serves the
 (imports, viser's start and the first drawing stay out of the loop's first ticks). It
 is both the master's :class:`~mmteleop.devices.Device` and its
 :data:`~mmteleop.runtime.live_master.MasterHook`; the two processes share four
-lock-free blocks (:class:`~mmteleop.web.shared.SeqBlock`):
+lock-free blocks (:class:`~mmteleop.web.shared.SeqBlock`) and a stop flag:
 
 - ``pen`` (page -> loop, on every drag and clutch message): the handle's interpolation
   state and the clutch bit; :meth:`PageProcess.read` interpolates it on the loop's
@@ -16,9 +16,16 @@ lock-free blocks (:class:`~mmteleop.web.shared.SeqBlock`):
 - ``view`` (loop -> page, every 33rd tick at 1 kHz): the :func:`view_array` the page draws;
 - ``prediction`` (loop -> page, with ``view``): the master's predictor
   (:attr:`~mmteleop.runtime.live_master.MasterProcess.prediction`: q now, ee now, ee at
-  arrival; NaN while it is off), drawn as the ghost (:mod:`mmteleop.web.ghost`).
+  arrival; NaN while it is off), drawn as the ghost (:mod:`mmteleop.web.ghost`);
+- ``stop`` (loop -> page, once): 1 asks the page process to end. A flag it polls, not a
+  ``multiprocessing.Event``: setting an Event waits for every process asleep in its
+  ``wait`` to acknowledge, so a page process killed while waiting on it (almost always)
+  hung the master for good in its Ctrl-C.
 
-The page process ends with the master, or by itself when its parent is gone.
+The page process ends with the master, or by itself when its parent is gone. A page
+process that ends first is noticed within :data:`CHECK_EVERY` ticks: the master says so
+on its console (``page`` event), releases the clutch and holds the pen where it was, so
+the robot stops following a page nobody sees.
 """
 
 from __future__ import annotations
@@ -28,6 +35,7 @@ import multiprocessing as mp
 import os
 import signal
 import time
+from dataclasses import replace
 from multiprocessing.shared_memory import SharedMemory
 from typing import TYPE_CHECKING, Any
 
@@ -55,17 +63,21 @@ START_TIMEOUT = 120.0
 CONTROL_SIZE = 6
 #: Length of the prediction block: q now (10), ee now (3), ee at arrival (3), world [m].
 PREDICTION_SIZE = 16
-SIZES = (PEN_SIZE, CONTROL_SIZE, VIEW_SIZE, PREDICTION_SIZE)
+SIZES = (PEN_SIZE, CONTROL_SIZE, VIEW_SIZE, PREDICTION_SIZE, 1)
+#: Ticks between two checks that the page process still runs (a ``waitpid``).
+CHECK_EVERY = 100
+
+Blocks = tuple[SeqBlock, SeqBlock, SeqBlock, SeqBlock, SeqBlock]
 
 
-def _blocks(buf: memoryview | None) -> tuple[SeqBlock, SeqBlock, SeqBlock, SeqBlock]:
-    """The pen, control, view and prediction blocks laid out in ``buf`` (a ``SharedMemory.buf``)."""
+def _blocks(buf: memoryview | None) -> Blocks:
+    """The pen, control, view, prediction and stop blocks laid out in ``buf`` (a ``SharedMemory.buf``)."""
     assert buf is not None  # an open SharedMemory's
     out, offset = [], 0
     for n in SIZES:
         out.append(SeqBlock(buf, offset, n))
         offset += SeqBlock.nbytes(n)
-    return out[0], out[1], out[2], out[3]
+    return out[0], out[1], out[2], out[3], out[4]
 
 
 def prediction_array(prediction: tuple[np.ndarray, np.ndarray, np.ndarray] | None) -> np.ndarray:
@@ -105,17 +117,18 @@ class PageProcess:
         self._shm: SharedMemory | None = SharedMemory(
             create=True, size=sum(SeqBlock.nbytes(n) for n in SIZES)
         )
-        self.pen, self.control, self.view, self.prediction = _blocks(self._shm.buf)  # type: ignore[union-attr]
+        self.pen, self.control, self.view, self.prediction, self.stop = _blocks(self._shm.buf)  # type: ignore[union-attr]
+        #: Why the page is gone (its exit), once the master noticed; empty while it runs.
+        self.gone = ""
         m = config.master
         self._settings = LiveSettings(frame=m.frame, delay=config.link.channel.delay, k3=m.k3, k4=m.k4)
         self._resets = 0
         self._every = 0  # ticks between two redraws (from the master's period, first tick)
         ctx = mp.get_context("spawn")
-        self._stop = ctx.Event()
         ready = ctx.Event()
         self._proc = ctx.Process(
             target=serve,
-            args=(config, port, host, self._shm.name, ready, self._stop, os.getpid()),
+            args=(config, port, host, self._shm.name, ready, os.getpid()),
             name="mmteleop-page",
             daemon=True,
         )
@@ -134,8 +147,12 @@ class PageProcess:
     # ------------------------------------------------------------------ Device
 
     def read(self, t: float) -> DeviceState:
-        """The pen at device time ``t`` [s]: the handle (interpolated now), the clutch bit."""
-        return pen_state(self.pen.read(), t, time.monotonic())
+        """The pen at device time ``t`` [s]: the handle (interpolated now), the clutch bit.
+
+        Once the page process is gone (:attr:`gone`): the last pen, clutch released.
+        """
+        state = pen_state(self.pen.read(), t, time.monotonic())
+        return replace(state, buttons=0) if self.gone else state
 
     def write_force(self, t: float, force: np.ndarray) -> None:
         """Keep ``force`` [N] (clipped to :attr:`max_force`); the page draws the master's."""
@@ -146,12 +163,12 @@ class PageProcess:
         self.last_force = np.zeros(3)
         if self._shm is None:
             return
-        self._stop.set()
+        self.stop.write(np.ones(1))
         self._proc.join(timeout=5.0)
         if self._proc.is_alive():
             self._proc.terminate()
             self._proc.join(timeout=5.0)
-        for b in (self.pen, self.control, self.view, self.prediction):
+        for b in (self.pen, self.control, self.view, self.prediction, self.stop):
             b.close()
         self._shm.close()
         self._shm.unlink()
@@ -172,7 +189,11 @@ class PageProcess:
         Gains and frame go to the running controller between two ticks (a frame change
         ends the clutch session there); Reset ends the clutch session (the page put the
         handle on the end-effector already). The view block is written at :data:`VIEW_HZ`.
+        Every :data:`CHECK_EVERY` ticks it checks that the page process still runs.
         """
+        if k % CHECK_EVERY == 0 and not self.gone and not self._proc.is_alive():
+            self.gone = f"the page process ended (exit status {self._proc.exitcode})"
+            process.events("page", f"{self.gone}: clutch released, the pen held; Ctrl-C exits")
         c = self.control.read_new()
         if c is not None:
             new = LiveSettings(FRAMES[int(c[0])], float(c[1]), float(c[2]), float(c[3]))
@@ -194,7 +215,7 @@ class PageProcess:
             self.prediction.write(prediction_array(process.prediction))
 
 
-def serve(config: RunConfig, port: int, host: str, shm_name: str, ready: Any, stop: Any, parent: int) -> None:
+def serve(config: RunConfig, port: int, host: str, shm_name: str, ready: Any, parent: int) -> None:
     """The page process: serve the page, publish pen and control, draw the view block."""
     from mmteleop.web.page import WebPage
 
@@ -204,7 +225,7 @@ def serve(config: RunConfig, port: int, host: str, shm_name: str, ready: Any, st
     except OSError:
         pass  # not allowed here: the page runs at the loop's priority
     shm = SharedMemory(name=shm_name)
-    pen, control, view, prediction = _blocks(shm.buf)
+    pen, control, view, prediction, stop = _blocks(shm.buf)
     page = WebPage(config, port=port, host=host, live=True)
     dev = page.device
     dev.on_change = lambda: pen.write(dev.pen_snapshot())
@@ -215,7 +236,8 @@ def serve(config: RunConfig, port: int, host: str, shm_name: str, ready: Any, st
     control.write(last)
     ready.set()
     try:
-        while not stop.wait(1.0 / VIEW_HZ) and os.getppid() == parent:
+        while os.getppid() == parent and not stop.read()[0]:
+            time.sleep(1.0 / VIEW_HZ)
             dev.clutch_held  # noqa: B018 -- applies hold_timeout (publishes a release)
             resets += dev.take_reset()
             c = _control(dev.settings.value, resets, real_port)
@@ -228,6 +250,6 @@ def serve(config: RunConfig, port: int, host: str, shm_name: str, ready: Any, st
                 page.view.draw(v)
     finally:
         dev.close()
-        for b in (pen, control, view, prediction):
+        for b in (pen, control, view, prediction, stop):
             b.close()
         shm.close()
