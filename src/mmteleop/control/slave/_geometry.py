@@ -100,49 +100,65 @@ def jbar_of(J, phi, moving, Jb):  # type: ignore[no-untyped-def]
 
 
 @njit(cache=True)
-def _dcol(J, cq, k, out):  # type: ignore[no-untyped-def]
-    """Return d(column cq of J)/d(q_k), (6,); cq a revolute q index, k an arm q index."""
-    if cq > k:
-        zk0, zk1, zk2 = J[3, k], J[4, k], J[5, k]
-        for h in range(2):
-            a0, a1, a2 = J[3 * h, cq], J[3 * h + 1, cq], J[3 * h + 2, cq]
-            out[3 * h] = zk1 * a2 - zk2 * a1
-            out[3 * h + 1] = zk2 * a0 - zk0 * a2
-            out[3 * h + 2] = zk0 * a1 - zk1 * a0
-    else:
-        z0, z1, z2 = J[3, cq], J[4, cq], J[5, cq]
-        v0, v1, v2 = J[0, k], J[1, k], J[2, k]
-        out[0] = z1 * v2 - z2 * v1
-        out[1] = z2 * v0 - z0 * v2
-        out[2] = z0 * v1 - z1 * v0
-        out[3] = 0.0
-        out[4] = 0.0
-        out[5] = 0.0
-
-
-@njit(cache=True)
 def sv_gradient(J, U, s, Vt, colq):  # type: ignore[no-untyped-def]
     """``ds[k, i] = u_i^T (dA/dqa_k) v_i`` (7, m) for the matrix A whose SVD is given.
 
     ``colq[c]`` is the q index of column c of A (a revolute joint), or -1 for a column
-    with a constant direction (base v, or a zeroed column).
+    with a constant direction (base v, or a zeroed column); it ascends (the -1 columns
+    first), as the chain's order does.
+
+    The sum over the columns is taken in closed form, with ``w_c = Vt[i, c]`` and the
+    rules of the module docstring (columns after k turn with it, those at or before it
+    see only the end point move)::
+
+        ds[k, i] = u_v . (z_k x a_k) + u_w . (z_k x b_k) + u_v . (c_k x Jv_k)
+        a_k = sum_{cq > k} w_c Jv_c,  b_k = sum_{cq > k} w_c z_c,  c_k = sum_{0 <= cq <= k} w_c z_c
+
+    (``u_v``, ``u_w`` the linear and angular halves of u_i): a running sum per side
+    instead of one derivative column per (joint, column) pair, a third of the
+    arithmetic and no call per pair.
     """
     m = s.shape[0]
     nc = colq.shape[0]
-    ds = np.zeros((N_ARM, m))
-    dc = np.empty(6)
-    for ka in range(N_ARM):
-        k = ARM0 + ka
-        for c in range(nc):
-            cq = colq[c]
-            if cq < 0:
-                continue
-            _dcol(J, cq, k, dc)
-            for i in range(m):
-                acc = 0.0
-                for r in range(6):
-                    acc += U[r, i] * dc[r]
-                ds[ka, i] += acc * Vt[i, c]
+    ds = np.empty((N_ARM, m))
+    for i in range(m):
+        uv0, uv1, uv2 = U[0, i], U[1, i], U[2, i]
+        uw0, uw1, uw2 = U[3, i], U[4, i], U[5, i]
+        # c_k: the columns at or before joint k, ascending
+        c0, c1, c2 = 0.0, 0.0, 0.0
+        c = 0
+        for ka in range(N_ARM):
+            k = ARM0 + ka
+            while c < nc and colq[c] <= k:
+                cq = colq[c]
+                if cq >= 0:
+                    w = Vt[i, c]
+                    c0 += w * J[3, cq]
+                    c1 += w * J[4, cq]
+                    c2 += w * J[5, cq]
+                c += 1
+            v0, v1, v2 = J[0, k], J[1, k], J[2, k]
+            ds[ka, i] = uv0 * (c1 * v2 - c2 * v1) + uv1 * (c2 * v0 - c0 * v2) + uv2 * (c0 * v1 - c1 * v0)
+        # a_k, b_k: the columns after joint k, descending
+        a0, a1, a2, b0, b1, b2 = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+        c = nc - 1
+        for ka in range(N_ARM - 1, -1, -1):
+            k = ARM0 + ka
+            while c >= 0 and colq[c] > k:
+                cq = colq[c]
+                w = Vt[i, c]
+                a0 += w * J[0, cq]
+                a1 += w * J[1, cq]
+                a2 += w * J[2, cq]
+                b0 += w * J[3, cq]
+                b1 += w * J[4, cq]
+                b2 += w * J[5, cq]
+                c -= 1
+            z0, z1, z2 = J[3, k], J[4, k], J[5, k]
+            ds[ka, i] += (
+                uv0 * (z1 * a2 - z2 * a1) + uv1 * (z2 * a0 - z0 * a2) + uv2 * (z0 * a1 - z1 * a0)
+                + uw0 * (z1 * b2 - z2 * b1) + uw1 * (z2 * b0 - z0 * b2) + uw2 * (z0 * b1 - z1 * b0)
+            )  # fmt: skip
     return ds
 
 
