@@ -191,9 +191,14 @@ def master_tick(t, p, R, flags, fb_row, has_fb, t_fb, M, cmd_row, T, q, Tl, PX, 
                 T[r, c] = fb_row[BW_T + 4 * r + c]
         for i in range(10):
             q[i] = fb_row[BW_Q + i]
-    due, flags = master_before_step(t, flags, fb_row, has_fb, t_fb, M, Tl, PR, FK)
+    due = False
+    if PR.i[0] != 0:  # (a call hands every array of its tuples on: none when it does nothing)
+        due, flags = master_before_step(t, flags, fb_row, has_fb, t_fb, M, Tl, PR, FK)
     code = MK.master_step(t, p, R, flags, T, q, Tl, M.P, M.S, M.I, M.res)
-    master_outputs(t, code == MK.OK, T, M, fb_row, cmd_row, PX, PR, FK, due)
+    if due or PX[PV.X_MODE] != PV.OFF:
+        master_outputs(t, code == MK.OK, T, M, fb_row, cmd_row, PX, PR, FK, due)
+    else:  # what master_outputs does with the port off and no predictor step
+        _command_row(code == MK.OK, M, cmd_row)
     return code
 
 
@@ -218,6 +223,15 @@ def master_before_step(t, flags, fb_row, has_fb, t_fb, M, Tl, PR, FK):  # type: 
 
 
 @njit(cache=True)
+def _command_row(ok, M, cmd_row):  # type: ignore[no-untyped-def]
+    """The master's step into the command row (``FW_*``): its twist, the clutch, the session."""
+    for i in range(6):
+        cmd_row[FW_TWIST + i] = M.res[MK.O_TWIST + i]
+    cmd_row[FW_CLUTCH] = 1.0 if ok else 0.0
+    cmd_row[FW_SESSION] = M.P[MK.P_SESSION]
+
+
+@njit(cache=True)
 def master_outputs(t, ok, T, M, fb_row, cmd_row, PX, PR, FK, due):  # type: ignore[no-untyped-def]
     """After the master's step at ``t`` [s]: the master port, the command row, the predictor.
 
@@ -237,13 +251,11 @@ def master_outputs(t, ok, T, M, fb_row, cmd_row, PX, PR, FK, due):  # type: igno
         FK: The ee pose kernel's arguments after ``q`` (for the predictor).
         due: The predictor's step is due (what ``predictor_anchor`` returned).
     """
-    PV.master_port(PX, ok, T, M.res, fb_row[BW_EFFORT:BW_ENERGY], fb_row[BW_ENERGY:],
-                   cmd_row[FW_ANCHOR:FW_ENERGY], cmd_row[FW_ENERGY:FW_DAMPED],
-                   cmd_row[FW_DAMPED:])  # fmt: skip
-    for i in range(6):
-        cmd_row[FW_TWIST + i] = M.res[MK.O_TWIST + i]
-    cmd_row[FW_CLUTCH] = 1.0 if ok else 0.0
-    cmd_row[FW_SESSION] = M.P[MK.P_SESSION]
+    if PX[PV.X_MODE] != PV.OFF:  # (its five row slices cost even when the port is off)
+        PV.master_port(PX, ok, T, M.res, fb_row[BW_EFFORT:BW_ENERGY], fb_row[BW_ENERGY:],
+                       cmd_row[FW_ANCHOR:FW_ENERGY], cmd_row[FW_ENERGY:FW_DAMPED],
+                       cmd_row[FW_DAMPED:])  # fmt: skip
+    _command_row(ok, M, cmd_row)
     if due:
         predictor_advance(t, cmd_row[FW_TWIST : FW_TWIST + 6], ok, PR, FK)
 
@@ -288,8 +300,9 @@ def slave_tick(t, seq, age, clutch, cmd, stopping, q, dt, WD, SL, FK, u_cmd, app
     for i in range(6):
         applied[i] = cmd[FW_TWIST + i] if ok and clutch else 0.0
     T = frame_pose(q, *FK)
-    PV.slave_port(PX, ok and clutch, T, cmd[FW_ANCHOR:FW_ENERGY], cmd[FW_ENERGY:FW_DAMPED],
-                  cmd[FW_DAMPED:], applied, fb_row[BW_EFFORT:BW_ENERGY], fb_row[BW_ENERGY:])  # fmt: skip
+    if PX[PV.X_MODE] != PV.OFF:  # (its five row slices cost even when the port is off)
+        PV.slave_port(PX, ok and clutch, T, cmd[FW_ANCHOR:FW_ENERGY], cmd[FW_ENERGY:FW_DAMPED],
+                      cmd[FW_DAMPED:], applied, fb_row[BW_EFFORT:BW_ENERGY], fb_row[BW_ENERGY:])  # fmt: skip
     code, pa, mask = slave_step(q, applied, dt, not ok, SL, u_cmd)
     if code != 0:
         return code, ok, pa, 0, T
