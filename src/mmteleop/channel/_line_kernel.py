@@ -96,7 +96,7 @@ def _heap_pop(ha, hs, hc, size):  # type: ignore[no-untyped-def]
     return last
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")  # (a call would incref each array it is handed)
 def line_send(t, row, lf, li, times, seqs, rows, used, ha, hs, hc, uniforms):  # type: ignore[no-untyped-def]
     """``DelayLine.send(t, payload)`` with the payload ``row``; returns its seq or FULL."""
     if not (t >= lf[F_LAST_SEND] and abs(t) < np.inf):
@@ -148,7 +148,7 @@ def line_send(t, row, lf, li, times, seqs, rows, used, ha, hs, hc, uniforms):  #
     return seq
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")  # (a call would incref each array it is handed)
 def line_receive(t, lf, li, times, seqs, rows, used, ha, hs, hc, uniforms, cur_row):  # type: ignore[no-untyped-def]
     """``DelayLine.receive(t)``: the seq of the message in use, NONE before any, or FULL.
 

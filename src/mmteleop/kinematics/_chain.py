@@ -18,7 +18,7 @@ from numba import njit
 FIXED, PRISMATIC, REVOLUTE = 0, 1, 2
 
 
-@njit(cache=True, fastmath=False)
+@njit(cache=True, fastmath=False, error_model="numpy")
 def chain_frames(q, a, alpha, d, theta, jtype, qidx):  # type: ignore[no-untyped-def]
     """World poses of every DH frame, (3.5) with (B.1). Returns (R, 4, 4)."""
     R = a.shape[0]
@@ -66,7 +66,7 @@ def chain_frames(q, a, alpha, d, theta, jtype, qidx):  # type: ignore[no-untyped
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def frame_pose(q, a, alpha, d, theta, jtype, qidx, row, R_pe, rotate):  # type: ignore[no-untyped-def]
     """World pose (4, 4) of DH frame ``row``, turned by ``R_pe`` if ``rotate`` (a new array).
 
@@ -106,7 +106,7 @@ def frame_pose(q, a, alpha, d, theta, jtype, qidx, row, R_pe, rotate):  # type: 
     return T
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _axes(frames, jtype, qidx, nq):  # type: ignore[no-untyped-def]
     """Joint axes z (nq, 3), axis origins o (nq, 3), types (nq,) and rows (nq,)."""
     z = np.zeros((nq, 3))
@@ -131,7 +131,7 @@ def _axes(frames, jtype, qidx, nq):  # type: ignore[no-untyped-def]
     return z, o, kind, row
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _cross(u, v):  # type: ignore[no-untyped-def]
     out = np.empty(3)
     out[0] = u[1] * v[2] - u[2] * v[1]
@@ -140,7 +140,7 @@ def _cross(u, v):  # type: ignore[no-untyped-def]
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def chain_jacobian(frames, jtype, qidx, nq, target):  # type: ignore[no-untyped-def]
     """Geometric Jacobian (6, nq) of DH frame ``target`` in the world frame.
 
@@ -161,7 +161,7 @@ def chain_jacobian(frames, jtype, qidx, nq, target):  # type: ignore[no-untyped-
     return J
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def chain_hessian(frames, jtype, qidx, nq, target):  # type: ignore[no-untyped-def]
     """Kinematic Hessian ``H[k] = dJ/dq_k`` (nq, 6, nq) of the Jacobian of ``target``.
 

@@ -121,13 +121,13 @@ LOG_ORDER = (
 )  # fmt: skip
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", inline="always")
 def _put(r, o, x, n):  # type: ignore[no-untyped-def]
     for k in range(n):
         r[o + k] = x[k]
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def log_row(  # type: ignore[no-untyped-def]
     buf, i, off, t, q, u_cmd, u_meas, tw_slave, T_ee,
     has_master, tw_m, force, desired, measured, error, clutch, master_hold,

@@ -175,7 +175,7 @@ def compiled_entry(kernel: Any, *args: object) -> Callable[..., Any]:
     return kernel.overloads[sig].entry_point  # type: ignore[no-any-return]
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", inline="always")
 def master_tick(t, p, R, flags, fb_row, has_fb, t_fb, M, cmd_row, T, q, Tl, PX, PR, FK):  # type: ignore[no-untyped-def]
     """The master step on the pen ``p``, ``R`` and the feedback row; returns its code.
 
@@ -202,7 +202,7 @@ def master_tick(t, p, R, flags, fb_row, has_fb, t_fb, M, cmd_row, T, q, Tl, PX, 
     return code
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def master_before_step(t, flags, fb_row, has_fb, t_fb, M, Tl, PR, FK):  # type: ignore[no-untyped-def]
     """Before the master's step at ``t`` [s]: the predictor's re-anchoring; ``(due, flags)``.
 
@@ -222,7 +222,7 @@ def master_before_step(t, flags, fb_row, has_fb, t_fb, M, Tl, PR, FK):  # type: 
     return due, flags
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", inline="always")
 def _command_row(ok, M, cmd_row):  # type: ignore[no-untyped-def]
     """The master's step into the command row (``FW_*``): its twist, the clutch, the session."""
     for i in range(6):
@@ -231,7 +231,7 @@ def _command_row(ok, M, cmd_row):  # type: ignore[no-untyped-def]
     cmd_row[FW_SESSION] = M.P[MK.P_SESSION]
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def master_outputs(t, ok, T, M, fb_row, cmd_row, PX, PR, FK, due):  # type: ignore[no-untyped-def]
     """After the master's step at ``t`` [s]: the master port, the command row, the predictor.
 
@@ -260,7 +260,7 @@ def master_outputs(t, ok, T, M, fb_row, cmd_row, PX, PR, FK, due):  # type: igno
         predictor_advance(t, cmd_row[FW_TWIST : FW_TWIST + 6], ok, PR, FK)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", inline="always")
 def _popcount7(mask):  # type: ignore[no-untyped-def]
     n = 0
     for i in range(7):
@@ -269,7 +269,7 @@ def _popcount7(mask):  # type: ignore[no-untyped-def]
     return n
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", inline="always")
 def slave_tick(t, seq, age, clutch, cmd, stopping, q, dt, WD, SL, FK, u_cmd, applied, fb_row, PX):  # type: ignore[no-untyped-def]
     """Watchdog, slave step under the hold rule, feedback row: one slave period at ``t``.
 
@@ -325,7 +325,7 @@ _PRED_NOW, _PRED_ARRIVAL = OFFSETS["pred_ee_now"], OFFSETS["pred_ee_arrival"]
 _TRUE_CHANGE = OFFSETS["true_change"]
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", inline="always")
 def _log_true_change(r, code, T_ee, M):  # type: ignore[no-untyped-def]
     """The true ee change ``R_we^T (p_ee - p_ee(t0))`` into the log row ``r``.
 
@@ -346,7 +346,7 @@ def _log_true_change(r, code, T_ee, M):  # type: ignore[no-untyped-def]
         r[_TRUE_CHANGE + i] = v
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _log_prediction(r, t, PR):  # type: ignore[no-untyped-def]
     """The predictor's sample at ``t`` into the log row ``r``."""
     predictor_sample(t, PR)
@@ -355,7 +355,7 @@ def _log_prediction(r, t, PR):  # type: ignore[no-untyped-def]
         r[_PRED_ARRIVAL + j] = PR.out[O_ARRIVAL + j]
 
 
-@njit(cache=True, nogil=True)  # sweeps run sessions in threads (experiments/batch.py)
+@njit(cache=True, nogil=True, error_model="numpy")  # sweeps run sessions in threads (experiments/batch.py)
 def run_ticks(k0, k1, PEN, M, SL, WD, FK, PL, FW, BW, LOG, L, PR, PAS):  # type: ignore[no-untyped-def]
     """Run ticks ``k0 .. k1 - 1`` in the order of the module docstring.
 

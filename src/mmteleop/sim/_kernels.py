@@ -63,7 +63,7 @@ def kinematic_arrays(ref, P, S, q, q_dot, um, steps) -> PlantArrays:  # type: ig
                        ref, np.zeros(7), np.zeros(7), P, S, q, q_dot, um, steps)  # fmt: skip
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")  # (a call would incref each array it is handed)
 def plant_measure(PL, q, u):  # type: ignore[no-untyped-def]
     """The plant's ``q`` (10,) and measured ``u`` (9,) into the given arrays."""
     if PL.kind == PLANT_MUJOCO:
@@ -77,7 +77,7 @@ def plant_measure(PL, q, u):  # type: ignore[no-untyped-def]
             u[i] = PL.um[i]
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")  # (a call would incref each array it is handed)
 def plant_step(PL, u_cmd, n):  # type: ignore[no-untyped-def]
     """Hold ``u_cmd`` (9,) for ``n`` physics steps; :data:`DIVERGED` if MuJoCo reported BADQACC.
 

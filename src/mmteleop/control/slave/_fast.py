@@ -19,7 +19,7 @@ from mmteleop.control.slave.limits import hold_brake
 OK, BAD_Q, BAD_TWIST = 0, 1, 2
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", inline="always")
 def checked_step(  # type: ignore[no-untyped-def]
     q, tw_in, dt, R_pe, rotate, allow_base, u_prev, moving, method, p, dh, jtype, qidx,
     target, q_lo, q_hi, vmax, amax, u, active, diag, out, W,
@@ -63,7 +63,7 @@ def checked_step(  # type: ignore[no-untyped-def]
     return OK, new_moving, pa, mask
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", inline="always")
 def slave_step(q, tw, dt, hold, SL, out):  # type: ignore[no-untyped-def]
     """One period on the state ``SL`` (a :class:`SlaveState`); returns ``(code, P_a, mask)``.
 

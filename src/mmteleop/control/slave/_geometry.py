@@ -27,7 +27,7 @@ ARM0 = 3  # first arm coordinate in q
 ELBOW = 6  # qa4 in q (docs/thesis.md, reading 3)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def ee_jacobian(q, dh, jtype, qidx, target, J, R):  # type: ignore[no-untyped-def]
     """World Jacobian (6, 10) of DH frame ``target`` into ``J``, its rotation into ``R``.
 
@@ -84,7 +84,7 @@ def ee_jacobian(q, dh, jtype, qidx, target, J, R):  # type: ignore[no-untyped-de
     return p
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", inline="always")
 def jbar_of(J, phi, moving, Jb):  # type: ignore[no-untyped-def]
     """``Jbar = J M`` (6, 9) of (3.57) into ``Jb``; base columns 0 when fixed (6.5)."""
     c, s = np.cos(phi), np.sin(phi)
@@ -99,7 +99,7 @@ def jbar_of(J, phi, moving, Jb):  # type: ignore[no-untyped-def]
             Jb[r, 2 + k] = J[r, ARM0 + k]
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def sv_gradient(J, U, s, Vt, colq):  # type: ignore[no-untyped-def]
     """``ds[k, i] = u_i^T (dA/dqa_k) v_i`` (7, m) for the matrix A whose SVD is given.
 
@@ -162,7 +162,7 @@ def sv_gradient(J, U, s, Vt, colq):  # type: ignore[no-untyped-def]
     return ds
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", inline="always")
 def pa_and_gradient(q, s, ds):  # type: ignore[no-untyped-def]
     """P_a (4.8) = |qa4| / (2 pi) prod(sigma_a) and its gradient (7,) in the arm joints."""
     m = s.shape[0]
@@ -184,7 +184,7 @@ def pa_and_gradient(q, s, ds):  # type: ignore[no-untyped-def]
     return scale * w, g
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", inline="always")
 def ratio_and_gradient(s, ds):  # type: ignore[no-untyped-def]
     """``w2 = sigma_m / sigma_1`` and its gradient (7,)."""
     m = s.shape[0]
@@ -197,7 +197,7 @@ def ratio_and_gradient(s, ds):  # type: ignore[no-untyped-def]
     return sm / s1, g
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def w5_and_gradient(s, ds):  # type: ignore[no-untyped-def]
     """P_b+a (4.7) = sqrt(1 - sigma_m^2 / sigma_1^2) (w5, 2.31) and its gradient (7,)."""
     w2, g2 = ratio_and_gradient(s, ds)

@@ -8,7 +8,7 @@ from numba import njit
 from mmteleop.kinematics._svd import svd, svd_from  # noqa: F401  (the slave's SVD, re-exported)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", inline="always")
 def damping_squared(s_min, sigma0, lambda_max):  # type: ignore[no-untyped-def]
     """Nakamura's variable damping: ``lambda^2 = lambda_max^2 (1 - (s_min / sigma0)^2)``.
 
@@ -20,7 +20,7 @@ def damping_squared(s_min, sigma0, lambda_max):  # type: ignore[no-untyped-def]
     return lambda_max * lambda_max * (1.0 - r * r)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", inline="always")
 def solve_with_null(U, s, Vt, xi, z, lam2, rank_eps, out):  # type: ignore[no-untyped-def]
     """``out = A# xi + (I - A# A) z`` with ``A# = V diag(f) U^T``.
 

@@ -32,7 +32,7 @@ METHOD_SMOOTH, METHOD_THESIS = 0, 1
 N_WARM = 2 + N_ARM + 1
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", inline="always")
 def control_step(  # type: ignore[no-untyped-def]
     q, tw, dt, u_prev, moving, method, p, dh, jtype, qidx, target, q_lo, q_hi, vmax, amax, u,
     active, diag, W,

@@ -27,7 +27,7 @@ from numba import njit
 ARM0_Q, ARM0_U, N_ARM = 3, 2, 7
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", inline="always")
 def velocity_scale(u, vmax):  # type: ignore[no-untyped-def]
     """Scale ``u`` in place by the largest factor <= 1 with ``|u_i| <= vmax_i``; return it."""
     s = 1.0
@@ -41,7 +41,7 @@ def velocity_scale(u, vmax):  # type: ignore[no-untyped-def]
     return s
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", inline="always")
 def acceleration_step(u, u_prev, amax, dt):  # type: ignore[no-untyped-def]
     """``u <- u_prev + s (u - u_prev)`` with the largest s <= 1 meeting ``amax * dt``."""
     s = 1.0
@@ -56,7 +56,7 @@ def acceleration_step(u, u_prev, amax, dt):  # type: ignore[no-untyped-def]
     return s
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def braking_speed(d, a, dt):  # type: ignore[no-untyped-def]
     """The fastest rate [rad/s] towards a limit ``d`` rad away that can still stop.
 
@@ -74,7 +74,7 @@ def braking_speed(d, a, dt):  # type: ignore[no-untyped-def]
     return y / (np.sqrt(ad * ad + y) + ad)  # sqrt(ad^2 + y) - ad without cancellation
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", inline="always")
 def position_guard(u, u_prev, q, q_lo, q_hi, vmax, amax, dt, braking):  # type: ignore[no-untyped-def]
     """Bound each arm rate by its joint limits, in place.
 
@@ -112,7 +112,7 @@ def position_guard(u, u_prev, q, q_lo, q_hi, vmax, amax, dt, braking):  # type: 
     return n
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", inline="always")
 def hold_brake(u_prev, amax, dt, out):  # type: ignore[no-untyped-def]
     """The hold rule: a controlled stop from ``u_prev``, then zero, into ``out`` (9,).
 
@@ -125,7 +125,7 @@ def hold_brake(u_prev, amax, dt, out):  # type: ignore[no-untyped-def]
         out[i] = v - dv if v > dv else (v + dv if v < -dv else 0.0)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", inline="always")
 def smooth_box(q, q_lo, q_hi, vmax, amax, epsilon, braking, dt, lo, hi):  # type: ignore[no-untyped-def]
     """Rate bounds of the smooth method's limit task (velocity dampers), into lo/hi (9,).
 

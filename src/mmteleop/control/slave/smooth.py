@@ -47,7 +47,7 @@ from mmteleop.control.slave.limits import smooth_box
 _VIOLATION_TOL = 1e-12  # [rad/s]
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def activation(d, eps):  # type: ignore[no-untyped-def]
     """``smoothstep(1 - d / eps)``: 0 for d >= eps, 1 for d <= 0, C1 in between."""
     if d >= eps:
@@ -58,7 +58,7 @@ def activation(d, eps):  # type: ignore[no-untyped-def]
     return x * x * (3.0 - 2.0 * x)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", inline="always")
 def braking_forecast(pa, gPa, u_prev, amax, factor):  # type: ignore[no-untyped-def]
     """P_a the arm reaches if it brakes now: ``pa + factor (T / 2) gPa . qa_dot``.
 
@@ -77,7 +77,7 @@ def braking_forecast(pa, gPa, u_prev, amax, factor):  # type: ignore[no-untyped-
     return min(pa, pa + factor * 0.5 * T * rate)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", inline="always")
 def rule_measure(pa, gPa, q, u_prev, q_lo, q_hi, amax, p):  # type: ignore[no-untyped-def]
     """What the base rule of the smooth method compares with delta_l / delta_h.
 
@@ -98,7 +98,7 @@ def rule_measure(pa, gPa, q, u_prev, q_lo, q_hi, amax, p):  # type: ignore[no-un
     return pf * (1.0 - amx)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def smooth_solve(  # type: ignore[no-untyped-def]
     q, xi, J, Jb, moving, Ua, sa, Vta, gPa, p, q_lo, q_hi, vmax, amax, dt, colq_bar, u, active,
     diag, W,

@@ -36,7 +36,7 @@ from mmteleop.control.slave._linalg import solve_with_null, svd
 _PITCH_JOINTS = (1, 3, 5)  # arm joints 2, 4, 6 (zero-based)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def thesis_solve(q, xi, J, Jb, moving, Ua, sa, Vta, gPa, p, q_lo, q_hi, colq_bar, u, active, diag):  # type: ignore[no-untyped-def]  # noqa: E501
     """Desired u (9,) of (4.12) into ``u``; active limit mask (7,); returns P (4.6)."""
     n = 9
@@ -93,7 +93,7 @@ def thesis_solve(q, xi, J, Jb, moving, Ua, sa, Vta, gPa, p, q_lo, q_hi, colq_bar
     return P
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _solve_below_limits(xi, Jb, w, d, delta, rank_eps, u, diag):  # type: ignore[no-untyped-def]
     """End-effector and posture tasks in the null space of the active limit task (2.26).
 
