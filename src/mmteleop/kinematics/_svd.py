@@ -18,7 +18,7 @@ JACOBI_ZERO = 1e-14
 JACOBI_RENORM = 1e-8
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _nonzero_columns(A):  # type: ignore[no-untyped-def]
     """Indices of the columns of ``A`` that are not all exactly zero, and their count."""
     m, n = A.shape
@@ -33,7 +33,7 @@ def _nonzero_columns(A):  # type: ignore[no-untyped-def]
     return cols, nc
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _jacobi(R, V):  # type: ignore[no-untyped-def]
     """Rotate the rows of ``R`` (m, nc) until orthogonal, in place; ``V`` (m, m) follows."""
     m, nc = R.shape
@@ -91,7 +91,7 @@ def _jacobi(R, V):  # type: ignore[no-untyped-def]
             break
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _sorted(R, V, cols, n):  # type: ignore[no-untyped-def]
     """``(U, s, Vt)`` of the orthogonal rows ``R`` of the columns ``cols``, by decreasing s."""
     m, nc = R.shape
@@ -101,7 +101,16 @@ def _sorted(R, V, cols, n):  # type: ignore[no-untyped-def]
         for k in range(nc):
             acc += R[i, k] * R[i, k]
         sv[i] = np.sqrt(acc)
-    order = np.argsort(-sv)
+    # by decreasing s: the insertion sort np.argsort(-sv) runs on so few entries (ties
+    # keep their order), without its temporaries
+    order = np.empty(m, dtype=np.int64)
+    for i in range(m):
+        order[i] = i
+        j = i
+        while j > 0 and sv[i] > sv[order[j - 1]]:
+            order[j] = order[j - 1]
+            j -= 1
+        order[j] = i
     U = np.empty((m, m))
     s_out = np.empty(m)
     Vt = np.zeros((m, n))
@@ -117,7 +126,7 @@ def _sorted(R, V, cols, n):  # type: ignore[no-untyped-def]
     return U, s_out, Vt
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def svd(A):  # type: ignore[no-untyped-def]
     """Thin SVD ``A = U diag(s) Vt`` of an (m, n) matrix, m <= n (here 6 x 7 or 6 x 9).
 
@@ -147,7 +156,7 @@ def svd(A):  # type: ignore[no-untyped-def]
     return _sorted(R, V, cols, n)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def svd_from(A, W):  # type: ignore[no-untyped-def]
     """:func:`svd` of ``A`` with the rotations started from the orthogonal ``W`` (m, m).
 
