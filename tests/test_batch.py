@@ -106,3 +106,19 @@ def test_a_session_python_steps_runs_alone_and_gives_its_row(monkeypatch):
     python = batch.run_rows(configs, threads=2)
     assert n["starts"] == 2 * 2000 and n["overlapped"] == 0  # tick by tick, one session at a time
     assert _no_wall(python) == _no_wall(compiled)
+
+
+def test_columns_read_lazily_are_the_arrays_copied() -> None:
+    import numpy as np
+
+    from mmteleop.runtime.config import run_config_from_dict
+
+    s = Session(run_config_from_dict({"duration": 0.3}))
+    rec = s.run()
+    full, lazy = rec.arrays(), rec.columns()
+    assert list(lazy) == list(full) and len(lazy) == len(full)  # optional columns left out alike
+    for k, a in full.items():
+        b = lazy[k]
+        np.testing.assert_array_equal(b, a)
+        assert b.flags.c_contiguous and not np.shares_memory(b, rec.buffer), k
+        assert lazy[k] is b  # copied once

@@ -272,3 +272,32 @@ def test_issue_example_is_unstable_and_k3_0p5_stable_on_both_plants(plant):
     good = robot_run("case2", 1.0, 0.5, plant, k4=0.75)
     assert good["stable"] is True and good["label"].startswith("stable"), good["reason"]
     assert good["linear"]["predicted"] == "stable" and good["agrees"] is True
+
+
+def _crossings_one_by_one(t: np.ndarray, x: np.ndarray) -> list[float]:
+    """The mean crossings with hysteresis, sample by sample (the plain reading of the rule)."""
+    x = x - np.mean(x)
+    h = 0.1 * np.ptp(x) / 2
+    if h <= 0:
+        return []
+    side, out = 0, []
+    for i in range(x.size):
+        if abs(x[i]) > h:
+            s = 1 if x[i] > 0 else -1
+            if side and s != side:
+                out.append(float(t[i]))
+            side = s
+    return out
+
+
+def test_mean_crossings_equal_the_sample_by_sample_rule_on_seeded_signals() -> None:
+    from mmteleop.experiments.verdict import _crossings
+
+    rng = np.random.default_rng(3)
+    for k in range(200):
+        n = int(rng.integers(1, 3000))
+        t = np.cumsum(rng.uniform(0.001, 0.01, n))
+        x = np.sin(t * rng.uniform(0.5, 20)) + rng.normal(0, rng.uniform(0, 1), n)
+        if k % 10 == 0:
+            x[:] = 1.0  # no range: no crossing
+        assert _crossings(t, x) == _crossings_one_by_one(t, x), k

@@ -40,7 +40,7 @@ def _finish(session: Session, stop: threading.Event, t0: float) -> Row | None:
     from mmteleop.experiments.report_data import metrics_config
     from mmteleop.experiments.verdict import loop_from_config
 
-    data = session.run(should_stop=stop.is_set).arrays()
+    data = session.run(should_stop=stop.is_set).columns()  # only what the metrics read is copied
     if session.tick < session.n_ticks:
         return None
     cfg = tomllib.loads(dump_run_config(session.config))  # what metrics.json is computed from

@@ -15,6 +15,7 @@ transition (jumps across base-mode switches), informative feedback (force ripple
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -485,7 +486,7 @@ def _axes(v: np.ndarray) -> dict[str, float | None]:
 
 
 def compute_metrics(
-    data: dict[str, np.ndarray], config: MetricsConfig | None = None, loop: LoopModel | None = None
+    data: Mapping[str, np.ndarray], config: MetricsConfig | None = None, loop: LoopModel | None = None
 ) -> dict[str, Any]:
     """All metrics of a run, as a JSON-ready dict (the content of ``metrics.json``).
 
@@ -584,7 +585,7 @@ def _lag_true(
     return {**_axes(axes), "combined": _f(combined)}
 
 
-def _stability(verdict: Verdict, loop: LoopModel | None, data: dict[str, np.ndarray]) -> dict[str, Any]:
+def _stability(verdict: Verdict, loop: LoopModel | None, data: Mapping[str, np.ndarray]) -> dict[str, Any]:
     """The ``stability`` entry: the signal's verdict, and beside it the linear prediction."""
     out: dict[str, Any] = {
         "stable": verdict.stable,

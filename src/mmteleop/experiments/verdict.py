@@ -199,14 +199,10 @@ def _crossings(t: np.ndarray, x: np.ndarray) -> list[float]:
     h = 0.1 * np.ptp(x) / 2
     if h <= 0:
         return []
-    side = 0
-    out: list[float] = []
-    for i in np.nonzero(np.abs(x) > h)[0]:
-        s = 1 if x[i] > 0 else -1
-        if side and s != side:
-            out.append(float(t[i]))
-        side = s
-    return out
+    # the samples outside the band, and where their side differs from the previous one's
+    far = np.nonzero(np.abs(x) > h)[0]
+    side = x[far] > 0
+    return [float(v) for v in t[far[1:][side[1:] != side[:-1]]]]
 
 
 def oscillation_period(t: np.ndarray, e: np.ndarray, min_half_periods: int = 2) -> tuple[float | None, int]:

@@ -10,6 +10,7 @@ with :func:`log_row`, the one logging rule (``quat_into`` is
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator, Mapping
 from pathlib import Path
 
 import numpy as np
@@ -229,6 +230,20 @@ class Recorder:
                 del out[k]
         return out
 
+    def columns(self) -> Mapping[str, np.ndarray]:
+        """:meth:`arrays` copied lazily: each column is copied when first read.
+
+        For a caller that reads a few columns and drops the run (a sweep's metrics read
+        11 of 28); the columns are copies, like :meth:`arrays`', once read. The recorder
+        must not be written to while it is in use.
+        """
+        n = self.n
+        views = {k: (v[:n, 0] if v.shape[1] == 1 else v[:n]) for k, v in self.data.items()}
+        for k in OPTIONAL:
+            if np.isnan(views[k]).all():
+                del views[k]
+        return _CopyOnRead(views)
+
     def save(self, path: str | Path) -> Path:
         """Write ``timeseries.npz`` (compressed) to ``path`` (a file or a folder)."""
         p = Path(path)
@@ -246,3 +261,23 @@ def load_timeseries(path: str | Path) -> dict[str, np.ndarray]:
         p = p / "timeseries.npz"
     with np.load(p) as z:
         return {k: z[k] for k in z.files}
+
+
+class _CopyOnRead(Mapping[str, np.ndarray]):
+    """Read-only columns, each a contiguous copy of its view made at its first read."""
+
+    def __init__(self, views: dict[str, np.ndarray]) -> None:
+        self._views = views
+        self._copies: dict[str, np.ndarray] = {}
+
+    def __getitem__(self, key: str) -> np.ndarray:
+        a = self._copies.get(key)
+        if a is None:
+            a = self._copies[key] = self._views[key].copy()
+        return a
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._views)
+
+    def __len__(self) -> int:
+        return len(self._views)
