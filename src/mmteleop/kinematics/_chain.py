@@ -18,46 +18,49 @@ from numba import njit
 FIXED, PRISMATIC, REVOLUTE = 0, 1, 2
 
 
+@njit(cache=True, error_model="numpy", inline="always")
+def _dh_row(q, a, alpha, d, theta, jtype, qidx, r):  # type: ignore[no-untyped-def]
+    """The top three rows of A_r of (B.1) at ``q``, row by row (12 numbers)."""
+    th = theta[r]
+    dd = d[r]
+    if jtype[r] == PRISMATIC:
+        dd += q[qidx[r]]
+    elif jtype[r] == REVOLUTE:
+        th += q[qidx[r]]
+    ct = np.cos(th)
+    st = np.sin(th)
+    ca = np.cos(alpha[r])
+    sa = np.sin(alpha[r])
+    return (ct, -st * ca, st * sa, a[r] * ct,
+            st, ct * ca, -ct * sa, a[r] * st,
+            0.0, sa, ca, dd)  # fmt: skip
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _times_dh_row(T, A, out):  # type: ignore[no-untyped-def]
+    """``out[:3] = (T @ A)[:3]`` for A a :func:`_dh_row`; ``out`` may be ``T``.
+
+    Row i of the product needs row i of T only, so it can be written in place. Written
+    out: a BLAS call costs more than the 36 products.
+    """
+    a00, a01, a02, a03, a10, a11, a12, a13, a20, a21, a22, a23 = A
+    for i in range(3):
+        t0, t1, t2, t3 = T[i, 0], T[i, 1], T[i, 2], T[i, 3]
+        out[i, 0] = t0 * a00 + t1 * a10 + t2 * a20
+        out[i, 1] = t0 * a01 + t1 * a11 + t2 * a21
+        out[i, 2] = t0 * a02 + t1 * a12 + t2 * a22
+        out[i, 3] = t0 * a03 + t1 * a13 + t2 * a23
+        out[i, 3] += t3
+
+
 @njit(cache=True, fastmath=False, error_model="numpy")
 def chain_frames(q, a, alpha, d, theta, jtype, qidx):  # type: ignore[no-untyped-def]
     """World poses of every DH frame, (3.5) with (B.1). Returns (R, 4, 4)."""
     R = a.shape[0]
     out = np.empty((R, 4, 4))
-    # running product T = A_0 ... A_r, kept as 3x4 (the last row is 0 0 0 1)
-    T = np.eye(4)
-    A = np.zeros((4, 4))
-    A[3, 3] = 1.0
+    T = np.eye(4)  # the running product T = A_0 ... A_r
     for r in range(R):
-        th = theta[r]
-        dd = d[r]
-        if jtype[r] == PRISMATIC:
-            dd += q[qidx[r]]
-        elif jtype[r] == REVOLUTE:
-            th += q[qidx[r]]
-        ct = np.cos(th)
-        st = np.sin(th)
-        ca = np.cos(alpha[r])
-        sa = np.sin(alpha[r])
-        # A_i of (B.1)
-        A[0, 0] = ct
-        A[0, 1] = -st * ca
-        A[0, 2] = st * sa
-        A[0, 3] = a[r] * ct
-        A[1, 0] = st
-        A[1, 1] = ct * ca
-        A[1, 2] = -ct * sa
-        A[1, 3] = a[r] * st
-        A[2, 1] = sa
-        A[2, 2] = ca
-        A[2, 3] = dd
-        # out[r] = T @ A written out: a BLAS call costs more than the 48 products
-        for i in range(3):
-            t0 = T[i, 0]
-            t1 = T[i, 1]
-            t2 = T[i, 2]
-            for j in range(4):
-                out[r, i, j] = t0 * A[0, j] + t1 * A[1, j] + t2 * A[2, j]
-            out[r, i, 3] += T[i, 3]
+        _times_dh_row(T, _dh_row(q, a, alpha, d, theta, jtype, qidx, r), out[r])
         out[r, 3, 0] = 0.0
         out[r, 3, 1] = 0.0
         out[r, 3, 2] = 0.0
@@ -75,29 +78,10 @@ def frame_pose(q, a, alpha, d, theta, jtype, qidx, row, R_pe, rotate):  # type: 
     shared ``"ee"`` frame (robot.toml ``[ee]``), which keeps the parent's origin.
     """
     # the running product of chain_frames up to ``row`` only, in one 4x4 and with the
-    # same operations in the same order (so the same bits), without the (R, 4, 4) frames
+    # same operations (so the same bits), without the (R, 4, 4) frames
     T = np.eye(4)
     for r in range(row + 1):
-        th = theta[r]
-        dd = d[r]
-        if jtype[r] == PRISMATIC:
-            dd += q[qidx[r]]
-        elif jtype[r] == REVOLUTE:
-            th += q[qidx[r]]
-        ct = np.cos(th)
-        st = np.sin(th)
-        ca = np.cos(alpha[r])
-        sa = np.sin(alpha[r])
-        a00, a01, a02, a03 = ct, -st * ca, st * sa, a[r] * ct
-        a10, a11, a12, a13 = st, ct * ca, -ct * sa, a[r] * st
-        a20, a21, a22, a23 = 0.0, sa, ca, dd
-        for i in range(3):  # row i of T @ A_r needs row i of T only: in place
-            t0, t1, t2, t3 = T[i, 0], T[i, 1], T[i, 2], T[i, 3]
-            T[i, 0] = t0 * a00 + t1 * a10 + t2 * a20
-            T[i, 1] = t0 * a01 + t1 * a11 + t2 * a21
-            T[i, 2] = t0 * a02 + t1 * a12 + t2 * a22
-            T[i, 3] = t0 * a03 + t1 * a13 + t2 * a23
-            T[i, 3] += t3
+        _times_dh_row(T, _dh_row(q, a, alpha, d, theta, jtype, qidx, r), T)
     if rotate:
         for i in range(3):
             r0, r1, r2 = T[i, 0], T[i, 1], T[i, 2]
