@@ -223,12 +223,7 @@ class Recorder:
     def arrays(self) -> dict[str, np.ndarray]:
         """The recorded columns, trimmed to the rows written (1-wide columns flattened)."""
         # copies: the columns stay valid (and contiguous) whatever the run does next
-        n = self.n
-        out = {k: (v[:n, 0] if v.shape[1] == 1 else v[:n]).copy() for k, v in self.data.items()}
-        for k in OPTIONAL:
-            if np.isnan(out[k]).all():
-                del out[k]
-        return out
+        return dict(self.columns())
 
     def columns(self) -> Mapping[str, np.ndarray]:
         """:meth:`arrays` copied lazily: each column is copied when first read.
