@@ -38,38 +38,46 @@ def _piecewise(t: float, a: tuple[float, float, float]) -> np.ndarray:
     return np.array([x, a[1] * c, a[2] * c])
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", inline="always")
+def _piecewise_at(tau, a0, a1, a2):  # type: ignore[no-untyped-def]
+    """:func:`_piecewise` at ``tau`` [s] as three floats (no array: nothing to count)."""
+    if not 0.0 <= tau < 12.0:
+        return 0.0, 0.0, 0.0
+    c = math.cos(math.pi * tau / 6.0) - 1.0
+    return (a0 * math.sin(math.pi * tau / 5.0) if tau <= 10.0 else 0.0), a1 * c, a2 * c
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _placed(p_home, R_home, d, i):  # type: ignore[no-untyped-def]
+    """Entry ``i`` of ``p_home + R_home d`` for ``d`` a :func:`_piecewise_at`.
+
+    Written out: a BLAS call per sample cost more than the run's control step.
+    """
+    return p_home[i] + (R_home[i, 0] * d[0] + R_home[i, 1] * d[1] + R_home[i, 2] * d[2])
+
+
+@njit(cache=True, error_model="numpy")
 def _piecewise_sample(t, h, a0, a1, a2, p_home, R_home, position, velocity):  # type: ignore[no-untyped-def]
     """Write :meth:`ScriptedDevice.read`'s position and velocity of a thesis input.
 
     ``position = p_home + R_home d(t)`` with ``d`` of :func:`_piecewise`, and ``velocity``
     the central difference ``(p(t + h) - p(t - h)) / 2h``, in one compiled call.
     """
-    pp = np.empty((3, 3))  # rows: p(t), p(t + h), p(t - h)
-    d = np.empty(3)
-    for r in range(3):
-        tau = t if r == 0 else (t + h if r == 1 else t - h)
-        d[:] = 0.0
-        if 0.0 <= tau < 12.0:
-            c = math.cos(math.pi * tau / 6.0) - 1.0
-            d[0] = a0 * math.sin(math.pi * tau / 5.0) if tau <= 10.0 else 0.0
-            d[1] = a1 * c
-            d[2] = a2 * c
-        # np.dot: the same BLAS product as the numpy R_home @ d, so the same rounding
-        Rd = np.dot(R_home, d)
-        for i in range(3):
-            pp[r, i] = p_home[i] + Rd[i]
+    d0 = _piecewise_at(t, a0, a1, a2)
+    dp = _piecewise_at(t + h, a0, a1, a2)
+    dm = _piecewise_at(t - h, a0, a1, a2)
     for i in range(3):
-        position[i] = pp[0, i]
-        velocity[i] = (pp[1, i] - pp[2, i]) / (2.0 * h)
+        position[i] = _placed(p_home, R_home, d0, i)
+        velocity[i] = (_placed(p_home, R_home, dp, i) - _placed(p_home, R_home, dm, i)) / (2.0 * h)
 
 
-@njit(cache=True)
-def _piecewise_samples(ts, h, a0, a1, a2, p_home, R_home, positions):  # type: ignore[no-untyped-def]
-    """:func:`_piecewise_sample`'s position at each of ``ts`` into ``positions`` (n, 3)."""
-    velocity = np.empty(3)
+@njit(cache=True, error_model="numpy")
+def _piecewise_samples(ts, a0, a1, a2, p_home, R_home, positions):  # type: ignore[no-untyped-def]
+    """:func:`_piecewise_sample`'s position (the same bits) at each of ``ts`` into ``positions`` (n, 3)."""
     for k in range(ts.shape[0]):
-        _piecewise_sample(ts[k], h, a0, a1, a2, p_home, R_home, positions[k], velocity)
+        d = _piecewise_at(ts[k], a0, a1, a2)
+        for i in range(3):
+            positions[k, i] = _placed(p_home, R_home, d, i)
 
 
 @njit(cache=True)
@@ -220,8 +228,7 @@ class ScriptedDevice:
         amps = self._closed_form
         if amps is not None:
             positions = np.empty((n, 3))
-            _piecewise_samples(ts, VELOCITY_STEP, amps[0], amps[1], amps[2], self._p_home_c,
-                               self._R_home_c, positions)  # fmt: skip
+            _piecewise_samples(ts, amps[0], amps[1], amps[2], self._p_home_c, self._R_home_c, positions)
             rotations = np.broadcast_to(self.R_home, (n, 3, 3))
             return positions, np.ascontiguousarray(rotations, dtype=float), clutch
         if self._vectorized:  # the same products as read's, to rounding

@@ -19,38 +19,61 @@ FIXED, PRISMATIC, REVOLUTE = 0, 1, 2
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _dh_row(q, a, alpha, d, theta, jtype, qidx, r):  # type: ignore[no-untyped-def]
-    """The top three rows of A_r of (B.1) at ``q``, row by row (12 numbers)."""
-    th = theta[r]
-    dd = d[r]
-    if jtype[r] == PRISMATIC:
-        dd += q[qidx[r]]
-    elif jtype[r] == REVOLUTE:
-        th += q[qidx[r]]
+def _dh_row(qv, jt, a, alpha, d, theta):  # type: ignore[no-untyped-def]
+    """The top three rows of A_r of (B.1), row by row (12 floats).
+
+    ``a``, ``alpha``, ``d``, ``theta`` are row r's parameters, ``jt`` its joint type and
+    ``qv`` its joint variable (unused for a fixed row): floats, not the chain's arrays,
+    so a loop over the rows hands the compiled code no array to reference-count.
+    """
+    th = theta
+    dd = d
+    if jt == PRISMATIC:
+        dd += qv
+    elif jt == REVOLUTE:
+        th += qv
     ct = np.cos(th)
     st = np.sin(th)
-    ca = np.cos(alpha[r])
-    sa = np.sin(alpha[r])
-    return (ct, -st * ca, st * sa, a[r] * ct,
-            st, ct * ca, -ct * sa, a[r] * st,
+    ca = np.cos(alpha)
+    sa = np.sin(alpha)
+    return (ct, -st * ca, st * sa, a * ct,
+            st, ct * ca, -ct * sa, a * st,
             0.0, sa, ca, dd)  # fmt: skip
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _times_dh_row(T, A, out):  # type: ignore[no-untyped-def]
-    """``out[:3] = (T @ A)[:3]`` for A a :func:`_dh_row`; ``out`` may be ``T``.
+def _times_dh_row(T, A):  # type: ignore[no-untyped-def]
+    """The top three rows of ``T @ A``, as 12 floats row by row (the bottom: ``0 0 0 1``).
 
-    Row i of the product needs row i of T only, so it can be written in place. Written
-    out: a BLAS call costs more than the 36 products.
+    ``T`` is the top three rows of a pose and ``A`` a :func:`_dh_row`, both as 12 floats.
+
+    Floats in, floats out: the running product lives in registers, with no array for
+    the compiled code to reference-count at each row. Written out: a BLAS call costs
+    more than the 36 products.
     """
     a00, a01, a02, a03, a10, a11, a12, a13, a20, a21, a22, a23 = A
-    for i in range(3):
-        t0, t1, t2, t3 = T[i, 0], T[i, 1], T[i, 2], T[i, 3]
-        out[i, 0] = t0 * a00 + t1 * a10 + t2 * a20
-        out[i, 1] = t0 * a01 + t1 * a11 + t2 * a21
-        out[i, 2] = t0 * a02 + t1 * a12 + t2 * a22
-        out[i, 3] = t0 * a03 + t1 * a13 + t2 * a23
-        out[i, 3] += t3
+    t00, t01, t02, t03, t10, t11, t12, t13, t20, t21, t22, t23 = T
+    return (t00 * a00 + t01 * a10 + t02 * a20, t00 * a01 + t01 * a11 + t02 * a21,
+            t00 * a02 + t01 * a12 + t02 * a22, (t00 * a03 + t01 * a13 + t02 * a23) + t03,
+            t10 * a00 + t11 * a10 + t12 * a20, t10 * a01 + t11 * a11 + t12 * a21,
+            t10 * a02 + t11 * a12 + t12 * a22, (t10 * a03 + t11 * a13 + t12 * a23) + t13,
+            t20 * a00 + t21 * a10 + t22 * a20, t20 * a01 + t21 * a11 + t22 * a21,
+            t20 * a02 + t21 * a12 + t22 * a22, (t20 * a03 + t21 * a13 + t22 * a23) + t23)  # fmt: skip
+
+
+#: :func:`_times_dh_row`'s identity.
+_EYE12 = (1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0)
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _pose_into(T, out):  # type: ignore[no-untyped-def]
+    """The 12 floats of :func:`_times_dh_row` into the pose ``out`` (4, 4)."""
+    for k in range(12):
+        out[k // 4, k % 4] = T[k]
+    out[3, 0] = 0.0
+    out[3, 1] = 0.0
+    out[3, 2] = 0.0
+    out[3, 3] = 1.0
 
 
 @njit(cache=True, fastmath=False, error_model="numpy")
@@ -58,14 +81,12 @@ def chain_frames(q, a, alpha, d, theta, jtype, qidx):  # type: ignore[no-untyped
     """World poses of every DH frame, (3.5) with (B.1). Returns (R, 4, 4)."""
     R = a.shape[0]
     out = np.empty((R, 4, 4))
-    T = np.eye(4)  # the running product T = A_0 ... A_r
+    T = _EYE12  # the running product T = A_0 ... A_r
     for r in range(R):
-        _times_dh_row(T, _dh_row(q, a, alpha, d, theta, jtype, qidx, r), out[r])
-        out[r, 3, 0] = 0.0
-        out[r, 3, 1] = 0.0
-        out[r, 3, 2] = 0.0
-        out[r, 3, 3] = 1.0
-        T = out[r]
+        jt = jtype[r]
+        qv = q[qidx[r]] if jt != FIXED else 0.0
+        T = _times_dh_row(T, _dh_row(qv, jt, a[r], alpha[r], d[r], theta[r]))
+        _pose_into(T, out[r])
     return out
 
 
@@ -77,11 +98,15 @@ def frame_pose(q, a, alpha, d, theta, jtype, qidx, row, R_pe, rotate):  # type: 
     feedback and log): the chain of :func:`chain_frames`, then the fixed rotation of the
     shared ``"ee"`` frame (robot.toml ``[ee]``), which keeps the parent's origin.
     """
-    # the running product of chain_frames up to ``row`` only, in one 4x4 and with the
-    # same operations (so the same bits), without the (R, 4, 4) frames
-    T = np.eye(4)
+    # the running product of chain_frames up to ``row`` only, with the same operations
+    # (so the same bits), without the (R, 4, 4) frames
+    T12 = _EYE12
     for r in range(row + 1):
-        _times_dh_row(T, _dh_row(q, a, alpha, d, theta, jtype, qidx, r), T)
+        jt = jtype[r]
+        qv = q[qidx[r]] if jt != FIXED else 0.0
+        T12 = _times_dh_row(T12, _dh_row(qv, jt, a[r], alpha[r], d[r], theta[r]))
+    T = np.empty((4, 4))
+    _pose_into(T12, T)
     if rotate:
         for i in range(3):
             r0, r1, r2 = T[i, 0], T[i, 1], T[i, 2]
