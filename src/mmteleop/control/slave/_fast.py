@@ -13,6 +13,7 @@ import math
 import numpy as np
 from numba import njit
 
+from mmteleop._stack import stack_array
 from mmteleop.control.slave._step import control_step
 from mmteleop.control.slave.limits import hold_brake
 
@@ -39,7 +40,7 @@ def checked_step(  # type: ignore[no-untyped-def]
     if rotate:
         # "ee" is a fixed rotation of its parent DH frame: the twist in the parent frame
         # (written out: two BLAS calls on slices cost more than the 18 products)
-        tw = np.empty(6)
+        tw = stack_array(6, np.float64)
         for h in range(2):
             for r in range(3):
                 tw[3 * h + r] = (

@@ -21,6 +21,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from mmteleop._stack import stack_array
+
 PRISMATIC, REVOLUTE = 1, 2
 N_Q, N_U, N_ARM = 10, 9, 7
 ARM0 = 3  # first arm coordinate in q
@@ -34,10 +36,16 @@ def ee_jacobian(q, dh, jtype, qidx, target, J, R):  # type: ignore[no-untyped-de
     ``dh`` rows are ``[a, alpha, d, theta]`` (standard DH, (3.4) with (B.1)).
     Returns the frame origin (3,) [m].
     """
-    T = np.eye(4)
-    z = np.zeros((N_Q, 3))
-    o = np.zeros((N_Q, 3))
-    kind = np.zeros(N_Q, dtype=np.int64)
+    T = stack_array((4, 4), np.float64)  # (literal sizes: N_Q = 10 joints)
+    T[:] = 0.0
+    for i in range(4):
+        T[i, i] = 1.0
+    z = stack_array((10, 3), np.float64)
+    z[:] = 0.0
+    o = stack_array((10, 3), np.float64)
+    o[:] = 0.0
+    kind = stack_array(10, np.int64)
+    kind[:] = 0
     for r in range(target + 1):
         j = qidx[r]
         if j >= 0:

@@ -10,6 +10,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from mmteleop._stack import stack_array
 from mmteleop.control.slave import _diag as D
 from mmteleop.control.slave import config as C
 from mmteleop.control.slave._geometry import (
@@ -30,6 +31,7 @@ METHOD_SMOOTH, METHOD_THESIS = 0, 1
 #: Warm-start slots of the step's SVDs: the arm Jacobian, the moving base's Jbar, and
 #: one per saturation round of the smooth method (N_ARM + 1).
 N_WARM = 2 + N_ARM + 1
+assert N_ARM == 7 and ARM0 == 3  # the literal sizes of control_step's and smooth_solve's work arrays
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -44,21 +46,26 @@ def control_step(  # type: ignore[no-untyped-def]
     (:func:`~mmteleop.kinematics._svd.svd_from`; slot 0 the arm Jacobian, the others
     the smooth method's).
     """
-    n = 9
-    J = np.empty((6, 10))
-    R = np.empty((3, 3))
+    n = 9  # (the work arrays are of literal sizes: 10 joints, 9 entries of u, 7 arm joints)
+    J = stack_array((6, 10), np.float64)
+    R = stack_array((3, 3), np.float64)
     ee_jacobian(q, dh, jtype, qidx, target, J, R)
-    Ja = np.ascontiguousarray(J[:, ARM0:])
+    Ja = stack_array((6, 7), np.float64)
+    for r in range(6):
+        for k in range(N_ARM):
+            Ja[r, k] = J[r, ARM0 + k]
     Ua, sa, Vta = svd_from(Ja, W[0])
     W[0, :, :] = Ua
-    colq_arm = np.arange(ARM0, ARM0 + N_ARM)
+    colq_arm = stack_array(7, np.int64)
+    for k in range(N_ARM):
+        colq_arm[k] = ARM0 + k
     ds = sv_gradient(J, Ua, sa, Vta, colq_arm)
     pa, gPa = pa_and_gradient(q, sa, ds)
     diag[:] = 0.0
     diag[D.D_P] = pa
     diag[D.D_VSCALE] = 1.0
     diag[D.D_ASCALE] = 1.0
-    xi = np.empty(6)
+    xi = stack_array(6, np.float64)
     zero_twist = True
     for r in range(6):
         if tw[r] != 0.0:
@@ -79,13 +86,14 @@ def control_step(  # type: ignore[no-untyped-def]
         if new != moving:
             diag[D.D_SWITCHED] = 1.0
         moving = new
-    Jf = np.empty((6, n))  # Jbar with the base columns: the physical twist of any u
+    Jf = stack_array((6, 9), np.float64)  # Jbar with the base columns: the physical twist of any u
     jbar_of(J, q[2], True, Jf)
-    Jb = Jf.copy()
+    Jb = stack_array((6, 9), np.float64)
+    Jb[:] = Jf
     if not moving:
         Jb[:, 0] = 0.0
         Jb[:, 1] = 0.0
-    colq_bar = np.empty(n, dtype=np.int64)
+    colq_bar = stack_array(9, np.int64)
     colq_bar[0] = -1
     colq_bar[1] = 2
     for k in range(N_ARM):

@@ -38,6 +38,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from mmteleop._stack import stack_array
 from mmteleop.control.slave import _diag as D
 from mmteleop.control.slave import config as C
 from mmteleop.control.slave._geometry import N_ARM, ratio_and_gradient, sv_gradient
@@ -108,12 +109,12 @@ def smooth_solve(  # type: ignore[no-untyped-def]
     ``W``: the warm starts of the SVDs (:func:`~mmteleop.control.slave._step.control_step`):
     slot 1 the moving base's Jbar, slot 2 + r the task Jacobian of saturation round r.
     """
-    n = 9
+    n = 9  # (the work arrays below are of these literal sizes: 9 entries of u, 6 task rows)
     eps = p[C.P_EPSILON]
-    lo = np.empty(n)
-    hi = np.empty(n)
+    lo = stack_array(9, np.float64)
+    hi = stack_array(9, np.float64)
     smooth_box(q, q_lo, q_hi, vmax, amax, eps, p[C.P_LIMIT_ACC] > 0.0, dt, lo, hi)
-    a = np.zeros(N_ARM)
+    a = stack_array(7, np.float64)
     for k in range(N_ARM):
         qk = q[3 + k]
         a[k] = activation(min(q_hi[k] - qk, qk - q_lo[k]), eps)
@@ -140,7 +141,8 @@ def smooth_solve(  # type: ignore[no-untyped-def]
         P = c * pref * r + (1.0 - c) * P
     else:
         gP = gPa
-    w = np.zeros(n)
+    w = stack_array(9, np.float64)
+    w[:] = 0.0
     k1 = p[C.P_KAPPA1]
     kl = p[C.P_KAPPA_LIMIT]
     for k in range(N_ARM):
@@ -150,7 +152,8 @@ def smooth_solve(  # type: ignore[no-untyped-def]
     k2 = p[C.P_KAPPA2]
     w[4] -= k2 * q[5]
     w[6] -= k2 * q[7]
-    A = np.ones(n)
+    A = stack_array(9, np.float64)
+    A[:] = 1.0
     floor = p[C.P_WEIGHT_FLOOR]
     weighted = False
     if a.max() > 0.0:
@@ -163,7 +166,8 @@ def smooth_solve(  # type: ignore[no-untyped-def]
             U0, s0, Vt0, off = Ub, sb, Vtb, 0
         else:
             U0, s0, Vt0, off = Ua, sa, Vta, 2
-        c0 = np.zeros(s0.shape[0])
+        c0 = stack_array(6, np.float64)
+        c0[:] = 0.0
         for i in range(s0.shape[0]):
             if s0[i] > 1e-9:
                 acc = 0.0
@@ -183,18 +187,22 @@ def smooth_solve(  # type: ignore[no-untyped-def]
             g = activation(vs - towards, vs) if towards > 0.0 else 0.0
             A[2 + k] = max(1.0 - a[k] * g, floor)
             weighted = weighted or A[2 + k] < 1.0
-    sat = np.zeros(n, dtype=np.bool_)
-    usat = np.zeros(n)
-    Jw = np.empty((6, n))
-    xr = np.empty(6)
-    z = np.empty(n)
-    y = np.empty(n)
-    zero = np.zeros(n)
+    sat = stack_array(9, np.bool_)
+    sat[:] = False
+    usat = stack_array(9, np.float64)
+    usat[:] = 0.0
+    Jw = stack_array((6, 9), np.float64)
+    xr = stack_array(6, np.float64)
+    z = stack_array(9, np.float64)
+    y = stack_array(9, np.float64)
+    zero = stack_array(9, np.float64)
+    zero[:] = 0.0
     # P_a task (base moving only): a rate of P_a of at least r_pa, second to the
     # end-effector task, along the projection of the gradient into the task's null space
-    g = np.zeros(n)
-    Jg = np.empty(6)
-    Ng = np.empty(n)
+    g = stack_array(9, np.float64)
+    g[:] = 0.0
+    Jg = stack_array(6, np.float64)
+    Ng = stack_array(9, np.float64)
     pa = diag[D.D_P]  # P_a (4.8), set by the caller
     r_pa = p[C.P_PA_GAIN] * (p[C.P_PA_TARGET] - pa) if moving else 0.0
     pa_task = 0.0
@@ -217,7 +225,8 @@ def smooth_solve(  # type: ignore[no-untyped-def]
                 U, s, Vt = Ub, sb, Vtb
             else:
                 U, s = Ua, sa
-                Vt = np.zeros((6, n))
+                Vt = stack_array((6, 9), np.float64)
+                Vt[:, :2] = 0.0
                 Vt[:, 2:] = Vta
         else:
             U, s, Vt = svd_from(Jw, W[2 + _it])
