@@ -37,6 +37,7 @@ import numba
 import numpy as np
 from numba import njit
 
+from mmteleop._unowned import borrowed
 from mmteleop.channel._line_kernel import F_CUR_TSEND, NONE, line_receive, line_send
 from mmteleop.control import _master_kernel as MK
 from mmteleop.control import passivity as PV
@@ -381,6 +382,11 @@ def run_ticks(k0, k1, PEN, M, SL, WD, FK, PL, FW, BW, LOG, L, PR, PAS):  # type:
     Returns:
         :data:`DONE`, or the code of what stopped it at tick ``L.si[SI_FAIL_TICK]``.
     """
+    # the caller holds every array of the state until this returns, and none of them
+    # leaves it: borrowed views spare the atomic reference counts of each hand-over
+    PEN, M, SL, WD, FK, PL, FW, BW, LOG, L, PR, PAS = borrowed(
+        (PEN, M, SL, WD, FK, PL, FW, BW, LOG, L, PR, PAS)
+    )
     dev_p, dev_R, dev_f = PEN
     sf, si, u_cmd, applied, pen_p, pen_R, q, u, fw_row, bw_row = L
     buf, off = LOG

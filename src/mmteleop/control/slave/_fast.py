@@ -13,7 +13,7 @@ import math
 import numpy as np
 from numba import njit
 
-from mmteleop._stack import stack_array
+from mmteleop._unowned import stack_array
 from mmteleop.control.slave._step import control_step
 from mmteleop.control.slave.limits import hold_brake
 

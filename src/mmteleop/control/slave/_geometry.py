@@ -21,7 +21,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from mmteleop._stack import stack_array
+from mmteleop._unowned import stack_array
 
 PRISMATIC, REVOLUTE = 1, 2
 N_Q, N_U, N_ARM = 10, 9, 7

@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from mmteleop._stack import stack_array
+from mmteleop._unowned import stack_array
 from mmteleop.control.slave import _diag as D
 from mmteleop.control.slave import config as C
 from mmteleop.control.slave._geometry import (

@@ -1,4 +1,4 @@
-"""Small fixed-size work arrays on a compiled kernel's stack frame.
+"""Arrays without a memory owner for the compiled kernels: stack work arrays, borrowed views.
 
 ``np.empty((6, 9))`` in a kernel that runs every millisecond costs a heap allocation and
 its release each time, and numba counts references to the array atomically wherever it
@@ -18,6 +18,13 @@ memory owner, as one from ``numba.carray``). The rules, which nothing checks:
   code had ``np.zeros``).
 
 The same pattern as numba_celltree's stack-allocated arrays (Deltares).
+
+:func:`borrowed` strips the owner from arrays the caller keeps alive: a kernel that
+runs many ticks on a session's state (:func:`mmteleop.runtime.tick.run_ticks`) hands
+the same few hundred arrays through its inlined parts every tick, and numba counts each
+hand-over with an atomic increment and decrement. Borrowed, the counts find no owner and
+cost a test and a return. The rule: the views die with the call (nothing returns or
+stores them), and the caller holds the arrays until it returns.
 """
 
 from __future__ import annotations
@@ -26,6 +33,7 @@ from typing import Any
 
 from numba import types
 from numba.core import cgutils, errors
+from numba.core import cgutils as _cg
 from numba.extending import intrinsic
 from numba.np.arrayobj import make_array, populate_array
 
@@ -67,3 +75,29 @@ def stack_array(typingctx: Any, shape: Any, dtype: Any) -> Any:
         return ary._getvalue()
 
     return array_type(shape, dtype), codegen
+
+
+def _strip_owner(context: Any, builder: Any, ty: Any, value: Any) -> Any:
+    """``value`` of type ``ty`` with every array in it (tuples searched) made unowned."""
+    if isinstance(ty, types.Array):
+        ary = make_array(ty)(context, builder, value=value)
+        ary.meminfo = _cg.get_null_value(ary.meminfo.type)
+        ary.parent = _cg.get_null_value(ary.parent.type)
+        return ary._getvalue()
+    if isinstance(ty, types.BaseTuple):
+        for i, member in enumerate(ty):
+            part = _strip_owner(context, builder, member, builder.extract_value(value, i))
+            value = builder.insert_value(value, part, i)
+        return value
+    context.nrt.incref(builder, ty, value)  # anything else: a new reference, as returned
+    return value
+
+
+@intrinsic
+def borrowed(typingctx: Any, x: Any) -> Any:
+    """``x`` (an array, or a tuple holding arrays, nested) with views that own nothing."""
+
+    def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
+        return _strip_owner(context, builder, signature.args[0], args[0])
+
+    return x(x), codegen
