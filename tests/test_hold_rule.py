@@ -12,6 +12,7 @@ the robot description's limits.
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from mmteleop.experiments.cases import case_tables
 from mmteleop.runtime.config import run_config_from_dict
@@ -20,8 +21,8 @@ from mmteleop.runtime.session import Session
 T_SILENT = 1.0  # [s] the master goes silent mid-motion
 
 
-def _silenced(resume_after: float | None = None):  # type: ignore[no-untyped-def]
-    config = run_config_from_dict(case_tables("case1"), ["plant.kind=kinematic", "duration=2.5"])
+def _silenced(resume_after: float | None = None, *extra: str):  # type: ignore[no-untyped-def]
+    config = run_config_from_dict(case_tables("case1"), ["plant.kind=kinematic", "duration=2.5", *extra])
     s = Session(config)
     s.run(should_stop=lambda: s.tick >= T_SILENT * 1000)
     # the forward line now delivers nothing new: the watchdog trips after its timeout
@@ -34,8 +35,12 @@ def _silenced(resume_after: float | None = None):  # type: ignore[no-untyped-def
     return s, s.recorder.arrays()
 
 
-def test_a_silent_master_brings_the_robot_to_rest_within_its_acceleration_limits() -> None:
-    s, d = _silenced()
+@pytest.mark.parametrize("limit_acceleration", [True, False])
+def test_a_silent_master_brings_the_robot_to_rest_within_its_acceleration_limits(
+    limit_acceleration: bool,
+) -> None:
+    # whatever slave.limit_acceleration says for commands: the hold brakes within the limits
+    s, d = _silenced(None, f"slave.limit_acceleration={str(limit_acceleration).lower()}")
     u, held = d["u_cmd"], d["watchdog"] == 1.0
     i0 = int(np.argmax(held))
     assert d["t"][i0] > T_SILENT and np.all(held[i0:])  # tripped by the silence, then held

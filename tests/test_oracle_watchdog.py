@@ -5,6 +5,7 @@ each is older than ``watchdog.max_age``: the link's delay exceeds it. The rule (
 "Failure", docs/testing.md): such a command is never applied, the slave commands zero
 velocity, the robot stays where it is, and the reason says the command is too old. The
 same run with ``max_age`` above the delay moves the robot, so the test can fail both ways.
+The silence rule is held alone at the end: commands young enough, but none new.
 """
 
 from __future__ import annotations
@@ -104,3 +105,30 @@ def test_live_slave_holds_on_steady_stale_commands_and_says_so(tmp_path: Path) -
     assert STALE.fullmatch(stale["watchdog"]["last_hold_reason"]), stale["watchdog"]
     fresh = _teleop(tmp_path / "fresh", 0.5)
     assert fresh["applied_ticks"] > 50
+
+
+@pytest.mark.parametrize("stretches", [True, False], ids=["compiled", "step"])
+def test_a_silent_master_is_held_after_exactly_the_timeout(stretches: bool) -> None:
+    """The silence rule alone: ``max_age`` far above the delay, so only silence can hold.
+
+    The forward line stops delivering at t = 1 s (its delay jumps to 100 s: the slave
+    keeps the last command it had, whose age stays under ``max_age``). The slave applies
+    it until ``watchdog.timeout`` has passed since that command arrived, and holds from
+    then on, saying so; a watchdog that waits ten times longer fails both sides.
+    """
+    s = Session(_config(5.0))
+    timeout = s.config.watchdog.timeout
+    while s.tick < 1000:
+        s.step()
+    s.forward.set_delay(100.0)
+    if stretches:
+        s.run()
+    else:
+        while s.tick < s.n_ticks:
+            s.step()
+    d = s.recorder.arrays()
+    t, hold = d["t"], d["watchdog"]
+    last_arrival = 0.999  # the last tick before the delay jumped
+    assert np.all(hold[(t > 0.5) & (t < last_arrival + timeout - 0.002)] == 0.0)
+    assert np.all(hold[t > last_arrival + timeout + 0.002] == 1.0)
+    assert s.watchdog.reason.startswith("no fresh command for ")
