@@ -33,7 +33,6 @@ from typing import Any
 
 from numba import types
 from numba.core import cgutils, errors
-from numba.core import cgutils as _cg
 from numba.extending import intrinsic
 from numba.np.arrayobj import make_array, populate_array
 
@@ -81,11 +80,12 @@ def _strip_owner(context: Any, builder: Any, ty: Any, value: Any) -> Any:
     """``value`` of type ``ty`` with every array in it (tuples searched) made unowned."""
     if isinstance(ty, types.Array):
         ary = make_array(ty)(context, builder, value=value)
-        ary.meminfo = _cg.get_null_value(ary.meminfo.type)
-        ary.parent = _cg.get_null_value(ary.parent.type)
+        ary.meminfo = cgutils.get_null_value(ary.meminfo.type)
+        ary.parent = cgutils.get_null_value(ary.parent.type)
         return ary._getvalue()
     if isinstance(ty, types.BaseTuple):
-        for i, member in enumerate(ty):
+        tuple_type: Any = ty  # (BaseTuple's stubs lack .types)
+        for i, member in enumerate(tuple_type.types):
             part = _strip_owner(context, builder, member, builder.extract_value(value, i))
             value = builder.insert_value(value, part, i)
         return value
