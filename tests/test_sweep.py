@@ -237,7 +237,10 @@ def test_a_resumed_sweep_runs_only_what_the_table_lacks_and_finds_the_boundary(t
     again = run_sweep(spec, runs, tmp_path, workers=1)
     assert again.done_before == 2
     rows = read_journal(tmp_path)
-    assert [r["key"] for r in rows] == [r.key for r in runs[1:3]] + [runs[0].key, runs[3].key]
+    # the journal holds rows as runs finish: two sessions at a time may finish in either order
+    keys = [r["key"] for r in rows]
+    assert set(keys[:2]) == {runs[1].key, runs[2].key} and set(keys[2:]) == {runs[0].key, runs[3].key}
+    assert len(keys) == 4
     assert [r["stability.stable"] for r in sorted(rows, key=lambda r: r["master.k3"])] == [
         True,
         True,
