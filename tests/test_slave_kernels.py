@@ -27,7 +27,8 @@ def random_q(rng: np.random.Generator) -> np.ndarray:
 def geometry(q: np.ndarray, frame: str = "flange") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     J = np.empty((6, 10))
     R = np.empty((3, 3))
-    p = G.ee_jacobian(q, DH, MM._jtype, MM._qidx, MM.frame_row(frame), J, R)
+    p = np.empty(3)
+    G.ee_jacobian(q, DH, MM._jtype, MM._qidx, MM.frame_row(frame), J, R, p)
     return J, R, p
 
 

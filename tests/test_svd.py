@@ -21,7 +21,7 @@ def _arm_jacobian(rng: np.random.Generator) -> np.ndarray:
     q = MM.q_home.copy()
     q[3:] = rng.uniform(MM.q_lower[3:], MM.q_upper[3:])
     J, R = np.empty((6, 10)), np.empty((3, 3))
-    G.ee_jacobian(q, DH, MM._jtype, MM._qidx, MM.frame_row("ee"), J, R)
+    G.ee_jacobian(q, DH, MM._jtype, MM._qidx, MM.frame_row("ee"), J, R, np.empty(3))
     return J[:, 3:]
 
 

@@ -30,11 +30,12 @@ ELBOW = 6  # qa4 in q (docs/thesis.md, reading 3)
 
 
 @njit(cache=True, error_model="numpy")
-def ee_jacobian(q, dh, jtype, qidx, target, J, R):  # type: ignore[no-untyped-def]
+def ee_jacobian(q, dh, jtype, qidx, target, J, R, p):  # type: ignore[no-untyped-def]
     """World Jacobian (6, 10) of DH frame ``target`` into ``J``, its rotation into ``R``.
 
-    ``dh`` rows are ``[a, alpha, d, theta]`` (standard DH, (3.4) with (B.1)).
-    Returns the frame origin (3,) [m].
+    ``dh`` rows are ``[a, alpha, d, theta]`` (standard DH, (3.4) with (B.1)). The frame
+    origin (3,) [m] goes into ``p`` (an output, as ``J`` and ``R``: the slave's step
+    keeps all three in its stack frame).
     """
     T = stack_array((4, 4), np.float64)  # (literal sizes: N_Q = 10 joints)
     T[:] = 0.0
@@ -69,7 +70,6 @@ def ee_jacobian(q, dh, jtype, qidx, target, J, R):  # type: ignore[no-untyped-de
             T[i, 1] = -t0 * st * ca + t1 * ct * ca + t2 * sa
             T[i, 2] = t0 * st * sa - t1 * ct * sa + t2 * ca
             T[i, 3] = t0 * a * ct + t1 * a * st + t2 * dd + t3
-    p = np.empty(3)
     for c in range(3):
         p[c] = T[c, 3]
         for i in range(3):
@@ -89,7 +89,6 @@ def ee_jacobian(q, dh, jtype, qidx, target, J, R):  # type: ignore[no-untyped-de
         else:  # joint after the target frame
             for c in range(6):
                 J[c, j] = 0.0
-    return p
 
 
 @njit(cache=True, error_model="numpy", inline="always")

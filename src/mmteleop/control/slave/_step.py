@@ -49,7 +49,7 @@ def control_step(  # type: ignore[no-untyped-def]
     n = 9  # (the work arrays are of literal sizes: 10 joints, 9 entries of u, 7 arm joints)
     J = stack_array((6, 10), np.float64)
     R = stack_array((3, 3), np.float64)
-    ee_jacobian(q, dh, jtype, qidx, target, J, R)
+    ee_jacobian(q, dh, jtype, qidx, target, J, R, stack_array(3, np.float64))
     Ja = stack_array((6, 7), np.float64)
     for r in range(6):
         for k in range(N_ARM):
